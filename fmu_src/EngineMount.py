@@ -25,7 +25,7 @@ import traceback
 import uuid
 from collections import OrderedDict
 
-from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from . import parameters as _parameters
@@ -41,7 +41,7 @@ def _variables():
     """(name, kind, causality, variability, initial, default) for every FMI variable, in vr order."""
     rows = []
     for spec in _parameters.PARAMETERS:
-        kind = {float: Real, bool: Boolean, str: String}[spec.kind]
+        kind = {float: Real, bool: Boolean, str: String, int: Integer}[spec.kind]
         variability = Fmi2Variability.tunable if spec.tunable else Fmi2Variability.fixed
         rows.append((spec.name, kind, Fmi2Causality.parameter, variability, None, spec.default, spec.description))
     rows.append(("omega", Real, Fmi2Causality.input, Fmi2Variability.continuous, None,
@@ -84,7 +84,8 @@ _BUILD_GUID = uuid.UUID(int=0)
 _PARAMETER_NAMES = tuple(_NAMES[vr] for vr in _PARAMETER_VRS)
 _N_PARAMETERS = len(_PARAMETER_NAMES)
 _OUTPUT_SET = frozenset(_OUTPUT_VRS)
-_PEAK_VR = _VR["peak_mount_displacement"]
+# peak output value reference -> its index in Simulation.peaks(): reading only peaks computes only those
+_PEAK_INDEX = {_VR[name]: index for index, name in enumerate(_simulation.PEAK_OUTPUTS)}
 _CYCLE = 4.0 * math.pi / _parameters.OMEGA_START
 
 
@@ -125,8 +126,9 @@ class EngineMount(Fmi2Slave):
     # -- variable access by value reference ------------------------------------------------------
     def _get(self, vrs, kind):
         if not self._outputs_current and self._simulation is not None and not _OUTPUT_SET.isdisjoint(vrs):
-            if len(vrs) == 1 and vrs[0] == _PEAK_VR:  # the optimiser's read: no need for all the outputs
-                self._values[_PEAK_VR] = self._simulation.peak
+            if all(vr in _PEAK_INDEX for vr in vrs):  # the optimiser's read: no need for all the outputs
+                for vr in vrs:
+                    self._values[vr] = self._simulation.peak_value(_PEAK_INDEX[vr])
             else:
                 self._publish()
         values = self._values
@@ -175,10 +177,10 @@ class EngineMount(Fmi2Slave):
         self._set(vrs, values, String)
 
     def get_integer(self, vrs):
-        return self._get(vrs, int)
+        return self._get(vrs, Integer)
 
     def set_integer(self, vrs, values):
-        self._set(vrs, values, int)
+        self._set(vrs, values, Integer)
 
     # -- life cycle ---------------------------------------------------------------------------
     def _report(self, message: str) -> None:

@@ -2,7 +2,9 @@
 balancer discs (eq. 10, with the lead-angle convention of docs/model.md).
 
 Every force acts at an axial station ``z`` on the crank axis and has no z component, so its
-generalised force is ``T(0, 0, z)^T f = (fx, fy, 0, -z fy, z fx, 0)``.
+generalised force is ``T(0, 0, z)^T f = (fx, fy, 0, -z fy, z fx, 0)``. With
+``side_force_model = 1`` the gas and piston forces reach the block as a free couple about the
+crank axis instead (generalised component 5) and eq. 7-8's side forces are left out.
 
 The balancers enter only through four real numbers (see :func:`balancer_coefficients`), so the
 forcing is returned as five columns: the engine's own forces and the balancer forces per unit of
@@ -14,12 +16,14 @@ from __future__ import annotations
 import cmath
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from .pressure import BuiltinPressureCycle, PressureTrace
 
 N_COLUMNS = 5  # engine forcing + four balancer coefficients
+CYCLE_ANGLE_RAD = 4.0 * math.pi  # one four-stroke cycle of the crank
 
 
 def balancer_coefficients(masses, lead_angles_deg, stations) -> np.ndarray:
@@ -42,6 +46,9 @@ def _generalised(fx: np.ndarray, fy: np.ndarray, z: np.ndarray) -> np.ndarray:
     return out
 
 
+MEAN_FORCE_POINTS = 7200  # crank-angle samples of one 720 deg cycle (0.1 deg) for cycle means
+
+
 @dataclass(frozen=True)
 class EngineExcitation:
     rotating_mass: float          # m_rot = m_crank + f m_rod, at the crank radius
@@ -56,6 +63,7 @@ class EngineExcitation:
     gas_pressure_scale: float
     pressure: BuiltinPressureCycle | PressureTrace
     balancer_radius: float
+    side_force_model: int = 0     # 0: eq. 7-8 as printed; 1: reaction couple about the crank axis
 
     @property
     def a2(self) -> float:
@@ -77,26 +85,71 @@ class EngineExcitation:
         per_firing = np.stack([self.pressure.gauge(theta_deg - angle) for angle in unique])
         return self.gas_pressure_scale * per_firing[inverse]
 
-    def cylinder_forces(self, theta, omega: float) -> tuple[np.ndarray, np.ndarray]:
-        """In-plane force of each cylinder on the block, inertia plus slap: fx, fy (4, T) [N]."""
-        theta = np.atleast_1d(np.asarray(theta, dtype=float))
-        # cylinders in phase share their trigonometry (all four in the paper formulation)
+    def _cylinder_trig(self, theta: np.ndarray):
+        """cos, sin of each cylinder's crank angle (4, T); cylinders in phase share their
+        trigonometry (all four in the paper formulation)."""
         phases, inverse = np.unique(self.crank_phase, return_inverse=True)
         angle = theta[None, :] + phases[:, None]
-        cos1, sin1 = np.cos(angle)[inverse], np.sin(angle)[inverse]
+        return np.cos(angle)[inverse], np.sin(angle)[inverse]
+
+    def _forces(self, theta: np.ndarray, omega_squared: float, pressure: np.ndarray | None) -> np.ndarray:
+        """Generalised force (6, T) of the engine at crank angles ``theta`` for the speed squared
+        and the cylinder pressures (4, T) [Pa] (None: no gas force). Linear in (omega^2, pressure)."""
+        cos1, sin1 = self._cylinder_trig(theta)
         cos2 = 2.0 * cos1 ** 2 - 1.0
         cos4 = 2.0 * cos2 ** 2 - 1.0
-        r_omega2 = self.crank_radius * omega * omega
+        r_omega2 = self.crank_radius * omega_squared
         lam = self.rod_ratio
-        inertia_x = r_omega2 * ((self.rotating_mass + self.reciprocating_mass) * cos1
-                                + self.reciprocating_mass * (self.a2 * cos2 - self.a4 * cos4))
-        inertia_y = r_omega2 * self.rotating_mass * sin1
-        piston_force = self.piston_area * self.gas_pressure(theta) - self.piston_mass * r_omega2 * (cos1 + lam * cos2)
-        return inertia_x + lam * sin1 * piston_force, inertia_y + lam * cos1 * piston_force
+        # eq. 5-6: the shaking forces of the rotating and reciprocating masses (both models)
+        fx = r_omega2 * ((self.rotating_mass + self.reciprocating_mass) * cos1
+                         + self.reciprocating_mass * (self.a2 * cos2 - self.a4 * cos4))
+        fy = r_omega2 * self.rotating_mass * sin1
+        gas = 0.0 if pressure is None else self.piston_area * pressure
+        if self.side_force_model == 0:
+            # eq. 7-8 as printed: F_i = (pi/4) D^2 p_i - m_piston r w^2 (cos + lam cos 2)
+            piston_force = gas - self.piston_mass * r_omega2 * (cos1 + lam * cos2)
+            fx = fx + lam * sin1 * piston_force
+            fy = fy + lam * cos1 * piston_force
+            out = _generalised(fx, fy, self.cylinder_z)
+        else:
+            # The couple: the piston's axial force (gas + reciprocating inertia, towards the crank)
+            # drives the crank through the rod; the block takes minus that torque about z and no
+            # net side force. T_i = F_i r sin(theta + beta) / cos(beta), sin(beta) = lam sin(theta),
+            # which is F_i times dx/dtheta, the piston's travel per crank angle (virtual work).
+            axial = gas - self.reciprocating_mass * r_omega2 * (cos1 + self.a2 * cos2 - self.a4 * cos4)
+            lever = self.crank_radius * sin1 * (1.0 + lam * cos1 / np.sqrt(1.0 - (lam * sin1) ** 2))
+            out = _generalised(fx, fy, self.cylinder_z)
+            out[5] = -(axial * lever).sum(axis=0)
+        return out
 
     def engine_force(self, theta, omega: float) -> np.ndarray:
-        fx, fy = self.cylinder_forces(theta, omega)
-        return _generalised(fx, fy, self.cylinder_z)
+        """Generalised force (6, T) of inertia, piston slap or couple, and gas at crank angles ``theta``.
+
+        A stopped engine (omega = 0) does not fire: no gas force, whatever the crank angle."""
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        pressure = self.gas_pressure(theta) if omega != 0.0 and self.gas_pressure_scale != 0.0 else None
+        return self._forces(theta, omega * omega, pressure)
+
+    @cached_property
+    def mean_force_parts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Cycle means (6,) of the generalised engine force: the gas part (independent of a
+        nonzero speed) and the part per unit omega^2 (inertia and slap)."""
+        theta = CYCLE_ANGLE_RAD * np.arange(MEAN_FORCE_POINTS) / MEAN_FORCE_POINTS
+        gas = (np.zeros(6) if self.gas_pressure_scale == 0.0
+               else self._forces(theta, 0.0, self.gas_pressure(theta)).mean(axis=1))
+        inertia = self._forces(theta, 1.0, None).mean(axis=1)
+        for array in (gas, inertia):
+            array.setflags(write=False)
+        return gas, inertia
+
+    def mean_force(self, omega: float) -> np.ndarray:
+        """Cycle mean (6,) of the generalised engine force at constant speed ``omega``.
+
+        The balancer forces have zero mean. The inertia part is a trigonometric polynomial of
+        orders below 9 per revolution, whose mean the uniform samples give exactly; the gas part
+        is the periodic trapezoid rule on 0.1 deg (docs/model.md, "Vibration objectives")."""
+        gas, inertia = self.mean_force_parts
+        return (gas if omega != 0.0 else 0.0) + omega * omega * inertia
 
     def columns(self, theta, omega: float) -> np.ndarray:
         """Generalised forcing (6, 5, T): engine forces, then balancer forces per unit coefficient."""

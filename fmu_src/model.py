@@ -67,24 +67,58 @@ def validate(values: Mapping[str, Any]) -> dict[str, Any]:
     return checked
 
 
-@dataclass(frozen=True)
-class Orbit:
-    """The periodic solution over one cycle: point ``steps`` is point 0 again."""
+class Trajectory:
+    """Grid points of the five forcing columns' response at one speed: the modal states, the
+    mount deflections, and the bases of the other peak quantities (:meth:`basis`)."""
 
-    modal: np.ndarray               # (modes, 5, steps + 1) modal basis state at each grid point
-    mount_displacement: np.ndarray  # (5, 3, 3, steps + 1)
+    keeps_bases = False  # whether the derived bases are kept once computed
+
+    def __init__(self, model: "EngineMountModel", omega: float, modal: np.ndarray, mount_displacement: np.ndarray):
+        self.model, self.omega = model, omega
+        self.modal = modal                            # (modes, 5, n + 1)
+        self.mount_displacement = mount_displacement  # (5, 3, 3, n + 1): column, mount, axis, point
+        for array in (modal, mount_displacement):
+            array.setflags(write=False)
+        self._bases: dict[int, np.ndarray] = {0: mount_displacement}
+
+    def basis(self, quantity: int) -> np.ndarray:
+        """(5, 3, 3, n + 1) basis of quantity 0 (mount deflection u), 1 (u - u_static) or 2
+        (k (u - u_static) + c u', the dynamic force on the chassis): the quantity for a design
+        is the basis contracted with its coefficients (1, a0, b0, a1, b1). Only column 0 (the
+        engine's own forcing) carries the static part, since the balancer forces have zero mean."""
+        found = self._bases.get(quantity)
+        if found is not None:
+            return found
+        basis = self.mount_displacement.copy()
+        basis[0] -= self.model.static_deflection(self.omega)[:, :, None]
+        if quantity == 2:
+            rate = self.model.mount_basis(self.modal, velocity=True)
+            basis = (self.model.mount_stiffness[None, :, :, None] * basis
+                     + self.model.mount_damping[None, :, :, None] * rate)
+        if self.keeps_bases:
+            basis.setflags(write=False)
+            self._bases[quantity] = basis
+        return basis
 
     @property
     def steps(self) -> int:
         return self.modal.shape[-1] - 1
 
 
-@dataclass
-class Segment:
+class Orbit(Trajectory):
+    """The periodic solution over one cycle: point ``steps`` is point 0 again. Every design
+    evaluation at this speed reuses it, so the bases of the peak quantities are kept."""
+
+    keeps_bases = True
+
+
+class Segment(Trajectory):
     """Response of the five forcing columns over ``n`` grid steps from a modal start state."""
 
-    mount_displacement: np.ndarray  # (5, 3, 3, n + 1): column, mount, axis, grid point
-    end_state: np.ndarray           # (modes, 5) modal state at the last grid point
+    @property
+    def end_state(self) -> np.ndarray:
+        """(modes, 5) modal state at the last grid point."""
+        return self.modal[..., -1]
 
 
 class EngineMountModel:
@@ -123,17 +157,23 @@ class EngineMountModel:
             piston_area=math.pi * v["bore"] ** 2 / 4.0,
             gas_pressure_scale=v["gas_pressure_scale"],
             pressure=self._pressure_source(v),
-            balancer_radius=v["balancer_radius"])
+            balancer_radius=v["balancer_radius"],
+            side_force_model=v["side_force_model"])
         self.balancer_z = np.array(_group(v, "balancer_{}_z", 4))
         a, b = self.system.state_matrices()
         mass = self.system.mass_diagonal
         frequency_scale = math.sqrt(max(natural[-1] * natural[0], 1e-30))
         self.solver = make_solver(a, b, np.concatenate([np.sqrt(mass), np.sqrt(mass) / frequency_scale]))
         self.mount_output = self.system.mount_output_matrix()       # (9, 6)
-        self.mount_stiffness_flat = self.system.mount_stiffness.ravel()
-        self.mount_damping_flat = self.system.mount_damping.ravel()
+        self.mount_stiffness = self.system.mount_stiffness             # (3 mounts, 3 axes)
+        self.mount_damping = self.system.mount_damping
+        self.mount_stiffness_flat = self.mount_stiffness.ravel()
+        self.mount_damping_flat = self.mount_damping.ravel()
         mount_modal = self.mount_output @ self.solver.to_state[:6]  # (9, modes), complex for the modal solver
         self._mount_parts = (np.ascontiguousarray(mount_modal.real), np.ascontiguousarray(mount_modal.imag))
+        rate_modal = self.mount_output @ self.solver.to_state[6:]
+        self._rate_parts = (np.ascontiguousarray(rate_modal.real), np.ascontiguousarray(rate_modal.imag))
+        self._static_parts = None
         self._segments: OrderedDict = OrderedDict()
         self._periodic: OrderedDict = OrderedDict()
 
@@ -154,14 +194,11 @@ class EngineMountModel:
     def max_omega(self, step: float) -> float:
         return 2.0 * math.pi / (MIN_STEPS_PER_PERIOD * HIGHEST_ENGINE_ORDER * step)
 
-    def check_omega(self, omega: float, step: float | None = None, steady_start: bool = False) -> float:
-        """The speed input's rules: finite and >= 0, > 0 for a steady-state start, and (given the
-        grid step) slow enough for the solver to resolve the 4th engine order."""
+    def check_omega(self, omega: float, step: float | None = None) -> float:
+        """The speed input's rules: finite and >= 0 (0 is a stopped engine), and (given the grid
+        step) slow enough for the solver to resolve the 4th engine order."""
         if isinstance(omega, bool) or not isinstance(omega, (int, float)) or not math.isfinite(omega) or omega < 0.0:
-            raise ParameterError("omega", omega, "a finite engine speed >= 0 rad/s", "rad/s")
-        if steady_start and omega <= 0.0:
-            raise ParameterError("omega", omega, "> 0 rad/s at the start when start_in_steady_state is true "
-                                 "(the steady state is periodic in the engine cycle)", "rad/s")
+            raise ParameterError("omega", omega, "a finite engine speed >= 0 rad/s (0 = engine stopped)", "rad/s")
         if step is not None and omega > self.max_omega(step):
             raise ParameterError("omega", omega, f"at most {self.max_omega(step):.6g} rad/s for solver_step = "
                                  f"{step:g} s ({MIN_STEPS_PER_PERIOD} steps per period of the 4th engine order)",
@@ -170,9 +207,9 @@ class EngineMountModel:
 
     def grid_step(self, omega: float, steady_start: bool) -> float:
         """The internal step: solver_step, or in steady-state mode the largest step not above it
-        that divides one 720 deg cycle at the start speed exactly."""
+        that divides one 720 deg cycle at the start speed exactly (a stopped engine has no cycle)."""
         step = self.values["solver_step"]
-        if not steady_start:
+        if not steady_start or omega == 0.0:
             return step
         period = CYCLE_ANGLE / omega
         return period / math.ceil(period / step * (1.0 - 1e-12))
@@ -183,13 +220,15 @@ class EngineMountModel:
         theta = theta0 + (omega * h / 2.0) * np.arange(2 * n + 1)
         return self.excitation.columns(theta, omega)
 
-    def mount_basis(self, z: np.ndarray) -> np.ndarray:
-        """Mount deflections (5, 3, 3, n + 1) of the five columns from a modal trajectory (modes, 5, n + 1)."""
+    def mount_basis(self, z: np.ndarray, velocity: bool = False) -> np.ndarray:
+        """Mount deflections (5, 3, 3, n + 1) of the five columns from a modal trajectory (modes, 5, n + 1),
+        or their rates with ``velocity``."""
+        parts = self._rate_parts if velocity else self._mount_parts
         flat = z.reshape(z.shape[0], -1)
         if np.iscomplexobj(z):  # Re(T V z) as two real products
-            deflection = self._mount_parts[0] @ flat.real - self._mount_parts[1] @ flat.imag
+            deflection = parts[0] @ flat.real - parts[1] @ flat.imag
         else:
-            deflection = self._mount_parts[0] @ flat
+            deflection = parts[0] @ flat
         return np.ascontiguousarray(deflection.reshape(9, N_COLUMNS, -1).transpose(1, 0, 2)).reshape(
             N_COLUMNS, 3, 3, -1)
 
@@ -201,7 +240,7 @@ class EngineMountModel:
             self._segments.move_to_end(key)
             return found
         z = self.solver.propagate(z0, self.half_step_forcing(theta0, omega, h, n), h)
-        result = Segment(self.mount_basis(z), z[..., -1].copy())
+        result = Segment(self, omega, z, self.mount_basis(z))
         if n <= SEGMENT_CACHE_MAX_STEPS:
             self._segments[key] = result
             if len(self._segments) > SEGMENT_CACHE_SIZE:
@@ -220,13 +259,21 @@ class EngineMountModel:
             n = int(round(CYCLE_ANGLE / (omega * h)))
             forced = self.solver.propagate(self.zero_state(), self.half_step_forcing(theta0, omega, h, n), h)
             modal = self.solver.periodic_orbit(forced, h)
-            found = Orbit(modal, self.mount_basis(modal))
-            for array in (found.modal, found.mount_displacement):
-                array.setflags(write=False)
+            found = Orbit(self, omega, modal, self.mount_basis(modal))
             self._periodic[key] = found
             if len(self._periodic) > SEGMENT_CACHE_SIZE:
                 self._periodic.popitem(last=False)
         return found
+
+    def static_deflection(self, omega: float) -> np.ndarray:
+        """(3, 3) mount deflections u_static = T(p_i) K^-1 F_mean at constant speed ``omega``:
+        the equilibrium about which the block vibrates (the cycle mean of a periodic response)."""
+        if self._static_parts is None:
+            gas, inertia = self.excitation.mean_force_parts
+            solve = np.linalg.solve(self.system.stiffness_matrix, np.stack([gas, inertia], axis=1))
+            self._static_parts = tuple((self.mount_output @ solve[:, k]).reshape(3, 3) for k in (0, 1))
+        gas, inertia = self._static_parts
+        return (gas if omega != 0.0 else 0.0) + omega * omega * inertia
 
     def zero_state(self) -> np.ndarray:
         dtype = complex if self.solver.to_state.dtype == complex else float

@@ -51,12 +51,16 @@ class ParameterSpec:
     exclusive_maximum: bool = False
     design: bool = False
     tunable: bool = False  # may change between communication steps of a running simulation
+    choices: tuple = ()    # for an Integer parameter: its allowed values, with their meaning below
+    choice_text: str = ""
 
     def allowed_text(self) -> str:
         if self.kind is bool:
             return "a Boolean"
         if self.kind is str:
             return "a string"
+        if self.kind is int:
+            return self.choice_text or "one of " + ", ".join(str(c) for c in self.choices)
         unit = "" if self.unit == "1" else f" {self.unit}"
         if self.minimum is None and self.maximum is None:
             return "a finite number"
@@ -82,6 +86,11 @@ class ParameterSpec:
             if not isinstance(value, str):
                 raise ParameterError(self.name, value, self.allowed_text(), self.unit)
             return value
+        if self.kind is int:
+            # an integral float (a Real-typed master, JSON) is accepted; 1.5 or True is not
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value not in self.choices:
+                raise ParameterError(self.name, value, self.allowed_text(), self.unit)
+            return int(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             try:
                 value = float(value)
@@ -129,6 +138,8 @@ PAPER_CRANK_PHASES = (0.0, 0.0, 0.0, 0.0)
 PAPER_FIRING_ANGLES = (0.0, 360.0, 360.0, 0.0)
 INLINE_FOUR_CRANK_PHASES = (0.0, 180.0, 180.0, 0.0)
 INLINE_FOUR_FIRING_ANGLES = (0.0, 540.0, 180.0, 360.0)  # firing order 1-3-4-2
+SIDE_FORCE_PRINTED = 0  # side_force_model: eq. 7-8 as printed
+SIDE_FORCE_COUPLE = 1   # side_force_model: reaction couple about the crank axis
 
 
 def _build_table() -> tuple[ParameterSpec, ...]:
@@ -230,7 +241,14 @@ def _build_table() -> tuple[ParameterSpec, ...]:
                      "Time after the start from which peak_mount_displacement is recorded"),
         ParameterSpec("start_in_steady_state", True, "",
                       "Start on the periodic steady state of the RK4 map at the start speed "
-                      "(false: start at rest, transient included)", kind=bool),
+                      "(false: start at rest, transient included; a start speed of 0 starts at rest)",
+                      kind=bool),
+        ParameterSpec("side_force_model", SIDE_FORCE_PRINTED, "",
+                      "How the piston's gas and inertia forces reach the block: 0 = eq. 7-8 as printed "
+                      "(net side forces on the block), 1 = the reaction couple about the crank axis "
+                      "(no net side force; the block takes minus the crank torque)",
+                      kind=int, choices=(SIDE_FORCE_PRINTED, SIDE_FORCE_COUPLE),
+                      choice_text="0 (eq. 7-8 as printed) or 1 (reaction couple about the crank axis)"),
     ]
     return tuple(specs)
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import parameters as P
 from .forces import N_COLUMNS, balancer_coefficients
-from .model import MIN_STEPS_PER_PERIOD, EngineMountModel, model_for
+from .model import MIN_STEPS_PER_PERIOD, EngineMountModel, Trajectory, model_for
 from .parameters import ParameterError
 
 # name -> (unit, description) of every output, in the order the FMU registers them.
@@ -34,7 +34,21 @@ OUTPUTS: dict[str, tuple[str, str]] = {
     **{f"block_{a}": ("m", f"Translation of the block's centre of mass along {a}") for a in "xyz"},
     **{f"block_r{a}": ("rad", f"Small rotation of the block about {a}") for a in "xyz"},
     "crank_angle": ("rad", "Crank angle theta (cylinder 1 at top dead centre at 0; not wrapped)"),
+    "peak_dynamic_mount_displacement": (
+        "m", "Largest Euclidean norm of any mount's deflection about its static deflection at the current speed "
+             "(|u - u_static|, u_static = T K^-1 F_mean) over the internal solver steps at or after settle_time: "
+             "the vibration amplitude"),
+    "peak_dynamic_mount_force": (
+        "N", "Largest Euclidean norm of the dynamic force any mount transmits to the chassis "
+             "(|k u + c u' - k u_static|) over the internal solver steps at or after settle_time"),
+    **{f"mount_{i}_dynamic_displacement_{a}": ("m", f"Deflection of mount {i} along {a} about its static "
+                                                    "deflection at the current speed (u - u_static)")
+       for i in range(1, 4) for a in "xyz"},
 }
+# The running peaks, in the order Simulation keeps them (each is an output of the same name).
+PEAK_OUTPUTS: tuple[str, ...] = ("peak_mount_displacement", "peak_dynamic_mount_displacement",
+                                 "peak_dynamic_mount_force")
+PENDING_POINTS_LIMIT = 100_000  # grid points kept for peaks not read yet; beyond, every peak is folded
 OUTPUT_NAMES: tuple[str, ...] = tuple(OUTPUTS)
 OMEGA_INPUT = ("rad/s", "Crankshaft speed, held constant over each communication step")
 GRID_TOLERANCE = 1e-9  # in steps: a time this close to a grid point is on it
@@ -63,6 +77,35 @@ def _configure(values: Mapping[str, Any]) -> tuple[EngineMountModel, tuple, tupl
     return model, masses, angles, balancer_coefficients(masses, angles, model.balancer_z)
 
 
+class _Window:
+    """Grid points that entered the peaks but have not been folded into every one of them yet:
+    which points (``index`` into ``source``, a Trajectory or a single state) under which design
+    (``coefficients``)."""
+
+    __slots__ = ("source", "index", "coefficients", "points")
+
+    def __init__(self, source, index, coefficients, points):
+        self.source, self.index, self.coefficients, self.points = source, index, coefficients, points
+
+
+class _StatePoint(Trajectory):
+    """One state off the stored trajectories (a committed shortened step), as a window source."""
+
+    def __init__(self, model: EngineMountModel, omega: float, state: np.ndarray):
+        super().__init__(model, omega, state[..., None], model.mount_basis(state[..., None]))
+
+
+def _window_peak(window: _Window, quantity: int) -> float:
+    """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points."""
+    basis = window.source.basis(quantity)[..., window.index]
+    m = basis.shape[-1]
+    if m == 0:
+        return 0.0
+    u = (window.coefficients @ basis.reshape(N_COLUMNS, -1)).reshape(3, 3, m)
+    squared = u * u
+    return math.sqrt(float((squared[:, 0] + squared[:, 1] + squared[:, 2]).max()))
+
+
 class Simulation:
     """A running simulation: create it (initialisation), then :meth:`advance` it step by step."""
 
@@ -73,14 +116,16 @@ class Simulation:
         self.model, self.masses, self.lead_angles, self.coefficients = _configure(values)
         v = self.model.values
         self.steady_start = bool(v["start_in_steady_state"])
-        self.omega = self.model.check_omega(omega, steady_start=self.steady_start)
+        self.omega = self.model.check_omega(omega)
         if v["solver_step"] > self.model.max_solver_step(self.omega):
             raise ParameterError(
                 "solver_step", v["solver_step"],
                 f"at most {self.model.max_solver_step(self.omega):.4g} s at omega = {self.omega:g} rad/s "
                 f"({MIN_STEPS_PER_PERIOD} steps per period of the 4th engine order and of the highest "
                 "natural frequency)", "s")
-        self.step = self.model.grid_step(self.omega, self.steady_start)
+        # A stopped engine has no cycle: its steady state is the block at rest.
+        on_orbit = self.steady_start and self.omega > 0.0
+        self.step = self.model.grid_step(self.omega, on_orbit)
         self.start_time = float(start_time)
         self.settle_time = float(v["settle_time"])
         self.anchor_time = self.start_time
@@ -88,11 +133,16 @@ class Simulation:
         self.grid_index = 0
         # On the periodic orbit the trajectory is known: steps are slices of it until the forcing
         # changes (a new speed or tunable parameter), after which the RK4 recurrence takes over.
-        self._orbit = self.model.orbit(self.anchor_theta, self.omega, self.step) if self.steady_start else None
-        self.state = self._orbit.modal[..., 0] if self.steady_start else self.model.zero_state()
+        self._orbit = self.model.orbit(self.anchor_theta, self.omega, self.step) if on_orbit else None
+        self.state = self._orbit.modal[..., 0] if on_orbit else self.model.zero_state()
         self.time = self.start_time
-        self._peak = 0.0
-        self._counted = False  # has the current grid point entered the peak yet?
+        self._peaks = [0.0] * len(PEAK_OUTPUTS)
+        # Points are folded into a peak when it is read, so a peak nobody reads costs nothing.
+        self._windows: list[_Window] = []
+        self._folded = [0] * len(PEAK_OUTPUTS)  # windows already folded into each peak
+        self._pending_points = 0
+        self._window_limit = PENDING_POINTS_LIMIT
+        self._counted = False  # has the current grid point entered the peaks yet?
         self._output_state = self.state
         self._output_theta = self.anchor_theta
 
@@ -100,6 +150,16 @@ class Simulation:
     @property
     def grid_theta(self) -> float:
         return self.anchor_theta + self.omega * self.step * self.grid_index
+
+    def _grid_target(self, end_time: float) -> tuple[int, float]:
+        """Grid index at or before ``end_time`` (a time within GRID_TOLERANCE steps of a grid point
+        is on it) and the remaining time to ``end_time``."""
+        steps_from_anchor = (end_time - self.anchor_time) / self.step
+        nearest = round(steps_from_anchor)
+        if abs(steps_from_anchor - nearest) <= GRID_TOLERANCE * max(1.0, abs(steps_from_anchor)):
+            return int(nearest), 0.0
+        target = int(math.floor(steps_from_anchor))
+        return target, end_time - (self.anchor_time + target * self.step)
 
     def advance(self, end_time: float, omega: float | None = None) -> None:
         """Advance to ``end_time`` with the speed ``omega`` held over the step."""
@@ -110,22 +170,17 @@ class Simulation:
             new_omega = self.model.check_omega(omega, step=self.step)
             self._reanchor()
             self.omega = new_omega
-        steps_from_anchor = (end_time - self.anchor_time) / self.step
-        nearest = round(steps_from_anchor)
-        if abs(steps_from_anchor - nearest) <= GRID_TOLERANCE * max(1.0, abs(steps_from_anchor)):
-            target, remainder = int(nearest), 0.0
-        else:
-            target = int(math.floor(steps_from_anchor))
-            remainder = end_time - (self.anchor_time + target * self.step)
+        target, remainder = self._grid_target(end_time)
         if target > self.grid_index:
             first = max(1 if self._counted else 0, self._first_index_in_window(target - self.grid_index + 1))
             if self._orbit is not None:
-                window, self.state = self._orbit_points(self.grid_index + first, target)
+                source = self._orbit
+                index, self.state = self._orbit_points(self.grid_index + first, target)
             else:
-                segment = self.model.segment(self.state, self.grid_theta, self.omega, self.step,
-                                             target - self.grid_index)
-                window, self.state = segment.mount_displacement[..., first:], segment.end_state
-            self._fold_into_peak(window)
+                source = self.model.segment(self.state, self.grid_theta, self.omega, self.step,
+                                            target - self.grid_index)
+                index, self.state = slice(first, None), source.end_state
+            self._add_window(source, index, target - self.grid_index + 1 - first)
             self.grid_index = target
             self._counted = True
         self.time = float(end_time)
@@ -136,21 +191,21 @@ class Simulation:
             self._output_state = self.state
             self._output_theta = self.grid_theta
 
-    def _orbit_points(self, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
-        """Mount-deflection basis of grid points first..last of the periodic orbit, and the state at last."""
+    def _orbit_points(self, first: int, last: int) -> tuple[slice | np.ndarray, np.ndarray]:
+        """Index of grid points first..last into the periodic orbit, and the state at last."""
         orbit = self._orbit
         n = orbit.steps
         end_state = orbit.modal[..., last % n]
         offset = first % n
         if first > last:
-            window = orbit.mount_displacement[..., :0]
+            index = slice(0, 0)
         elif last - first + 1 >= n:  # a whole cycle or more: every point of the orbit (the whole,
-            window = orbit.mount_displacement  # contiguous array: point n repeats point 0)
+            index = slice(None)      # contiguous array: point n repeats point 0)
         elif offset + (last - first) <= n:  # no wrap (point n of the orbit is point 0 again)
-            window = orbit.mount_displacement[..., offset:offset + last - first + 1]
+            index = slice(offset, offset + last - first + 1)
         else:
-            window = orbit.mount_displacement[..., np.arange(first, last + 1) % n]
-        return window, end_state
+            index = np.arange(first, last + 1) % n
+        return index, end_state
 
     def _reanchor(self) -> None:
         """Commit the shortened step to the current time and restart the grid there."""
@@ -191,26 +246,58 @@ class Simulation:
                 **{f"balancer_mass_{j}": m for j, m in enumerate(self.masses, 1)},
                 **{f"balancer_lead_angle_{j}": a for j, a in enumerate(self.lead_angles, 1)}}
 
-    # -- peak ----------------------------------------------------------------------------------
+    # -- peaks ---------------------------------------------------------------------------------
     @property
     def peak(self) -> float:
-        """Running peak mount displacement over the grid points reached so far [m]."""
+        """Running peak mount displacement |u| over the grid points reached so far [m]."""
+        return self.peak_value(0)
+
+    @property
+    def peak_dynamic(self) -> float:
+        """Running peak dynamic mount displacement |u - u_static| [m]."""
+        return self.peak_value(1)
+
+    @property
+    def peak_dynamic_force(self) -> float:
+        """Running peak dynamic force transmitted by a mount |k (u - u_static) + c u'| [N]."""
+        return self.peak_value(2)
+
+    def peak_value(self, quantity: int) -> float:
+        """The running peak PEAK_OUTPUTS[quantity], folding in the points it has not seen yet."""
         self._count_current()
-        return self._peak
+        windows = self._windows
+        done = self._folded[quantity]
+        if done < len(windows):
+            peak = self._peaks[quantity]
+            for window in windows[done:]:
+                peak = max(peak, _window_peak(window, quantity))
+            self._peaks[quantity] = peak
+            self._folded[quantity] = len(windows)
+            if min(self._folded) == len(windows):  # every peak has seen every window
+                self._drop_windows()
+        return self._peaks[quantity]
+
+    def peaks(self) -> list[float]:
+        """Every running peak, in the order of PEAK_OUTPUTS."""
+        return [self.peak_value(q) for q in range(len(PEAK_OUTPUTS))]
+
+    def _drop_windows(self) -> None:
+        self._windows = []
+        self._folded = [0] * len(PEAK_OUTPUTS)
+        self._pending_points = 0
+
+    def _add_window(self, source, index, points: int) -> None:
+        if points <= 0:
+            return
+        self._windows.append(_Window(source, index, self.coefficients, points))
+        self._pending_points += points
+        if self._pending_points > self._window_limit:  # a long run nobody reads: bound the memory
+            self.peaks()
 
     def _first_index_in_window(self, count: int) -> int:
         """Index of the first of ``count`` grid points from the current one that lies in the peak window."""
         settle_steps = (self.start_time + self.settle_time - self.anchor_time) / self.step - self.grid_index
         return min(count, max(0, math.ceil(settle_steps - GRID_TOLERANCE)))
-
-    def _fold_into_peak(self, window: np.ndarray) -> None:
-        """Fold grid points (basis (5, 3, 3, m), all inside the peak window) into the running peak."""
-        m = window.shape[-1]
-        if m == 0:
-            return
-        u = (self.coefficients @ window.reshape(N_COLUMNS, -1)).reshape(3, 3, m)
-        squared = u * u
-        self._peak = max(self._peak, math.sqrt(float((squared[:, 0] + squared[:, 1] + squared[:, 2]).max())))
 
     def _count_current(self) -> None:
         if not self._counted:
@@ -218,14 +305,14 @@ class Simulation:
             self._counted = True
 
     def _include_in_peak(self, state: np.ndarray, time: float) -> None:
-        """One point into the peak, with the same arithmetic as the points of a step, so that
-        the peak does not depend on whether the master read the outputs in between."""
+        """One point into the peaks, with the same arithmetic as the points of a step, so that
+        the peaks do not depend on whether the master read the outputs in between."""
         if time - self.start_time >= self.settle_time - GRID_TOLERANCE * self.step:
             if self._orbit is not None:
                 index = self.grid_index % self._orbit.steps
-                self._fold_into_peak(self._orbit.mount_displacement[..., index:index + 1])
+                self._add_window(self._orbit, slice(index, index + 1), 1)
             else:
-                self._fold_into_peak(self.model.mount_basis(state[..., None]))
+                self._add_window(_StatePoint(self.model, self.omega, state), slice(None), 1)
 
     # -- outputs -------------------------------------------------------------------------------
     def physical_state(self, state: np.ndarray | None = None) -> np.ndarray:
@@ -236,13 +323,19 @@ class Simulation:
     def mount_displacement(self, state: np.ndarray | None = None) -> np.ndarray:
         return (self.model.mount_output @ self.physical_state(state)[:6]).reshape(3, 3)
 
+    def static_deflection(self) -> np.ndarray:
+        """(3, 3) static mount deflections at the current speed [m]."""
+        return self.model.static_deflection(self.omega)
+
     def output_values(self) -> list[float]:
         """The outputs at the current time, in the order of OUTPUT_NAMES."""
-        self._count_current()
+        peaks = self.peaks()
         y = self.physical_state()
         deflection = self.model.mount_output @ y[:6]
         force = self.model.mount_stiffness_flat * deflection + self.model.mount_damping_flat * (self.model.mount_output @ y[6:])
-        return [self._peak, *deflection.tolist(), *force.tolist(), *y[:6].tolist(), self._output_theta]
+        dynamic = deflection - self.static_deflection().ravel()
+        return [peaks[0], *deflection.tolist(), *force.tolist(), *y[:6].tolist(), self._output_theta,
+                peaks[1], peaks[2], *dynamic.tolist()]
 
     def outputs(self) -> dict[str, float]:
         return dict(zip(OUTPUT_NAMES, self.output_values()))
@@ -254,7 +347,7 @@ class Simulation:
             "values": self.parameter_values(),
             "omega": self.omega, "step": self.step, "start_time": self.start_time,
             "anchor_time": self.anchor_time, "anchor_theta": self.anchor_theta,
-            "grid_index": self.grid_index, "time": self.time, "peak": self._peak, "counted": self._counted,
+            "grid_index": self.grid_index, "time": self.time, "peaks": self.peaks(), "counted": self._counted,
             "on_orbit": self._orbit is not None,
             "state": _encode(self.state), "output_state": _encode(self._output_state),
             "output_theta": self._output_theta,
@@ -270,7 +363,9 @@ class Simulation:
         simulation.settle_time = float(v["settle_time"])
         for name in ("omega", "step", "start_time", "anchor_time", "anchor_theta", "time"):
             setattr(simulation, name, float(snapshot[name]))
-        simulation._peak = float(snapshot["peak"])
+        simulation._peaks = [float(p) for p in snapshot["peaks"]]
+        simulation._drop_windows()
+        simulation._window_limit = PENDING_POINTS_LIMIT
         simulation._output_theta = float(snapshot["output_theta"])
         simulation.grid_index = int(snapshot["grid_index"])
         simulation._counted = bool(snapshot["counted"])
@@ -319,7 +414,35 @@ def cycle_duration(omega: float = P.OMEGA_START) -> float:
 
 def peak_mount_displacement(values: Mapping[str, Any], omega: float = P.OMEGA_START,
                             horizon: float | None = None, start_time: float = 0.0) -> float:
-    """The objective: peak mount displacement over ``horizon`` (default one cycle) [m]."""
+    """The paper's literal objective: peak mount displacement over ``horizon`` (default one cycle) [m]."""
+    return peak_outputs(values, omega, horizon, start_time)["peak_mount_displacement"]
+
+
+def peak_outputs(values: Mapping[str, Any], omega: float = P.OMEGA_START, horizon: float | None = None,
+                 start_time: float = 0.0) -> dict[str, float]:
+    """Every peak output (PEAK_OUTPUTS) after one step over ``horizon`` (default one cycle)."""
     simulation = Simulation(values, omega=omega, start_time=start_time)
     simulation.advance(start_time + (cycle_duration(omega) if horizon is None else horizon))
-    return simulation.peak
+    return dict(zip(PEAK_OUTPUTS, simulation.peaks()))
+
+
+def response_basis(values: Mapping[str, Any], objective: str, omega: float = P.OMEGA_START,
+                   horizon: float | None = None) -> np.ndarray:
+    """The five-column basis (5, 3, 3, m) of a peak output at the m grid points its running peak
+    covers in one step over ``horizon`` from t = 0 (default one cycle).
+
+    The quantity at grid point p and mount i is ``basis[:, i, :, p].T @ (1, a0, b0, a1, b1)``
+    (:func:`fmu_src.forces.balancer_coefficients`) for any design, and the peak output is the
+    largest norm over p and i: the linear structure :mod:`optimize.reduced` certifies optima with.
+    """
+    quantity = PEAK_OUTPUTS.index(objective)
+    simulation = Simulation(values, omega=omega, start_time=0.0)
+    simulation._window_limit = math.inf  # keep every window: they are the result
+    simulation.advance(cycle_duration(omega) if horizon is None else horizon)
+    simulation._count_current()
+    parts = [window.source.basis(quantity)[..., window.index] for window in simulation._windows]
+    if not parts:
+        raise ParameterError("settle_time", simulation.settle_time,
+                             f"below the horizon {simulation.time:g} s: no solver grid point lies in the peak window",
+                             "s")
+    return np.concatenate(parts, axis=-1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -246,7 +247,7 @@ def test_shortened_last_step_is_one_textbook_rk4_step_off_the_grid(fmu_path):
     grid = textbook_rk4(rhs, np.zeros(12), 0.0, h, 37)[-1]
     final = textbook_rk4(rhs, grid, 37 * h, end - 37 * h, 1)[-1]
     deflection = model.mount_output @ final[:6]
-    for k, name in enumerate(n for n in OUTPUT_NAMES if "_displacement_" in n):
+    for k, name in enumerate(n for n in OUTPUT_NAMES if re.fullmatch(r"mount_\d_displacement_[xyz]", n)):
         assert got[name] == pytest.approx(deflection[k], rel=1e-12, abs=1e-18)
 
 

@@ -105,12 +105,16 @@ def test_bad_start_speed(omega):
     rejected({}, "omega", omega=omega)
 
 
-def test_steady_state_needs_a_running_engine_but_a_start_from_rest_does_not():
-    rejected({}, "omega", omega=0.0)
-    # at rest, gas off and not turning: no force, no motion
-    simulation = Simulation({"start_in_steady_state": False, "gas_pressure_scale": 0.0}, omega=0.0)
+@pytest.mark.parametrize("steady", [True, False])
+def test_a_stopped_engine_is_valid_and_at_rest(steady):
+    # omega = 0 is a stopped engine (model spec, "Speed"): no firing, no inertia force, the block
+    # at rest on its mounts, whether or not the start is meant to be steady
+    simulation = Simulation({"start_in_steady_state": steady, "gas_pressure_scale": 1.0}, omega=0.0)
     simulation.advance(0.01)
-    assert simulation.peak == 0.0
+    simulation.advance(0.02, omega=0.0)
+    assert simulation.peaks() == [0.0, 0.0, 0.0]
+    assert all(value == 0.0 for name, value in simulation.outputs().items() if name != "crank_angle")
+    assert simulation.outputs()["crank_angle"] == 0.0
 
 
 def test_speed_input_checked_at_run_time():
