@@ -28,7 +28,8 @@ def matrices(v):
 
 
 def force_without_gas(v, theta, omega):
-    """Generalised force (6, T) of inertia, slap (gas off) and balancers, per the spec's formulas."""
+    """Generalised force (6, T) of inertia, slap or couple (gas off) and balancers, per the spec's
+    formulas (side_force_model 0: eq. 7-8 as printed; 1: the reaction couple about the crank axis)."""
     theta = np.asarray(theta, dtype=float)
     r, l = v["crank_radius"], v["rod_length"]
     lam = r / l
@@ -43,10 +44,16 @@ def force_without_gas(v, theta, omega):
         z = v[f"cylinder_{i}_z"]
         fx = (m_rot + m_rec) * r * omega ** 2 * np.cos(th) + m_rec * r * omega ** 2 * (a2 * np.cos(2 * th) - a4 * np.cos(4 * th))
         fy = m_rot * r * omega ** 2 * np.sin(th)
-        piston = -v["piston_mass"] * r * omega ** 2 * (np.cos(th) + lam * np.cos(2 * th))
-        fx = fx + lam * np.sin(th) * piston
-        fy = fy + lam * np.cos(th) * piston
-        out += np.stack([fx, fy, 0 * fx, -z * fy, z * fx, 0 * fx])
+        torque = 0 * fx
+        if v.get("side_force_model", 0) == 0:
+            piston = -v["piston_mass"] * r * omega ** 2 * (np.cos(th) + lam * np.cos(2 * th))
+            fx = fx + lam * np.sin(th) * piston
+            fy = fy + lam * np.cos(th) * piston
+        else:
+            axial = -m_rec * r * omega ** 2 * (np.cos(th) + a2 * np.cos(2 * th) - a4 * np.cos(4 * th))
+            beta = np.arcsin(lam * np.sin(th))
+            torque = axial * r * np.sin(th + beta) / np.cos(beta)  # on the crank; the block takes -torque
+        out += np.stack([fx, fy, 0 * fx, -z * fy, z * fx, -torque])
     for j in (1, 2, 3, 4):
         m, lead, z = v[f"balancer_mass_{j}"], math.radians(v[f"balancer_lead_angle_{j}"]), v[f"balancer_{j}_z"]
         fx = m * v["balancer_radius"] * omega ** 2 * np.cos(theta + lead)
@@ -55,11 +62,15 @@ def force_without_gas(v, theta, omega):
     return out
 
 
-def steady_state_frequency_domain(v, omega, times, theta0=0.0, samples_per_revolution=64):
-    """Exact periodic response q(t) (6, T) of the continuous system to the gas-free forcing.
+def steady_state_frequency_domain(v, omega, times, theta0=0.0, samples_per_revolution=64, max_order=8,
+                                  rate=False, leave_out_mean=False):
+    """Exact periodic response q(t) (6, T) of the continuous system to the gas-free forcing, or
+    its rate q'(t) with ``rate``; ``leave_out_mean`` drops order 0 (the static deflection).
 
-    That forcing is a trigonometric polynomial of orders 0..4 in the crank angle, so an FFT of
-    one revolution gives its coefficients exactly; each harmonic k solves
+    With side_force_model 0 that forcing is a trigonometric polynomial of orders 0..4 in the crank
+    angle, so an FFT of one revolution gives its coefficients exactly. The couple of model 1 is
+    not (sin(theta + beta) / cos(beta)), but analytic: its coefficients fall like lambda^order,
+    so 256 samples and orders up to 60 leave nothing above rounding. Each harmonic solves
     (K - (k omega)^2 M + i k omega C) Q_k = F_k.
     """
     m, k, c = matrices(v)
@@ -69,12 +80,22 @@ def steady_state_frequency_domain(v, omega, times, theta0=0.0, samples_per_revol
     theta = theta0 + omega * np.asarray(times)
     q = np.zeros((6, theta.size), dtype=complex)
     for column, order in enumerate(orders):
-        if abs(order) > 8:
+        if abs(order) > max_order or (leave_out_mean and order == 0):
             continue
         w = order * omega
         amplitude = np.linalg.solve(k - w ** 2 * m + 1j * w * c, coefficients[:, column])
+        if rate:
+            amplitude = 1j * w * amplitude
         q += amplitude[:, None] * np.exp(1j * order * (theta - theta0))[None, :]
     return q.real
+
+
+def mount_forces(v, q, q_rate):
+    """(3, 3, T) forces k u + c u' the three mounts transmit to the chassis."""
+    u, u_rate = mount_deflections(v, q), mount_deflections(v, q_rate)
+    k = np.array([[v[f"mount_{i}_k{a}"] for a in "xyz"] for i in (1, 2, 3)])
+    c = np.array([[v[f"mount_{i}_c{a}"] for a in "xyz"] for i in (1, 2, 3)])
+    return k[:, :, None] * u + c[:, :, None] * u_rate
 
 
 def mount_deflections(v, q):
