@@ -238,7 +238,7 @@ def _build_table() -> tuple[ParameterSpec, ...]:
         _positive("solver_step", 1.0e-4, "s",
                   "Internal fixed step of the classical RK4 solver (independent of the communication step)"),
         _nonnegative("settle_time", 0.0, "s",
-                     "Time after the start from which peak_mount_displacement is recorded"),
+                     "Time after the start from which the peak outputs are recorded"),
         ParameterSpec("start_in_steady_state", True, "",
                       "Start on the periodic steady state of the RK4 map at the start speed "
                       "(false: start at rest, transient included; a start speed of 0 starts at rest)",
