@@ -99,10 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
     doctor = commands.add_parser("doctor", help="print the environment a non-Python FMI host needs, and test it",
                                  add_help=False)
     doctor.add_argument("rest", nargs=argparse.REMAINDER)
-    from . import compare, sweep
+    from . import compare, orders, sweep
 
     compare.register(commands)
     sweep.register(commands)
+    orders.register(commands)
     return parser
 
 

@@ -8,8 +8,12 @@ restates that documented rule so that a caller can put communication points on t
 """
 from __future__ import annotations
 
+import contextlib
 import math
-from typing import Any, Iterable, Mapping
+import os
+from typing import Any, Iterable, Iterator, Mapping
+
+from threadpoolctl import threadpool_limits
 
 from fmu_src.simulation import PEAK_OUTPUTS, cycle_duration
 
@@ -18,6 +22,23 @@ from .fmu_runner import EvaluationError, FMUInstance
 # Parameters that set how a cycle is evaluated; these functions choose them.
 CONTROLLED = ("omega", "start_in_steady_state")
 DEFAULT_SOLVER_STEP = 1e-4  # s, the FMU's default solver_step (used if its start value is missing)
+
+
+@contextlib.contextmanager
+def captured_fmu_messages() -> Iterator[None]:
+    """While evaluating in this process: the FMU's messages only through its logger (which the
+    instance captures and the caller reports), not also on stderr; one BLAS thread, as in worker
+    processes, so that the arithmetic does not depend on where an evaluation runs."""
+    before = os.environ.get("ENGINE_MOUNT_FMU_QUIET")
+    os.environ["ENGINE_MOUNT_FMU_QUIET"] = "1"
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            yield
+    finally:
+        if before is None:
+            os.environ.pop("ENGINE_MOUNT_FMU_QUIET", None)
+        else:
+            os.environ["ENGINE_MOUNT_FMU_QUIET"] = before
 
 
 def grid_step(omega: float, solver_step: float) -> float:

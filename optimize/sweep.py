@@ -29,7 +29,6 @@ from typing import Any, Mapping, Sequence
 
 import fmpy
 import numpy as np
-from threadpoolctl import threadpool_limits
 
 from fmu_src.atomic import atomic_write_bytes, atomic_write_text
 from fmu_src.simulation import PEAK_OUTPUTS
@@ -37,7 +36,7 @@ from fmu_src.simulation import PEAK_OUTPUTS
 from .designs import UNBALANCED, DesignError, check_design, design_record, load_best_design
 from .evaluation import SINGLE_THREAD_ENV  # one BLAS thread: same arithmetic in workers and here
 from .fmu_runner import EvaluationError, FMUInstance
-from .steady import CONTROLLED, steady_state_peaks
+from .steady import CONTROLLED, captured_fmu_messages, steady_state_peaks
 
 SCHEMA = "engine-mount-aca/sweep/1"
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -141,7 +140,7 @@ def evaluate_cycles(fmu: str | Path, fixed: Mapping[str, Any], tasks: Sequence[t
     directory = tempfile.mkdtemp(prefix="engine_mount_sweep_")
     try:
         if workers <= 1 or len(tasks) <= 1:
-            with threadpool_limits(limits=1, user_api="blas"):
+            with captured_fmu_messages():
                 instance = FMUInstance(fmu, fixed, instance_name="sweep", unzip_directory=directory)
                 try:
                     return _evaluate_tasks(instance, fixed, tasks)

@@ -1,0 +1,296 @@
+"""Order analysis: the amplitude of each engine order in every mount's dynamic displacement and
+transmitted force over the steady-state cycle, for a few labelled designs (issue #11 item 4).
+
+For each design, :func:`order_analysis` simulates one steady-state 720 deg cycle through the FMU
+(one instance, reset per design) with a communication point at **every point of the FMU's
+internal solver grid** on that cycle (:func:`optimize.steady.grid_step`; 791 points at the
+default 159 rad/s and solver step). Why the grid:
+
+- the samples are the solver's own values, not shortened off-grid RK4 steps;
+- the steady cycle on that grid is exactly periodic and the RK4 map is time-invariant on it, so
+  a forcing of order k gives a response of order k only: the crank-speed balancers change order 1
+  and nothing else, to rounding (tested);
+- the highest order the samples resolve is about N/4 (N samples per 720 deg cycle: 197.5 at
+  159 rad/s, 74.5 at 420 rad/s, 39.5 at the 785 rad/s the default solver step allows), where the response
+  spectrum, gas pulse included, has fallen to below 1e-8 (displacement) and 2e-7 (force) of its
+  largest order (above order 40 at 159 rad/s); what folds back onto orders 0.5-8 is smaller still.
+
+Amplitude of order k/2 (k = 1..16, bin k of the N-point DFT over the cycle): per axis the
+single-sided amplitude ``2 |X_k| / N``, so that ``a cos(k omega t / 2)`` along one axis has
+amplitude ``a``; per mount the 3-vector amplitude ``sqrt(sum over axes of the squared axis
+amplitudes)`` (a vector turning on a circle of radius a in a plane has sqrt(2) a; in general it
+is sqrt(2) times the rms of that order's vector). Displacement is ``u - u_static`` (outputs
+``mount_i_dynamic_displacement_*``), force is ``k u + c u'`` transmitted to the chassis (outputs
+``mount_i_force_*``); for orders >= 0.5 the static parts drop out, so the force amplitudes are
+those of the dynamic force. The layout of the returned dictionary is :data:`LAYOUT` (and
+docs/orders.md).
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from fmu_src.atomic import atomic_write_bytes, atomic_write_text
+from fmu_src.simulation import cycle_duration
+
+from .designs import (EVALUATION_SETTINGS, PAPER_TABLE2_RUN1, UNBALANCED, DesignError, check_design,
+                      design_record, load_best_design)
+from .fmu_runner import EvaluationError, FMUInstance
+from .steady import captured_fmu_messages, grid_step, solver_step_of, start_cycle, steps_per_cycle
+
+SCHEMA = "engine-mount-aca/order-analysis/1"
+HALF_ORDERS = 16                                    # orders 0.5, 1, ..., 8
+ORDERS = tuple(k / 2 for k in range(1, HALF_ORDERS + 1))
+AXES = "xyz"
+DISPLACEMENT_OUTPUTS = tuple(f"mount_{i}_dynamic_displacement_{a}" for i in (1, 2, 3) for a in AXES)
+FORCE_OUTPUTS = tuple(f"mount_{i}_force_{a}" for i in (1, 2, 3) for a in AXES)
+PAPER_LABEL = "paper_table2_run1"
+LAYOUT = """\
+{"schema": "engine-mount-aca/order-analysis/1",
+ "omega_rad_s": float, "speed_rpm": float, "fixed_parameters": {name: value},
+ "samples_per_cycle": int, "sample_step_s": float, "highest_resolved_order": float,
+ "orders": [0.5, 1.0, ..., 8.0],
+ "designs": {label: {"balancer_mass_kg": [4 floats], "balancer_lead_angle_deg": [4 floats],
+                     "mounts": [{"mount": 1 | 2 | 3,
+                                 "dynamic_displacement_amplitude_m": [one per order],
+                                 "transmitted_force_amplitude_N": [one per order],
+                                 "dynamic_displacement_axis_amplitude_m": {"x": [...], "y": [...], "z": [...]},
+                                 "transmitted_force_axis_amplitude_N": {"x": [...], "y": [...], "z": [...]}}]}}}"""
+
+
+class OrderAnalysisError(RuntimeError):
+    """An FMU evaluation of the analysis failed: ``label`` and the FMU's ``message``."""
+
+    def __init__(self, label: str, message: str):
+        super().__init__(f"design {label!r}: {message}")
+        self.label, self.message = label, message
+
+
+def cycle_samples(instance: FMUInstance, fixed: Mapping[str, Any], omega: float,
+                  design: Sequence[float]) -> tuple[np.ndarray, np.ndarray, float]:
+    """Dynamic displacement and transmitted force (N, 3 mounts, 3 axes) at the N grid points
+    t = 0, h, ..., (N - 1) h of one steady-state cycle at ``omega``, and h [s]."""
+    n = steps_per_cycle(omega, solver_step_of(instance, fixed))
+    step = cycle_duration(omega) / n  # = grid_step(omega, solver_step): the points are grid points
+    names = DISPLACEMENT_OUTPUTS + FORCE_OUTPUTS
+    samples = np.empty((n, len(names)))
+    start_cycle(instance, fixed, omega, design)
+    samples[0] = instance.get(names)
+    for k in range(1, n):
+        instance.step((k - 1) * step, step)
+        samples[k] = instance.get(names)
+    if not np.isfinite(samples).all():
+        raise EvaluationError(f"non-finite outputs over the cycle at omega = {omega:g} rad/s")
+    return samples[:, :9].reshape(n, 3, 3), samples[:, 9:].reshape(n, 3, 3), step
+
+
+def axis_amplitudes(samples: np.ndarray, half_orders: int = HALF_ORDERS) -> np.ndarray:
+    """Single-sided amplitude of orders 0.5 .. half_orders/2 of each axis, (orders, ...) from
+    samples (N, ...) over one 720 deg cycle: 2 |X_k| / N (|X_k| / N at the Nyquist bin)."""
+    n = samples.shape[0]
+    if half_orders > (n - 1) // 2:
+        raise ValueError(f"{n} samples per cycle resolve orders up to {(n - 1) // 4} only")
+    spectrum = np.fft.rfft(samples, axis=0)[1:half_orders + 1]
+    return 2.0 * np.abs(spectrum) / n
+
+
+def vector_amplitudes(axis_amplitude: np.ndarray) -> np.ndarray:
+    """(orders, mounts) amplitude of the 3-vector: sqrt of the sum of the squared axis amplitudes."""
+    return np.sqrt((axis_amplitude ** 2).sum(axis=-1))
+
+
+def _mount_records(displacement: np.ndarray, force: np.ndarray) -> list[dict]:
+    u_axes, f_axes = axis_amplitudes(displacement), axis_amplitudes(force)  # (orders, 3, 3)
+    u_vector, f_vector = vector_amplitudes(u_axes), vector_amplitudes(f_axes)
+    return [{"mount": i + 1,
+             "dynamic_displacement_amplitude_m": u_vector[:, i].tolist(),
+             "transmitted_force_amplitude_N": f_vector[:, i].tolist(),
+             "dynamic_displacement_axis_amplitude_m": {a: u_axes[:, i, j].tolist() for j, a in enumerate(AXES)},
+             "transmitted_force_axis_amplitude_N": {a: f_axes[:, i, j].tolist() for j, a in enumerate(AXES)}}
+            for i in range(3)]
+
+
+def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
+                   designs: Mapping[str, Sequence[float]]) -> dict:
+    """Order amplitudes of every mount for each labelled design (8-vector [m1..m4 kg, Δ1..Δ4 deg])
+    over one steady-state cycle at ``omega`` [rad/s], with the FMU parameters ``fixed`` (a study's
+    --set values as results.json records them: an ``omega`` among them must equal ``omega``, and
+    ``start_in_steady_state`` and ``settle_time`` are left out, since the analysis is always of the
+    whole steady-state cycle). Returns the JSON-ready dictionary
+    of :data:`LAYOUT`. Raises OrderAnalysisError if the FMU rejects an evaluation."""
+    omega = float(omega)
+    if not (math.isfinite(omega) and omega > 0.0):
+        raise ValueError(f"omega = {omega!r}: a steady cycle needs a finite speed > 0 rad/s")
+    fixed = dict(fixed)
+    study_omega = fixed.pop("omega", None)
+    if study_omega is not None and float(study_omega) != omega:
+        raise ValueError(f"the fixed parameters set omega = {study_omega!r} rad/s, the analysis is at {omega!r} rad/s")
+    for name in EVALUATION_SETTINGS:  # a study's way of evaluating; the analysis is of the steady cycle
+        fixed.pop(name, None)
+    checked = {label: check_design(design, label) for label, design in designs.items()}
+    result = {"schema": SCHEMA, "omega_rad_s": omega, "speed_rpm": omega * 30.0 / math.pi,
+              "fixed_parameters": fixed, "orders": list(ORDERS), "designs": {}}
+    with captured_fmu_messages(), FMUInstance(fmu, fixed, instance_name="orders") as instance:
+        h = grid_step(omega, solver_step_of(instance, fixed))
+        n = steps_per_cycle(omega, solver_step_of(instance, fixed))
+        result.update(samples_per_cycle=n, sample_step_s=h, highest_resolved_order=(n - 1) // 2 / 2)
+        for label, design in checked.items():
+            try:
+                displacement, force, _ = cycle_samples(instance, fixed, omega, design)
+            except EvaluationError as error:
+                raise OrderAnalysisError(label, error.message) from None
+            result["designs"][label] = {**design_record(design), "mounts": _mount_records(displacement, force)}
+    return result
+
+
+DESIGN_COLOURS = ("tab:red", "tab:green", "tab:blue", "tab:purple", "tab:orange")
+DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", PAPER_LABEL: "paper's Table 2, run 1",
+                 "optimum": "optimum (best design of the study)"}
+FLOOR = 1e-5  # bars below this fraction of a panel's largest amplitude are not drawn (log axis)
+
+
+def orders_figure(analysis: Mapping[str, Any], title: str | None = None) -> bytes:
+    """PNG: amplitude against order, one panel per mount, displacement [mm] above and transmitted
+    force [N] below, the designs side by side (log axis, from FLOOR x the panel maximum)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    orders = np.asarray(analysis["orders"])
+    labels = list(analysis["designs"])
+    width = 0.42 / max(len(labels), 1)
+    figure, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
+    rows = [("dynamic_displacement_amplitude_m", 1e3, "dynamic displacement amplitude [mm]"),
+            ("transmitted_force_amplitude_N", 1.0, "transmitted force amplitude [N]")]
+    for row, (key, scale, ylabel) in enumerate(rows):
+        for mount in range(3):
+            axis = axes[row, mount]
+            values = {label: scale * np.asarray(analysis["designs"][label]["mounts"][mount][key]) for label in labels}
+            top = max(float(v.max()) for v in values.values())
+            floor = FLOOR * top if top > 0 else 1.0
+            for n, label in enumerate(labels):
+                x = orders + (n - (len(labels) - 1) / 2) * width
+                height = np.where(values[label] > floor, values[label] - floor, 0.0)
+                axis.bar(x, height, width=width, bottom=floor, color=DESIGN_COLOURS[n % len(DESIGN_COLOURS)],
+                         label=DISPLAY_NAMES.get(label, label))
+            axis.set_yscale("log")
+            axis.set_ylim(floor, top * 2.0)
+            axis.set_xticks(orders)
+            axis.set_xticklabels([f"{o:g}" for o in orders], fontsize=7)
+            axis.grid(alpha=0.3, axis="y")
+            if row == 0:
+                axis.set_title(f"mount {mount + 1}", fontsize=10)
+            if mount == 0:
+                axis.set_ylabel(ylabel)
+            if row == 1:
+                axis.set_xlabel("engine order")
+    axes[0, 0].legend(fontsize=8)
+    figure.suptitle(title or (f"Engine orders of the steady-state cycle at {analysis['omega_rad_s']:g} rad/s "
+                              f"({analysis['speed_rpm']:.0f} rpm)"), fontsize=11)
+    buffer = io.BytesIO()
+    figure.tight_layout()
+    figure.savefig(buffer, format="png", dpi=110)
+    plt.close(figure)
+    return buffer.getvalue()
+
+
+# -- command line ----------------------------------------------------------------------------------
+def register(subparsers) -> None:
+    """Add the ``orders`` subcommand to the CLI's subparsers."""
+    from .command_line import DEFAULT_FMU, _assignment
+
+    parser = subparsers.add_parser(
+        "orders", help="amplitude of each engine order (0.5 .. 8) per mount: unbalanced, the paper's Table 2 "
+                       "run 1 and a study's best design")
+    parser.add_argument("--design", type=Path, default=None, metavar="RESULTS_DIR",
+                        help="also analyse the best design of this study or run (its results.json, label "
+                             "'optimum'); its fixed parameters and speed apply too, --set and --omega override them")
+    parser.add_argument("--omega", type=float, default=None, metavar="RAD_S",
+                        help="engine speed [rad/s] (default: the study's, else the FMU's start value, 159)")
+    parser.add_argument("--fmu", type=Path, default=DEFAULT_FMU,
+                        help=f"the FMU (default {DEFAULT_FMU}; built with build_fmu.py if missing)")
+    parser.add_argument("--set", dest="fixed", action="append", type=_assignment, default=[], metavar="NAME=VALUE",
+                        help="set an FMU parameter; repeatable (not omega, start_in_steady_state or settle_time)")
+    parser.add_argument("--out", type=Path, required=True, help="output directory (orders.json, orders.png)")
+    parser.set_defaults(func=main)
+
+
+def main(args) -> int:
+    from .command_line import report_errors
+
+    return report_errors("orders", _orders, args, "nothing was written")
+
+
+def _orders(args) -> int:
+    from .command_line import UsageError, fixed_parameters, resolve_fmu, writable_directory
+    from .fmu_runner import FMUError, ModelInterface
+
+    study = None
+    fixed: dict[str, Any] = {}
+    omega = None
+    if args.design is not None:
+        try:
+            study = load_best_design(args.design)
+        except DesignError as error:
+            raise UsageError(f"--design {error}") from None
+        fixed.update(study.engine_parameters())
+        if "omega" in study.fixed_parameters:
+            omega = float(study.fixed_parameters["omega"])
+    if args.omega is not None:
+        if not (math.isfinite(args.omega) and args.omega > 0.0):
+            raise UsageError(f"--omega {args.omega:g}: must be a finite speed > 0 rad/s (a stopped engine has no "
+                             "steady cycle)")
+        omega = args.omega
+    out = writable_directory(args.out, refuse="orders.json", why="an order analysis (orders.json); choose another "
+                             "directory")
+    fmu = resolve_fmu(args.fmu)
+    try:
+        interface = ModelInterface.read(fmu)
+    except FMUError as error:
+        raise UsageError(str(error)) from None
+    for name, value in args.fixed:
+        if name in EVALUATION_SETTINGS:
+            hint = " (use --omega)" if name == "omega" else ""
+            raise UsageError(f"--set {name}={value}: the order analysis sets {name} itself{hint}")
+    fixed.update(fixed_parameters(interface, args.fixed))
+    if omega is None:
+        start = interface.variables["omega"].start
+        omega = float(start) if start is not None else 159.0
+    designs = {"unbalanced": UNBALANCED, PAPER_LABEL: PAPER_TABLE2_RUN1}
+    if study is not None:
+        designs["optimum"] = study.design
+    try:
+        analysis = order_analysis(fmu, fixed, omega, designs)
+    except OrderAnalysisError as error:
+        raise UsageError(f"the FMU rejects these settings at omega = {omega:g} rad/s: {error.message}") from None
+    analysis["fmu"] = str(fmu)
+    analysis["fmu_sha256"] = hashlib.sha256(Path(fmu).read_bytes()).hexdigest()
+    analysis["study_design"] = study.record() if study is not None else None
+    atomic_write_bytes(out / "orders.png", orders_figure(analysis))
+    atomic_write_text(out / "orders.json", json.dumps(analysis, indent=1, allow_nan=False) + "\n")
+    print(orders_table(analysis, mount=2))
+    print(f"\nResults in {out}/: orders.json, orders.png")
+    return 0
+
+
+def orders_table(analysis: Mapping[str, Any], mount: int = 2) -> str:
+    """A text table of one mount's amplitudes: per order and design, displacement [mm] and force [N]."""
+    labels = list(analysis["designs"])
+    width = max(14, *(len(label) + 7 for label in labels))
+    header = f"{'order':>5}" + "".join(f"{label + ' [mm]':>{width}}{label + ' [N]':>{width}}" for label in labels)
+    lines = [f"Mount {mount} at {analysis['omega_rad_s']:g} rad/s: amplitude of each engine order", header]
+    for k, order in enumerate(analysis["orders"]):
+        cells = ""
+        for label in labels:
+            record = analysis["designs"][label]["mounts"][mount - 1]
+            cells += (f"{1e3 * record['dynamic_displacement_amplitude_m'][k]:>{width}.4e}"
+                      f"{record['transmitted_force_amplitude_N'][k]:>{width}.4e}")
+        lines.append(f"{order:>5g}" + cells)
+    return "\n".join(lines)
