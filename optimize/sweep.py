@@ -46,6 +46,7 @@ PEAK_UNITS = {"peak_mount_displacement": "m", "peak_dynamic_mount_displacement":
 # (the whole cycle), so --set must not change them.
 SWEEP_SETTINGS = CONTROLLED + ("settle_time",)
 RESONANCE_ORDERS = (0.5, 1.0, 2.0)  # engine orders whose crossings with the mount modes are drawn
+LOG_SCALE_RATIO = 30.0  # a panel whose values span more than this factor gets a log axis
 
 
 def csv_columns(labels: Sequence[str]) -> list[str]:
@@ -220,13 +221,16 @@ def resonance_speeds(natural: Sequence[float], orders: Sequence[float] = RESONAN
     return {float(order): np.asarray(natural, dtype=float) / order for order in orders}
 
 
-DESIGN_STYLES = {"unbalanced": dict(color="tab:red", lw=1.6), "design": dict(color="tab:blue", lw=1.6)}
+DESIGN_STYLES = {"unbalanced": {"color": "tab:red", "lw": 1.6}, "design": {"color": "tab:blue", "lw": 1.6}}
+DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", "design": "design (best of the study)"}
 
 
 def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
                  orders: Sequence[float] = RESONANCE_ORDERS, title: str | None = None) -> bytes:
     """PNG: total peak [mm], dynamic peak [mm] and dynamic force peak [N] against rpm, one line
-    per design, with vertical lines where an engine order meets an undamped mount mode."""
+    per design, with vertical lines where an engine order meets an undamped mount mode (the
+    in-process model's frequencies ``natural`` [rad/s] divided by each of ``orders``). A panel
+    whose values span more than LOG_SCALE_RATIO gets a logarithmic axis."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -241,10 +245,15 @@ def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
         column = PEAK_OUTPUTS.index(name)
         for label, peaks in sweep.peaks.items():
             style = DESIGN_STYLES.get(label, {})
-            axis.plot(rpm, scale * peaks[:, column], label=label, marker="." if len(rpm) <= 40 else None, **style)
+            axis.plot(rpm, scale * peaks[:, column], label=DISPLAY_NAMES.get(label, label),
+                      marker="." if len(rpm) <= 40 else None, **style)
         axis.set_ylabel(ylabel)
         axis.grid(alpha=0.3)
-        axis.set_ylim(bottom=0.0)
+        shown = np.concatenate([peaks[:, column] for peaks in sweep.peaks.values()])
+        if shown.min() > 0.0 and shown.max() / shown.min() > LOG_SCALE_RATIO:
+            axis.set_yscale("log")  # e.g. resonances at low speed beside the plateau above them
+        else:
+            axis.set_ylim(bottom=0.0)
     if natural is not None and len(natural):
         styles = {0.5: ":", 1.0: "--", 2.0: "-."}
         low, high = rpm.min(), rpm.max()

@@ -56,8 +56,8 @@ def test_each_order_matches_the_exact_periodic_solution(gas_off):
                         x = reference.deflection[int(order)] if kind == "displacement" else reference.force(int(order))
                         expected_axes = 2.0 * np.abs(x[mount])
                         expected = float(np.sqrt((expected_axes ** 2).sum()))
-                        # RK4 error of order k's periodic response: measured 1.05e-3 (k omega h)^4
-                        # (8e-7 for order 4 at 420 rad/s); bound 10x that
+                        # RK4 error of order k's periodic response: measured 1.0-1.2e-3 (k omega h)^4
+                        # (7.8e-11 for order 1 at 159 rad/s, 8.2e-7 for order 4 at 420); bound 8x that
                         tolerance = 1e-2 * (order * omega * h) ** 4 + 1e-10
                         worst = max(worst, abs(vector[k] / expected - 1.0) / tolerance)
                         assert vector[k] == pytest.approx(expected, rel=tolerance), (label, mount, key, order)

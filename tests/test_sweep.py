@@ -78,7 +78,7 @@ def test_sweep_matches_the_exact_periodic_solution_at_every_speed(fmu_path, desi
                         "peak_dynamic_mount_displacement": peak_norm(dynamic),
                         "peak_dynamic_mount_force": peak_norm(force)}
             # RK4's error on a forced periodic response falls as (omega h)^4: measured
-            # 1.35e-3 (omega h)^4 (9e-11 at 159 rad/s, 4e-9 at 420, 4.3e-8 at 780); bound 7x that.
+            # 1.5e-3 (omega h)^4 (1.7e-10 at 180 rad/s, 4.6e-9 at 420, 5.3e-8 at 780); bound 7x that.
             tolerance = 1e-2 * (omega * h) ** 4 + 1e-11
             for name in PEAK_OUTPUTS:
                 got = table[f"{label}_{name}_{'N' if name.endswith('force') else 'm'}"][k]
