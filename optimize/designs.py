@@ -12,7 +12,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -43,9 +43,17 @@ class StudyDesign:
     run: int
     fixed_parameters: dict[str, Any]   # the study's --set values
 
-    def engine_parameters(self) -> dict[str, Any]:
-        """The study's fixed parameters without its evaluation settings (EVALUATION_SETTINGS)."""
-        return {k: v for k, v in self.fixed_parameters.items() if k not in EVALUATION_SETTINGS}
+    def engine_parameters(self, convert: Callable[[str, Any], Any] | None = None) -> dict[str, Any]:
+        """The study's fixed parameters without its evaluation settings (EVALUATION_SETTINGS),
+        each passed through ``convert(name, value)`` if given (e.g. ``ModelInterface.convert``,
+        which checks it against an FMU and raises ValueError; raised here as DesignError)."""
+        kept = {k: v for k, v in self.fixed_parameters.items() if k not in EVALUATION_SETTINGS}
+        if convert is None:
+            return kept
+        try:
+            return {name: convert(name, value) for name, value in kept.items()}
+        except ValueError as error:
+            raise DesignError(f"the study's fixed parameters do not fit this FMU: {error}") from None
 
     def record(self) -> dict:
         """JSON-ready description."""

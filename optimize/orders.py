@@ -240,7 +240,6 @@ def _orders(args) -> int:
             study = load_best_design(args.design)
         except DesignError as error:
             raise UsageError(f"--design {error}") from None
-        fixed.update(study.engine_parameters())
         if "omega" in study.fixed_parameters:
             omega = float(study.fixed_parameters["omega"])
     if args.omega is not None:
@@ -255,6 +254,11 @@ def _orders(args) -> int:
         interface = ModelInterface.read(fmu)
     except FMUError as error:
         raise UsageError(str(error)) from None
+    if study is not None:
+        try:
+            fixed.update(study.engine_parameters(interface.convert))
+        except DesignError as error:
+            raise UsageError(f"--design {str(args.design)!r}: {error}") from None
     for name, value in args.fixed:
         if name in EVALUATION_SETTINGS:
             hint = " (use --omega)" if name == "omega" else ""

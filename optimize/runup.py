@@ -81,5 +81,18 @@ def cycle_envelope(times: np.ndarray, omega: np.ndarray, values: np.ndarray) -> 
     values = np.asarray(values, dtype=float)
     half = np.where(np.asarray(omega) > 0.0, 2.0 * np.pi / np.maximum(omega, 1e-300), 0.0)
     lower = np.searchsorted(times, times - half, side="left")
-    upper = np.searchsorted(times, times + half, side="right")
-    return np.array([values[a:b].max() for a, b in zip(lower, upper)])
+    upper = np.searchsorted(times, times + half, side="right")  # window = values[lower:upper], never empty
+    # Range maxima from a sparse table: level j holds the maxima of 2^j consecutive values, and a
+    # window is covered by two overlapping blocks of the largest power of two that fits.
+    levels = [values]
+    while 2 ** len(levels) <= len(values):
+        previous, width = levels[-1], 2 ** (len(levels) - 1)
+        levels.append(np.maximum(previous[:-width], previous[width:]))
+    length = upper - lower
+    level = np.floor(np.log2(length)).astype(int)
+    out = np.empty_like(values)
+    for j in np.unique(level):
+        chosen = level == j
+        table = levels[j]
+        out[chosen] = np.maximum(table[lower[chosen]], table[upper[chosen] - 2 ** j])
+    return out

@@ -19,8 +19,6 @@ from fmu_src.simulation import PEAK_OUTPUTS, cycle_duration
 
 from .fmu_runner import EvaluationError, FMUInstance
 
-# Parameters that set how a cycle is evaluated; these functions choose them.
-CONTROLLED = ("omega", "start_in_steady_state")
 DEFAULT_SOLVER_STEP = 1e-4  # s, the FMU's default solver_step (used if its start value is missing)
 
 

@@ -33,10 +33,10 @@ import numpy as np
 from fmu_src.atomic import atomic_write_bytes, atomic_write_text
 from fmu_src.simulation import PEAK_OUTPUTS
 
-from .designs import UNBALANCED, DesignError, check_design, design_record, load_best_design
+from .designs import EVALUATION_SETTINGS, UNBALANCED, DesignError, check_design, design_record, load_best_design
 from .evaluation import SINGLE_THREAD_ENV  # one BLAS thread: same arithmetic in workers and here
 from .fmu_runner import EvaluationError, FMUInstance
-from .steady import CONTROLLED, captured_fmu_messages, steady_state_peaks
+from .steady import captured_fmu_messages, steady_state_peaks
 
 SCHEMA = "engine-mount-aca/sweep/1"
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
@@ -44,7 +44,7 @@ PEAK_UNITS = {"peak_mount_displacement": "m", "peak_dynamic_mount_displacement":
               "peak_dynamic_mount_force": "N"}
 # Evaluation settings a sweep fixes itself: the speed, the steady start, and the peak window
 # (the whole cycle), so --set must not change them.
-SWEEP_SETTINGS = CONTROLLED + ("settle_time",)
+SWEEP_SETTINGS = EVALUATION_SETTINGS  # omega, start_in_steady_state, settle_time
 RESONANCE_ORDERS = (0.5, 1.0, 2.0)  # engine orders whose crossings with the mount modes are drawn
 LOG_SCALE_RATIO = 30.0  # a panel whose values span more than this factor gets a log axis
 
@@ -347,13 +347,17 @@ def _sweep(args) -> int:
             study = load_best_design(args.design)
         except DesignError as error:
             raise UsageError(f"--design {error}") from None
-        fixed.update(study.engine_parameters())
     out = writable_directory(args.out, refuse="sweep.csv", why="a sweep (sweep.csv); choose another directory")
     fmu = resolve_fmu(args.fmu)
     try:
         interface = ModelInterface.read(fmu)
     except FMUError as error:
         raise UsageError(str(error)) from None
+    if study is not None:
+        try:
+            fixed.update(study.engine_parameters(interface.convert))
+        except DesignError as error:
+            raise UsageError(f"--design {str(args.design)!r}: {error}") from None
     for name, value in args.fixed:
         if name in SWEEP_SETTINGS:
             raise UsageError(f"--set {name}={value}: the sweep sets {name} itself (each speed of --omega "

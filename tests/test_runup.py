@@ -89,3 +89,14 @@ def test_a_slow_run_up_approaches_the_steady_state_sweep(fmu_path):
     assert np.abs(fast).max() <= fast_bound, (fast, fast_bound)
     assert np.abs(slow).max() < 0.5 * np.abs(fast).max()  # slower ramp, closer to the steady state
 
+
+
+def test_the_envelope_is_the_largest_value_within_one_cycle_around_each_sample():
+    rng = np.random.default_rng(7)
+    times = np.cumsum(rng.uniform(0.5, 1.5, 2000)) * 1e-3
+    omega = rng.uniform(0.0, 400.0, 2000)
+    omega[::17] = 0.0  # a stopped engine has no cycle: the sample alone
+    values = rng.normal(size=2000)
+    half = np.where(omega > 0.0, 2.0 * np.pi / np.maximum(omega, 1e-300), 0.0)
+    expected = [values[(times >= t - w) & (times <= t + w)].max() for t, w in zip(times, half)]
+    assert np.array_equal(cycle_envelope(times, omega, values), expected)

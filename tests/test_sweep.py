@@ -184,3 +184,11 @@ def test_an_out_directory_holding_a_sweep_is_refused(fmu_path, tmp_path, capsys)
     assert main(["sweep", "--fmu", str(fmu_path), "--out", str(tmp_path), "--omega", "100:200:2"]) == 2
     assert "already holds a sweep (sweep.csv)" in capsys.readouterr().err
     assert (tmp_path / "sweep.csv").read_text() == "earlier result\n"
+
+
+def test_a_study_whose_parameters_the_fmu_does_not_know_is_refused(fmu_path, tmp_path, capsys):
+    (tmp_path / "results.json").write_text(json.dumps(study_results(BALANCED, fixed={"cylinder_count": 6})))
+    assert main(["sweep", "--fmu", str(fmu_path), "--out", str(tmp_path / "out"), "--omega", "100:200:2",
+                 "--design", str(tmp_path)]) == 2
+    error = capsys.readouterr().err
+    assert "the study's fixed parameters do not fit this FMU: unknown parameter 'cylinder_count'" in error

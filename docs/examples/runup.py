@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
 import subprocess
 import sys
 import time
@@ -134,3 +135,8 @@ def figure(times, omega, worst, envelope, per_mount, ramp, sweep, steady, excess
 
 if __name__ == "__main__":
     main()
+    # Leave without the interpreter's teardown, in which pythonfmu 0.7 can crash after the work
+    # is written (docs/fmi-tools.md, "Known pythonfmu issue: a crash at process exit").
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
