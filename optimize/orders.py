@@ -92,7 +92,7 @@ def cycle_samples(instance: FMUInstance, fixed: Mapping[str, Any], omega: float,
 
 def axis_amplitudes(samples: np.ndarray, half_orders: int = HALF_ORDERS) -> np.ndarray:
     """Single-sided amplitude of orders 0.5 .. half_orders/2 of each axis, (orders, ...) from
-    samples (N, ...) over one 720 deg cycle: 2 |X_k| / N (|X_k| / N at the Nyquist bin)."""
+    samples (N, ...) over one 720 deg cycle: 2 |X_k| / N (bins below the Nyquist bin only)."""
     n = samples.shape[0]
     if half_orders > (n - 1) // 2:
         raise ValueError(f"{n} samples per cycle resolve orders up to {(n - 1) // 4} only")
