@@ -2,6 +2,7 @@
 
     python build_fmu.py                      # writes dist/EngineMount.fmu
     python build_fmu.py --output my.fmu
+    python build_fmu.py --binary stock       # pythonfmu's binary on Linux too (no compiler needed)
     python build_fmu.py --reference-results dist/EngineMount_ref.csv
 
 pythonfmu packs the slave and its Python sources; this script then completes the
@@ -10,16 +11,28 @@ ModelStructure/InitialUnknowns, a deterministic GUID derived from the sources. T
 package is renamed inside the FMU (``engine_mount_physics_<hash>``) so that it cannot collide
 with a module that a Python host (fmpy, libcosimpy) has already imported, or with another
 build of this FMU loaded in the same process.
+
+On Linux the FMU gets its own binary (fmu_src/native/, compiled here with the machine's C
+compiler against this interpreter's headers): binaries/linux64/EngineMount.so and
+EngineMount_bridge.so, and resources/python-environment.txt, which records this interpreter
+(libpython, home, site-packages) for hosts without Python. Without a compiler or Python headers
+it falls back to pythonfmu's stock binary, with a warning. win64 keeps pythonfmu's DLL.
+docs/fmi-tools.md explains both.
 """
 from __future__ import annotations
 
 import argparse
 import hashlib
 import math
+import os
+import shlex
 import shutil
+import subprocess
 import sys
+import sysconfig
 import tempfile
 import uuid
+import warnings
 import zipfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
@@ -29,6 +42,10 @@ SOURCE = HERE / "fmu_src"
 DEFAULT_OUTPUT = HERE / "dist" / "EngineMount.fmu"
 MODEL_IDENTIFIER = "EngineMount"
 PHYSICS_MODULES = ("__init__", "atomic", "parameters", "pressure", "mounts", "forces", "rk4", "model", "simulation")
+NATIVE_SOURCE = SOURCE / "native"
+NATIVE_FILES = ("loader.c", "bridge.c", "engine_mount_bridge.h")
+PYTHON_ENVIRONMENT = "resources/python-environment.txt"  # read by the loader (loader.c)
+BINARY_CHOICES = ("auto", "native", "stock")
 # What the FMU's Python code imports: shipped as resources/requirements.txt for `pythonfmu deploy`.
 REQUIREMENTS = "numpy>=1.26,<3\nscipy>=1.11,<2\n"
 
@@ -66,6 +83,8 @@ def source_digest() -> str:
     digest = hashlib.sha256(pythonfmu.__version__.encode())
     for name in PHYSICS_MODULES + ("EngineMount",):
         digest.update((SOURCE / f"{name}.py").read_bytes())
+    for name in NATIVE_FILES:
+        digest.update((NATIVE_SOURCE / name).read_bytes())
     digest.update(REQUIREMENTS.encode())
     digest.update(ENTRY_MODULE.encode())
     return digest.hexdigest()
@@ -145,10 +164,99 @@ def complete_model_description(xml_bytes: bytes, digest: str) -> bytes:
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
 
-def build(output: Path = DEFAULT_OUTPUT) -> Path:
-    """Build the FMU and write it atomically to ``output``."""
+# --- the FMU's own Linux binary (fmu_src/native/) ------------------------------------------------
+class NativeBinaryUnavailable(RuntimeError):
+    """The FMU's own binary cannot be compiled here (not Linux, no compiler, no Python headers)."""
+
+
+class BinaryWarning(UserWarning):
+    """The FMU was built with pythonfmu's stock Linux binary, or records no libpython."""
+
+
+def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
+    """resources/python-environment.txt: this interpreter, for hosts without Python (read by loader.c)."""
+    from optimize.native_host import python_embedding
+
+    embedding = python_embedding()
+    if embedding.libpython is None:
+        warnings.warn("; ".join(embedding.problems) + ": the FMU will run in hosts that are themselves Python "
+                      f"{sys.version_info.major}.{sys.version_info.minor} only", BinaryWarning, stacklevel=3)
+    lines = [
+        f"# {model_identifier}.fmu: the Python that runs the model in a host without Python (build_fmu.py wrote this).",
+        "# A host that is itself Python (fmpy, libcosimpy, ...) uses its own interpreter instead. Edit these",
+        "# lines, or set ENGINE_MOUNT_PYTHON_LIBRARY, ENGINE_MOUNT_PYTHON_HOME and ENGINE_MOUNT_PYTHON_PATH",
+        "# (directories separated by ':'), to use another Python of the same minor version.",
+        f"version={embedding.version}",
+        f"library={embedding.libpython or ''}",
+        f"home={embedding.home}",
+        f"executable={sys.executable}",
+    ] + [f"path={directory}" for directory in embedding.path]
+    return "\n".join(lines) + "\n"
+
+
+def compile_native_binary(directory: Path, guid: str, model_identifier: str = MODEL_IDENTIFIER) -> dict[str, bytes]:
+    """Compile fmu_src/native/ for this machine and this interpreter: {archive name: content} of
+    the two libraries and the environment file of the FMU ``model_identifier`` with ``guid``
+    (any pythonfmu FMU works). Raises NativeBinaryUnavailable with the reason."""
+    from optimize.native_host import find_compiler, fmi_headers
+
+    if not sys.platform.startswith("linux"):
+        raise NativeBinaryUnavailable(f"the FMU's own binary is built on Linux only (this is {sys.platform})")
+    compiler = find_compiler()
+    if compiler is None:
+        raise NativeBinaryUnavailable(f"CC={os.environ['CC']!r} is not a program on PATH" if os.environ.get("CC")
+                                      else "no C compiler (gcc, cc or clang) on PATH")
+    include = Path(sysconfig.get_paths()["include"])
+    if not (include / "Python.h").is_file():
+        raise NativeBinaryUnavailable(f"no Python headers: {include / 'Python.h'} does not exist (install this "
+                                      "Python's development files, e.g. the python3-dev package)")
+    directory.mkdir(parents=True, exist_ok=True)
+    loader, bridge = directory / f"{model_identifier}.so", directory / f"{model_identifier}_bridge.so"
+    common = [compiler, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wno-format-truncation",
+              "-I", str(include), "-I", str(fmi_headers())]
+    commands = [
+        common + [f'-DENGINE_MOUNT_MODEL_IDENTIFIER="{model_identifier}"', f'-DENGINE_MOUNT_GUID="{guid}"',
+                  str(NATIVE_SOURCE / "loader.c"), "-o", str(loader), "-ldl", "-lpthread"],
+        common + [str(NATIVE_SOURCE / "bridge.c"), "-o", str(bridge)],
+    ]
+    for command in commands:
+        try:
+            result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+        except OSError as error:
+            raise NativeBinaryUnavailable(f"{compiler} cannot run: {error}") from None
+        if result.returncode != 0:
+            raise NativeBinaryUnavailable(f"{shlex.join(command)} failed:\n{result.stderr.strip()}")
+    return {f"binaries/linux64/{loader.name}": loader.read_bytes(),
+            f"binaries/linux64/{bridge.name}": bridge.read_bytes(),
+            PYTHON_ENVIRONMENT: python_environment_text(model_identifier).encode("utf-8")}
+
+
+def rewrite_fmu(source: Path, target: Path, replacements: dict[str, bytes], transform=None) -> None:
+    """Copy the FMU archive ``source`` to ``target``, with ``replacements`` ({archive name: content},
+    new or replacing) and each entry's content passed through ``transform(name, data)``."""
+    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as copy:
+        for item in original.infolist():
+            if item.filename in replacements:
+                continue
+            data = original.read(item.filename)
+            copy.writestr(item, transform(item.filename, data) if transform else data)
+        for name, data in replacements.items():
+            entry = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
+            entry.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
+            entry.compress_type = zipfile.ZIP_DEFLATED
+            copy.writestr(entry, data)
+
+
+def build(output: Path = DEFAULT_OUTPUT, binary: str = "auto") -> Path:
+    """Build the FMU and write it atomically to ``output``.
+
+    ``binary``: "auto" (the FMU's own Linux binary if it can be compiled here, otherwise
+    pythonfmu's stock one with a BinaryWarning), "native" (raise NativeBinaryUnavailable rather
+    than fall back) or "stock"."""
     from pythonfmu import FmuBuilder
 
+    if binary not in BINARY_CHOICES:
+        raise ValueError(f"binary = {binary!r}: must be one of {', '.join(BINARY_CHOICES)}")
     output = Path(output).resolve()
     output.parent.mkdir(parents=True, exist_ok=True)
     digest = source_digest()
@@ -161,13 +269,19 @@ def build(output: Path = DEFAULT_OUTPUT) -> Path:
             script, dest=temporary / "raw" / f"{MODEL_IDENTIFIER}.fmu",
             project_files=[package, staging / "requirements.txt"],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        replacements = {}
+        if binary != "stock":
+            try:
+                replacements = compile_native_binary(temporary / "native", guid_for(digest))
+            except NativeBinaryUnavailable as error:
+                if binary == "native":
+                    raise
+                warnings.warn(f"{error}; {output.name} gets pythonfmu's stock Linux binary instead of its own, so a "
+                              "host without Python needs LD_PRELOAD, PYTHONHOME and PYTHONPATH, and refused calls "
+                              "answer fmi2Discard or fmi2Fatal (docs/fmi-tools.md)", BinaryWarning, stacklevel=2)
         final = temporary / f"{MODEL_IDENTIFIER}.fmu"
-        with zipfile.ZipFile(raw) as source, zipfile.ZipFile(final, "w", zipfile.ZIP_DEFLATED) as target:
-            for item in source.infolist():
-                data = source.read(item.filename)
-                if item.filename == "modelDescription.xml":
-                    data = complete_model_description(data, digest)
-                target.writestr(item, data)
+        rewrite_fmu(raw, final, replacements, lambda name, data: complete_model_description(data, digest)
+                    if name == "modelDescription.xml" else data)
         for name in [m for m in sys.modules if m == script.stem or m.startswith(package.name)]:
             sys.modules.pop(name, None)  # the staged copies are gone with the temporary directory
         staged = output.with_name(f".{output.name}.tmp")
@@ -204,10 +318,18 @@ def write_reference_results(fmu: Path, csv_path: Path) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--output", "-o", type=Path, default=DEFAULT_OUTPUT, help="FMU file to write")
+    parser.add_argument("--binary", choices=BINARY_CHOICES, default="auto",
+                        help="Linux binary: the FMU's own (native; auto falls back to pythonfmu's stock binary, with "
+                             "a warning, where it cannot be compiled) or pythonfmu's stock one (default auto)")
     parser.add_argument("--reference-results", type=Path, default=None,
                         help="also write the outputs of the default experiment as CSV (FMI cross-check layout)")
     args = parser.parse_args(argv)
-    path = build(args.output)
+    warnings.formatwarning = lambda message, category, *rest, **options: f"build_fmu: warning: {message}\n"
+    try:
+        path = build(args.output, args.binary)
+    except NativeBinaryUnavailable as error:
+        print(f"build_fmu: error: {error}", file=sys.stderr)
+        return 1
     print(f"wrote {path}")
     if args.reference_results is not None:
         write_reference_results(path, args.reference_results)

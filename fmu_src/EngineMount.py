@@ -6,14 +6,18 @@ imported, and adds the small entry module pythonfmu loads). This class registers
 variable per model parameter, the input and the outputs, keeps their values by value
 reference, and hands them to :class:`Simulation` at initialisation and at every step.
 
-Status codes. pythonfmu 0.7 turns any Python exception into fmi2Fatal and drops the log
-messages queued before it, so a raised error would reach the master as "unknown error" on a
-dead instance. Errors the user can fix are therefore reported as log records with status
-fmi2Error (category logStatusError) that name the parameter and the allowed range, and the
-call that cannot proceed returns the strongest status pythonfmu can return without killing the
-instance: ``fmi2DoStep`` answers fmi2Discard (docs/fmi-tools.md, "Status codes"). pythonfmu
-forwards log records only when the master enabled logging, so errors are also written to
-standard error (unless ENGINE_MOUNT_FMU_QUIET=1).
+Status codes. Errors the user can fix are logged with status fmi2Error (category
+logStatusError), naming the parameter and the allowed range, and the call that cannot proceed
+refuses. How it refuses depends on the binary that runs this class (docs/fmi-tools.md, "Status
+codes"):
+
+- the FMU's own binary (fmu_src/native/, passes ``fmi2_status_codes=True``) returns the status a
+  method returns: a refused initialisation, step or set is fmi2Error, and the log reaches the
+  master whatever its logging setting;
+- pythonfmu's stock binary (win64, or a build without a C compiler) honours only do_step's truth
+  and turns exceptions into fmi2Fatal: a refused step is fmi2Discard, and since it forwards log
+  records only with logging on, errors are also written to standard error (unless
+  ENGINE_MOUNT_FMU_QUIET=1).
 """
 from __future__ import annotations
 
@@ -25,7 +29,7 @@ import traceback
 import uuid
 from collections import OrderedDict
 
-from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from . import parameters as _parameters
@@ -112,6 +116,8 @@ class EngineMount(Fmi2Slave):
         self.resources = kwargs.get("resources", None)
         _forget_repeated_path(self.resources)
         self.visible = kwargs.get("visible", False)
+        # True under the FMU's own binary, which maps returned statuses (module docstring)
+        self._status_codes = bool(kwargs.get("fmi2_status_codes", False))
         self.log_queue = []
         self.guid = _BUILD_GUID
         self.vars = _REGISTRY
@@ -139,22 +145,27 @@ class EngineMount(Fmi2Slave):
 
     def _set(self, vrs, values, kind):
         running = self._simulation is not None
+        refused = False
         for vr, value in zip(vrs, values):
             if not 0 <= vr < len(_KIND) or _KIND[vr] is not kind:
                 # raising would be fmi2Fatal and kill the instance for a master's slip
                 self._report(f"value reference {vr} is not a {kind.__name__} variable of EngineMount; "
                              f"value {value!r} ignored")
+                refused = True
                 continue
             if vr not in _SETTABLE:
                 self._report(f"{_NAMES[vr]} is an output and cannot be set; value {value!r} ignored")
+                refused = True
                 continue
             if running and vr in _PARAMETER_VRS:
                 if vr not in _TUNABLE:
                     self._report(f"{_NAMES[vr]} is a fixed parameter: set it before initialisation or after "
                                  f"fmi2Reset; value {value!r} ignored")
+                    refused = True
                     continue
                 self._pending[_NAMES[vr]] = value
             self._values[vr] = value
+        return Fmi2Status.error if refused else None
 
     def get_real(self, vrs):
         return self._get(vrs, Real)
@@ -166,26 +177,26 @@ class EngineMount(Fmi2Slave):
         return self._get(vrs, String)
 
     def set_real(self, vrs, values):
-        self._set(vrs, values, Real)
+        return self._set(vrs, values, Real)
 
     def set_boolean(self, vrs, values):
-        self._set(vrs, values, Boolean)
+        return self._set(vrs, values, Boolean)
 
     def set_string(self, vrs, values):
-        self._set(vrs, values, String)
+        return self._set(vrs, values, String)
 
     def get_integer(self, vrs):
-        return self._get(vrs, int)
+        return self._get(vrs, Integer)
 
     def set_integer(self, vrs, values):
-        self._set(vrs, values, int)
+        return self._set(vrs, values, Integer)
 
     # -- life cycle ---------------------------------------------------------------------------
     def _report(self, message: str) -> None:
         self.log(message, Fmi2Status.error, "logStatusError")
-        # pythonfmu 0.7 forwards log records only when the master turned logging on, so a master
-        # that did not (fmpy simulate without --debug-logging) would show nothing at all.
-        if os.environ.get("ENGINE_MOUNT_FMU_QUIET") != "1":
+        # pythonfmu's stock binary forwards log records only when the master turned logging on, so
+        # a master that did not (fmpy simulate without --debug-logging) would show nothing at all.
+        if not self._status_codes and os.environ.get("ENGINE_MOUNT_FMU_QUIET") != "1":
             print(f"EngineMount ({self.instance_name}): error: {message}", file=sys.stderr, flush=True)
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
@@ -197,16 +208,17 @@ class EngineMount(Fmi2Slave):
             self._simulation = Simulation(parameters, omega=self._values[_OMEGA_VR], start_time=self._start_time)
         except ParameterError as error:
             self._fail(f"Initialisation failed: {error}")
-            return
+            return Fmi2Status.error
         except Exception as error:  # a defect, not a user error: keep the host alive and say what happened
             self._fail(f"Initialisation failed unexpectedly: {error!r}\n{traceback.format_exc(limit=4)}")
-            return
+            return Fmi2Status.error
         self._outputs_current = False
+        return None
 
     def _fail(self, message: str) -> None:
         self._error = message
         self._simulation = None
-        self._report(message + " (the instance refuses to step until fmi2Reset)")
+        self._report(message + " (the instance cannot step until fmi2Reset)")
         for vr in _OUTPUT_VRS:
             self._values[vr] = math.nan
 
@@ -216,20 +228,25 @@ class EngineMount(Fmi2Slave):
             values[vr] = value
         self._outputs_current = True
 
+    def _refusal(self):
+        """What a refused step returns: fmi2Error under the FMU's own binary; False (fmi2Discard, the
+        strongest status that keeps the instance) under pythonfmu's stock binary."""
+        return Fmi2Status.error if self._status_codes else False
+
     def do_step(self, current_time, step_size):
         simulation = self._simulation
         if simulation is None:
             self._report(self._error or "fmi2DoStep called before initialisation")
-            return False
+            return self._refusal()
         tolerance = TIME_TOLERANCE * simulation.step + 1e-12 * abs(current_time)
         if not abs(current_time - simulation.time) <= tolerance:
             self._report(f"communication point {current_time!r} s does not match the FMU's time "
                          f"{simulation.time!r} s; the step was not taken")
-            return False
+            return self._refusal()
         if not (step_size > 0.0 and math.isfinite(step_size)):
             self._report(f"communication step {step_size!r} s is not allowed: a finite step > 0 s; "
                          "the step was not taken")
-            return False
+            return self._refusal()
         try:
             if self._pending:
                 pending, self._pending = self._pending, {}
@@ -243,10 +260,10 @@ class EngineMount(Fmi2Slave):
             simulation.advance(simulation.time + step_size, self._values[_OMEGA_VR])
         except ParameterError as error:
             self._report(f"{error}; the step was not taken")
-            return False
+            return self._refusal()
         except Exception as error:
             self._fail(f"Step failed unexpectedly: {error!r}\n{traceback.format_exc(limit=4)}")
-            return False
+            return self._refusal()
         self._outputs_current = False
         return True
 

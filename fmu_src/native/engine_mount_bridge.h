@@ -1,0 +1,66 @@
+/*
+ * The interface between the two libraries of EngineMount.fmu's own Linux binary.
+ *
+ *   binaries/linux64/EngineMount.so         loader.c: the FMI 2.0 entry points; no libpython symbol,
+ *                                           so it always loads; finds or starts an interpreter
+ *   binaries/linux64/EngineMount_bridge.so  bridge.c: the Python C API; dlopen()ed by the loader
+ *                                           once an interpreter is in the process
+ *
+ * The loader calls the bridge through the table below, obtained from the bridge's only exported
+ * symbol ENGINE_MOUNT_BRIDGE_ENTRY. Both are compiled from this repository by build_fmu.py.
+ */
+#ifndef ENGINE_MOUNT_BRIDGE_H
+#define ENGINE_MOUNT_BRIDGE_H
+
+#include "fmi2FunctionTypes.h"
+
+#define ENGINE_MOUNT_BRIDGE_ABI 1
+#define ENGINE_MOUNT_BRIDGE_ENTRY "engine_mount_bridge"
+
+/* What the loader found out before the first Python call of an instance. */
+typedef struct {
+    const char *model_identifier;
+    const char *resources;          /* file system path of the FMU's resources/ directory */
+    const char *const *site_dirs;   /* NULL-terminated site-packages of the recorded Python */
+    int started_python;             /* 1: the loader initialised the interpreter (host without Python) */
+    const char *install_hint;       /* interpreter to suggest for `-m pip install`, may be "" */
+    int defer_initialization_errors; /* 1: errors before the first fmi2DoStep are returned by it (libcosim) */
+} EngineMountStart;
+
+typedef fmi2Component EngineMountInstantiate(const EngineMountStart *start, fmi2String instanceName,
+                                             const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                                             fmi2Boolean loggingOn);
+
+typedef struct {
+    int abi;
+    EngineMountInstantiate *instantiate;
+    fmi2FreeInstanceTYPE *free_instance;
+    fmi2SetDebugLoggingTYPE *set_debug_logging;
+    fmi2SetupExperimentTYPE *setup_experiment;
+    fmi2EnterInitializationModeTYPE *enter_initialization_mode;
+    fmi2ExitInitializationModeTYPE *exit_initialization_mode;
+    fmi2TerminateTYPE *terminate;
+    fmi2ResetTYPE *reset;
+    fmi2GetRealTYPE *get_real;
+    fmi2GetIntegerTYPE *get_integer;
+    fmi2GetBooleanTYPE *get_boolean;
+    fmi2GetStringTYPE *get_string;
+    fmi2SetRealTYPE *set_real;
+    fmi2SetIntegerTYPE *set_integer;
+    fmi2SetBooleanTYPE *set_boolean;
+    fmi2SetStringTYPE *set_string;
+    fmi2GetFMUstateTYPE *get_fmu_state;
+    fmi2SetFMUstateTYPE *set_fmu_state;
+    fmi2FreeFMUstateTYPE *free_fmu_state;
+    fmi2SerializedFMUstateSizeTYPE *serialized_fmu_state_size;
+    fmi2SerializeFMUstateTYPE *serialize_fmu_state;
+    fmi2DeSerializeFMUstateTYPE *deserialize_fmu_state;
+    fmi2DoStepTYPE *do_step;
+    fmi2GetRealStatusTYPE *get_real_status;
+    /* Logs through the instance's logger (the loader's messages for functions it answers itself). */
+    void (*log)(fmi2Component c, fmi2Status status, const char *category, const char *message);
+} EngineMountBridge;
+
+typedef const EngineMountBridge *EngineMountBridgeEntry(int abi);
+
+#endif
