@@ -1,12 +1,14 @@
 """Run EngineMount.fmu in a host process without Python: the small C master of optimize/c_host/host.c.
 
-The FMU's binary (pythonfmu's wrapper) embeds CPython but is not linked to libpython: a host
-that is not itself a Python process must preload the shared libpython, and point the embedded
-interpreter at its standard library (PYTHONHOME) and at a site-packages with numpy and scipy
-(PYTHONPATH). :func:`python_embedding` works these out for the running interpreter;
-:func:`compile` builds the C host with the FMI 2.0 headers that fmpy ships; :func:`run` runs it in
-a given environment and parses its CSV. Used by ``python -m optimize.doctor`` and by
-tests/test_fmi_tools.py.
+With the FMU's own Linux binary (fmu_src/native/, built by build_fmu.py where a C compiler is
+found) a host without Python needs nothing: the binary starts the interpreter recorded in
+``resources/python-environment.txt`` (:func:`recorded_python`), and :func:`run` uses a bare
+environment (PATH only). With pythonfmu's stock binary (the fallback) the host must preload the
+shared libpython and point the embedded interpreter at its standard library (PYTHONHOME) and at a
+site-packages with numpy and scipy (PYTHONPATH): :func:`python_embedding` works these out for the
+running interpreter. :func:`compile` builds the C host with the FMI 2.0 headers that fmpy ships;
+:func:`run` runs it and parses its CSV. Used by ``python -m optimize.doctor``, build_fmu.py and
+the tests.
 """
 from __future__ import annotations
 
@@ -24,6 +26,9 @@ import xml.etree.ElementTree as ET
 
 HOST_SOURCE = Path(__file__).resolve().parent / "c_host" / "host.c"
 MODEL_IDENTIFIER = "EngineMount"
+OWN_BINARY_MARK = f"binaries/linux64/{MODEL_IDENTIFIER}_bridge.so"  # only the FMU's own binary has it
+PYTHON_ENVIRONMENT = "resources/python-environment.txt"
+BARE_PATH = "/usr/local/bin:/usr/bin:/bin"
 
 # Exit codes of host.c
 EXIT_CODES = {0: "success", 1: "the embedded Python interpreter ended the process (Fatal Python error)",
@@ -101,9 +106,12 @@ def _libpython() -> tuple[bool, Path | None, list[str]]:
 
 
 def python_embedding() -> PythonEmbedding:
-    """The libpython, PYTHONHOME and PYTHONPATH of the running interpreter (and what is wrong)."""
+    """The libpython, PYTHONHOME and PYTHONPATH of the running interpreter (and what is wrong).
+    The path is this interpreter's site-packages, then wherever numpy and scipy come from."""
+    import site
+
     shared, libpython, problems = _libpython()
-    path: list[Path] = []
+    path: list[Path] = [Path(p).resolve() for p in site.getsitepackages() if Path(p).is_dir()]
     for module in ("numpy", "scipy"):
         try:
             imported = __import__(module)
@@ -142,10 +150,62 @@ def check_imports(embedding: PythonEmbedding, modules: Sequence[str] = ("numpy",
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
+@dataclass
+class RecordedPython:
+    """resources/python-environment.txt of an FMU with its own binary: the Python it starts in a
+    host without Python (unless ENGINE_MOUNT_PYTHON_LIBRARY / _HOME / _PATH say otherwise)."""
+
+    version: str
+    library: Path | None
+    home: Path
+    executable: Path | None
+    path: list[Path]
+
+    def embedding(self) -> PythonEmbedding:
+        return PythonEmbedding(self.version, self.library is not None, self.library, self.home, list(self.path))
+
+    def lines(self) -> list[str]:
+        return ([f"Python {self.version}", f"libpython: {self.library or '(none: a static build)'}",
+                 f"home:      {self.home}"] + [f"packages:  {p}" for p in self.path])
+
+
+def has_own_binary(fmu: str | Path) -> bool:
+    """True if the FMU carries its own Linux binary (fmu_src/native/), False for pythonfmu's stock one."""
+    with zipfile.ZipFile(fmu) as archive:
+        return OWN_BINARY_MARK in archive.namelist()
+
+
+def recorded_python(fmu: str | Path) -> RecordedPython | None:
+    """The Python recorded in an FMU file or extracted directory (None: not an FMU with its own binary)."""
+    fmu = Path(fmu)
+    try:
+        if fmu.is_dir():
+            text = (fmu / PYTHON_ENVIRONMENT).read_text(encoding="utf-8")
+        else:
+            with zipfile.ZipFile(fmu) as archive:
+                text = archive.read(PYTHON_ENVIRONMENT).decode("utf-8")
+    except (KeyError, FileNotFoundError):
+        return None
+    values: dict[str, list[str]] = {}
+    for line in text.splitlines():
+        key, separator, value = line.partition("=")
+        if separator and not line.startswith("#"):
+            values.setdefault(key, []).append(value)
+    first = {key: items[0] for key, items in values.items()}
+    return RecordedPython(first.get("version", ""), Path(first["library"]) if first.get("library") else None,
+                          Path(first.get("home", "")), Path(first["executable"]) if first.get("executable") else None,
+                          [Path(p) for p in values.get("path", [])])
+
+
+def bare_environment(extra: Mapping[str, str] = ()) -> dict[str, str]:
+    """PATH and nothing else (plus ``extra``): what the FMU's own binary needs, i.e. nothing."""
+    return {"PATH": BARE_PATH, **dict(extra)}
+
+
 def clean_environment(extra: Mapping[str, str] = ()) -> dict[str, str]:
     """A minimal environment (PATH, locale, HOME, TMPDIR) plus ``extra``: what a tool started from a
     fresh login shell sees, without this process's Python variables."""
-    env = {"PATH": "/usr/local/bin:/usr/bin:/bin", "LANG": "C.UTF-8"}
+    env = {"PATH": BARE_PATH, "LANG": "C.UTF-8"}
     for name in ("HOME", "TMPDIR", "SYSTEMROOT"):
         if name in os.environ:
             env[name] = os.environ[name]
@@ -165,9 +225,13 @@ def fmi_headers() -> Path:
 
 
 def find_compiler() -> str | None:
-    for name in (os.environ.get("CC"), "gcc", "cc", "clang"):
-        if name and shutil.which(name):
-            return shutil.which(name)
+    """The C compiler: $CC when it is set (then the only candidate, as for make), else the first of
+    gcc, cc and clang on PATH; None if there is none."""
+    configured = os.environ.get("CC")
+    for name in [configured] if configured else ["gcc", "cc", "clang"]:
+        found = shutil.which(name)
+        if found:
+            return found
     return None
 
 
@@ -197,6 +261,10 @@ class ExtractedFMU:
     directory: Path
     guid: str
     variables: dict[str, tuple[int, str, str]]  # name -> (value reference, type, causality)
+
+    @property
+    def own_binary(self) -> bool:
+        return (self.directory / OWN_BINARY_MARK).is_file()
 
     def outputs(self) -> dict[str, int]:
         return {n: vr for n, (vr, _, causality) in self.variables.items() if causality == "output"}
@@ -270,24 +338,44 @@ def parse_csv(text: str) -> list[list[dict[str, float]]]:
     return runs
 
 
-def run(host: str | Path, fmu: ExtractedFMU, *, step: float, steps: int,
-        outputs: Iterable[str] | None = None, values: Mapping[str, Any] | None = None,
-        env: Mapping[str, str] | None = None, logging: bool = False, start: float = 0.0, runs: int = 1,
-        extra_arguments: Sequence[str] = (), timeout: float = 300) -> HostResult:
-    """Run the C host on an extracted FMU in environment ``env`` (default: a clean environment
-    with :func:`python_embedding`'s variables) and parse its CSV."""
-    if env is None:
-        env = clean_environment(python_embedding().environment())
+def host_command(host: str | Path, fmu: ExtractedFMU, *, step: float, steps: int,
+                 outputs: Iterable[str] | None = None, values: Mapping[str, Any] | None = None, logging: bool = False,
+                 start: float = 0.0, runs: int = 1, reuse: bool = False, continue_after_error: bool = False,
+                 at: Iterable[tuple[int, int, str, Any]] = (), extra_arguments: Sequence[str] = ()) -> list[str]:
+    """The host.c command line: ``values`` set before initialisation in every run; ``at``: (run
+    (0: every run), step (0: before initialisation, k: before the k-th step), name, value)."""
     names = list(fmu.outputs() if outputs is None else outputs)
     command = [str(host), str(fmu.directory), fmu.guid, "--step", repr(float(step)), "--steps", str(int(steps)),
                "--start", repr(float(start)), "--runs", str(int(runs))]
     for name in names:
-        command += ["--output", f"{fmu.variables[name][0]}:{name}"]
+        vr, kind, _ = fmu.variables[name]
+        prefix = {"Integer": "i:", "Boolean": "b:"}.get(kind, "")
+        command += ["--output", f"{prefix}{vr}:{name}"]
     if logging:
         command.append("--logging")
+    if reuse:
+        command.append("--reuse")
+    if continue_after_error:
+        command.append("--continue-after-error")
+    for run_number, step_number, name, value in at:
+        command += ["--at", f"{run_number}:{step_number}:{fmu.assignments({name: value})[0]}"]
     command += list(extra_arguments)
-    command += fmu.assignments(values or {})
-    result = subprocess.run(command, env=dict(env), capture_output=True, text=True, timeout=timeout)
+    return command + fmu.assignments(values or {})
+
+
+def default_environment(fmu: ExtractedFMU) -> dict[str, str]:
+    """PATH only for the FMU's own binary; for pythonfmu's stock binary a clean environment with
+    :func:`python_embedding`'s variables."""
+    return bare_environment() if fmu.own_binary else clean_environment(python_embedding().environment())
+
+
+def run(host: str | Path, fmu: ExtractedFMU, *, env: Mapping[str, str] | None = None, timeout: float = 300,
+        **options) -> HostResult:
+    """Run the C host on an extracted FMU (options: those of :func:`host_command`) in environment
+    ``env`` (default :func:`default_environment`) and parse its CSV."""
+    command = host_command(host, fmu, **options)
+    result = subprocess.run(command, env=dict(default_environment(fmu) if env is None else env),
+                            capture_output=True, text=True, timeout=timeout)
     return HostResult(command, result.returncode, result.stdout, result.stderr, parse_csv(result.stdout))
 
 

@@ -15,24 +15,33 @@
  *   --start T          start time [s] (default 0)
  *   --step H           communication step size [s]
  *   --steps N          number of communication steps
- *   --output VR[:NAME] a Real output to print (repeatable; NAME is the CSV header)
- *   --logging          instantiate with loggingOn = fmi2True (the FMU's log messages reach the logger)
+ *   --output [r|i|b:]VR[:NAME]
+ *                      an output to print (repeatable; Real unless i: Integer or b: Boolean;
+ *                      NAME is the CSV header)
+ *   --logging          instantiate with loggingOn = fmi2True
  *   --runs K           repeat the whole run K times (default 1), each time dlopen() ... dlclose(),
  *                      as a tool does that unloads the FMU between two simulations
- *   --exit-normally    return from main() instead of calling _exit() (see below)
+ *   --reuse            runs 2..K reuse the instance through fmi2Reset instead
+ *   --continue-after-error
+ *                      a run that fails (status 5 or 6) does not stop the next one; the exit status
+ *                      is then the last run's
+ *   --at RUN:STEP:ASSIGNMENT
+ *                      set a variable in run RUN only (0: every run) before step STEP (0: before
+ *                      initialisation), e.g. --at 1:5:r:84=-10
+ *   --exit-immediately end with _exit() instead of returning from main(), skipping the exit
+ *                      handlers (pythonfmu's stock binary corrupts the heap in them; see below)
  *   r:VR=X  b:VR=X  i:VR=X  s:VR=X   set a Real (default kind), Boolean (true/false/1/0),
- *                      Integer or String variable before initialisation
+ *                      Integer or String variable before initialisation in every run
  *
  * Output (stdout): for every run a header "time,NAME,..." then one row at the start time (after
  * initialisation) and one after every step, numbers printed with %.17g so that they round-trip.
  * Exit status: 0 success, 2 usage, 3 the library could not be loaded, 4 fmi2Instantiate
  * returned NULL, 5 an FMI call returned fmi2Error or fmi2Fatal, 6 fmi2DoStep returned fmi2Discard.
  *
- * Exit: by default the host ends with _exit() once its output is flushed, skipping the exit
- * handlers. The library of a pythonfmu 0.7 FMU destroys its interpreter state twice at process
- * exit (a C++ static destructor, then the library destructor finalizePythonInterpreter reads the
- * freed object), which corrupts the heap and crashes some exits -- after all results are out
- * (SIGSEGV, or glibc's "free(): corrupted unsorted chunks"). --exit-normally shows it.
+ * Exit: by default the host returns from main() and so runs every exit handler and library
+ * destructor, like any tool. EngineMount.fmu's own binary runs nothing at exit. pythonfmu's stock
+ * binary (a build without a C compiler) destroys its interpreter state twice there and crashes
+ * some exits after the results are out; --exit-immediately avoids that.
  *
  * Build: gcc -std=c99 -O2 -I <site-packages>/fmpy/c-code host.c -o host -ldl
  */
@@ -63,20 +72,27 @@ static const char *status_name(fmi2Status status)
     }
 }
 
-/* The message is printed verbatim (not used as a format string): the FMU's messages may contain '%'. */
+/* FMI 2.0 (2.1.5): in the message '%%' stands for '%' and '##' for '#'. The message is printed,
+ * not used as a format string: this logger takes no arguments. */
 static void logger(fmi2ComponentEnvironment environment, fmi2String instance_name, fmi2Status status,
                    fmi2String category, fmi2String message, ...)
 {
     (void)environment;
-    fprintf(stderr, "[%s] %s (%s): %s\n", status_name(status), instance_name ? instance_name : "?",
-            category ? category : "", message ? message : "");
+    fprintf(stderr, "[%s] %s (%s): ", status_name(status), instance_name ? instance_name : "?",
+            category ? category : "");
+    for (const char *p = message ? message : ""; *p; ++p) {
+        fputc(*p, stderr);
+        if ((*p == '%' || *p == '#') && p[1] == *p) ++p;
+    }
+    fputc('\n', stderr);
     fflush(stderr);
 }
 
 static void usage(void)
 {
     fprintf(stderr, "usage: host FMU_DIR GUID --step H --steps N [--identifier ID] [--instance NAME] "
-                    "[--start T] [--output VR[:NAME]]... [--logging] [--runs K] [--exit-normally] "
+                    "[--start T] [--output [r|i|b:]VR[:NAME]]... [--logging] [--runs K] [--reuse] "
+                    "[--continue-after-error] [--at RUN:STEP:ASSIGNMENT]... [--exit-immediately] "
                     "[[r|b|i|s:]VR=VALUE]...\n");
 }
 
@@ -101,9 +117,12 @@ typedef struct {
     fmi2ValueReference vr;
     const char *text;
     double real;
+    unsigned long run;  /* 0: every run */
+    unsigned long step; /* 0: before initialisation; k: before the k-th step */
 } Assignment;
 
 typedef struct {
+    char kind; /* r, i, b */
     fmi2ValueReference vr;
     const char *name;
 } Output;
@@ -122,106 +141,176 @@ typedef struct {
     size_t n_sets;
 } Run;
 
-#define LOAD(type, name)                                                                             \
-    type *name = (type *)dlsym(library, #name);                                                      \
-    if (!name) {                                                                                     \
-        fprintf(stderr, "host: %s has no function %s: %s\n", run->library_path, #name, dlerror());   \
-        return 3;                                                                                    \
-    }
+typedef struct {
+    void *library;
+    fmi2InstantiateTYPE *instantiate;
+    fmi2FreeInstanceTYPE *free_instance;
+    fmi2ResetTYPE *reset;
+    fmi2SetupExperimentTYPE *setup_experiment;
+    fmi2EnterInitializationModeTYPE *enter_initialization_mode;
+    fmi2ExitInitializationModeTYPE *exit_initialization_mode;
+    fmi2SetRealTYPE *set_real;
+    fmi2SetBooleanTYPE *set_boolean;
+    fmi2SetIntegerTYPE *set_integer;
+    fmi2SetStringTYPE *set_string;
+    fmi2GetRealTYPE *get_real;
+    fmi2GetIntegerTYPE *get_integer;
+    fmi2GetBooleanTYPE *get_boolean;
+    fmi2DoStepTYPE *do_step;
+    fmi2TerminateTYPE *terminate;
+} Api;
 
-#define CHECK(call, label)                                                                           \
-    do {                                                                                             \
-        fmi2Status status_ = (call);                                                                 \
-        if (status_ > fmi2Warning) {                                                                 \
-            fprintf(stderr, "host: %s returned %s\n", label, status_name(status_));                  \
-            return status_ == fmi2Discard ? 6 : 5;                                                   \
-        }                                                                                            \
-    } while (0)
-
-/* Instantiate, set, initialise, step and print; leaves the instance alive in *component. */
-static int simulate(const Run *run, void *library, fmi2Component *component)
+static int load(const Run *run, Api *api)
 {
-    LOAD(fmi2InstantiateTYPE, fmi2Instantiate)
-    LOAD(fmi2SetupExperimentTYPE, fmi2SetupExperiment)
-    LOAD(fmi2EnterInitializationModeTYPE, fmi2EnterInitializationMode)
-    LOAD(fmi2ExitInitializationModeTYPE, fmi2ExitInitializationMode)
-    LOAD(fmi2SetRealTYPE, fmi2SetReal)
-    LOAD(fmi2SetBooleanTYPE, fmi2SetBoolean)
-    LOAD(fmi2SetIntegerTYPE, fmi2SetInteger)
-    LOAD(fmi2SetStringTYPE, fmi2SetString)
-    LOAD(fmi2GetRealTYPE, fmi2GetReal)
-    LOAD(fmi2DoStepTYPE, fmi2DoStep)
-    LOAD(fmi2TerminateTYPE, fmi2Terminate)
-
-    static const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
-    fmi2Component c = fmi2Instantiate(run->instance_name, fmi2CoSimulation, run->guid, run->resources,
-                                      &callbacks, fmi2False, run->logging ? fmi2True : fmi2False);
-    *component = c;
-    if (!c) {
-        fprintf(stderr, "host: fmi2Instantiate returned NULL\n");
-        return 4;
-    }
-    for (size_t k = 0; k < run->n_sets; ++k) {
-        const Assignment *set = &run->sets[k];
-        char label[64];
-        snprintf(label, sizeof label, "setting value reference %u", (unsigned)set->vr);
-        if (set->kind == 'r') {
-            CHECK(fmi2SetReal(c, &set->vr, 1, &set->real), label);
-        } else if (set->kind == 'b') {
-            fmi2Boolean value = (!strcmp(set->text, "true") || !strcmp(set->text, "1")) ? fmi2True : fmi2False;
-            CHECK(fmi2SetBoolean(c, &set->vr, 1, &value), label);
-        } else if (set->kind == 'i') {
-            fmi2Integer value = (fmi2Integer)strtol(set->text, NULL, 10);
-            CHECK(fmi2SetInteger(c, &set->vr, 1, &value), label);
-        } else {
-            fmi2String value = set->text;
-            CHECK(fmi2SetString(c, &set->vr, 1, &value), label);
-        }
-    }
-    CHECK(fmi2SetupExperiment(c, fmi2False, 0.0, run->start, fmi2False, 0.0), "fmi2SetupExperiment");
-    CHECK(fmi2EnterInitializationMode(c), "fmi2EnterInitializationMode");
-    CHECK(fmi2ExitInitializationMode(c), "fmi2ExitInitializationMode");
-
-    fmi2ValueReference vrs[MAX_OUTPUTS];
-    fmi2Real values[MAX_OUTPUTS];
-    for (size_t k = 0; k < run->n_outputs; ++k) vrs[k] = run->outputs[k].vr;
-    printf("time");
-    for (size_t k = 0; k < run->n_outputs; ++k) printf(",%s", run->outputs[k].name);
-    printf("\n");
-
-    double time = run->start;
-    for (unsigned long k = 0; k <= run->steps; ++k) {
-        if (k > 0) {
-            char label[96];
-            snprintf(label, sizeof label, "fmi2DoStep(t = %.17g, h = %.17g)", time, run->step);
-            CHECK(fmi2DoStep(c, time, run->step, fmi2True), label);
-            time += run->step;
-        }
-        if (run->n_outputs) CHECK(fmi2GetReal(c, vrs, run->n_outputs, values), "fmi2GetReal");
-        printf("%.17g", time);
-        for (size_t j = 0; j < run->n_outputs; ++j) printf(",%.17g", values[j]);
-        printf("\n");
-    }
-    fflush(stdout);
-    CHECK(fmi2Terminate(c), "fmi2Terminate");
-    return 0;
-}
-
-static int run_once(const Run *run)
-{
-    void *library = dlopen(run->library_path, RTLD_NOW | RTLD_LOCAL);
-    if (!library) {
+    memset(api, 0, sizeof *api);
+    api->library = dlopen(run->library_path, RTLD_NOW | RTLD_LOCAL);
+    if (!api->library) {
         fprintf(stderr, "host: cannot load the FMU: %s\n", dlerror());
         return 3;
     }
-    fmi2Component component = NULL;
-    int status = simulate(run, library, &component);
-    if (component) {
-        fmi2FreeInstanceTYPE *fmi2FreeInstance = (fmi2FreeInstanceTYPE *)dlsym(library, "fmi2FreeInstance");
-        if (fmi2FreeInstance) fmi2FreeInstance(component);
+#define LOAD(field, name)                                                                          \
+    *(void **)(&api->field) = dlsym(api->library, name);                                           \
+    if (!api->field) {                                                                             \
+        fprintf(stderr, "host: %s has no function %s: %s\n", run->library_path, name, dlerror());  \
+        return 3;                                                                                  \
     }
-    dlclose(library);
-    return status;
+    LOAD(instantiate, "fmi2Instantiate")
+    LOAD(free_instance, "fmi2FreeInstance")
+    LOAD(reset, "fmi2Reset")
+    LOAD(setup_experiment, "fmi2SetupExperiment")
+    LOAD(enter_initialization_mode, "fmi2EnterInitializationMode")
+    LOAD(exit_initialization_mode, "fmi2ExitInitializationMode")
+    LOAD(set_real, "fmi2SetReal")
+    LOAD(set_boolean, "fmi2SetBoolean")
+    LOAD(set_integer, "fmi2SetInteger")
+    LOAD(set_string, "fmi2SetString")
+    LOAD(get_real, "fmi2GetReal")
+    LOAD(get_integer, "fmi2GetInteger")
+    LOAD(get_boolean, "fmi2GetBoolean")
+    LOAD(do_step, "fmi2DoStep")
+    LOAD(terminate, "fmi2Terminate")
+#undef LOAD
+    return 0;
+}
+
+#define CHECK(call, label)                                                                         \
+    do {                                                                                           \
+        fmi2Status status_ = (call);                                                               \
+        if (status_ > fmi2Warning) {                                                               \
+            fprintf(stderr, "host: %s returned %s\n", label, status_name(status_));                \
+            return status_ == fmi2Discard ? 6 : 5;                                                 \
+        }                                                                                          \
+    } while (0)
+
+/* The assignments of run `number` due before step `step` (0: before initialisation). */
+static int apply(const Run *run, const Api *api, fmi2Component c, unsigned long number, unsigned long step)
+{
+    for (size_t k = 0; k < run->n_sets; ++k) {
+        const Assignment *set = &run->sets[k];
+        if ((set->run && set->run != number) || set->step != step) continue;
+        char label[64];
+        snprintf(label, sizeof label, "setting value reference %u", (unsigned)set->vr);
+        if (set->kind == 'r') {
+            CHECK(api->set_real(c, &set->vr, 1, &set->real), label);
+        } else if (set->kind == 'b') {
+            fmi2Boolean value = (!strcmp(set->text, "true") || !strcmp(set->text, "1")) ? fmi2True : fmi2False;
+            CHECK(api->set_boolean(c, &set->vr, 1, &value), label);
+        } else if (set->kind == 'i') {
+            fmi2Integer value = (fmi2Integer)strtol(set->text, NULL, 10);
+            CHECK(api->set_integer(c, &set->vr, 1, &value), label);
+        } else {
+            fmi2String value = set->text;
+            CHECK(api->set_string(c, &set->vr, 1, &value), label);
+        }
+    }
+    return 0;
+}
+
+static int print_outputs(const Run *run, const Api *api, fmi2Component c, double time)
+{
+    printf("%.17g", time);
+    for (size_t k = 0; k < run->n_outputs; ++k) {
+        const Output *out = &run->outputs[k];
+        if (out->kind == 'i') {
+            fmi2Integer value;
+            CHECK(api->get_integer(c, &out->vr, 1, &value), "fmi2GetInteger");
+            printf(",%d", (int)value);
+        } else if (out->kind == 'b') {
+            fmi2Boolean value;
+            CHECK(api->get_boolean(c, &out->vr, 1, &value), "fmi2GetBoolean");
+            printf(",%d", value ? 1 : 0);
+        } else {
+            fmi2Real value;
+            CHECK(api->get_real(c, &out->vr, 1, &value), "fmi2GetReal");
+            printf(",%.17g", value);
+        }
+    }
+    printf("\n");
+    return 0;
+}
+
+/* One run on an instantiated (or reset) component: set, initialise, step, print, terminate. */
+static int simulate(const Run *run, const Api *api, fmi2Component c, unsigned long number)
+{
+    int status = apply(run, api, c, number, 0);
+    if (status) return status;
+    CHECK(api->setup_experiment(c, fmi2False, 0.0, run->start, fmi2False, 0.0), "fmi2SetupExperiment");
+    CHECK(api->enter_initialization_mode(c), "fmi2EnterInitializationMode");
+    CHECK(api->exit_initialization_mode(c), "fmi2ExitInitializationMode");
+    printf("time");
+    for (size_t k = 0; k < run->n_outputs; ++k) printf(",%s", run->outputs[k].name);
+    printf("\n");
+    double time = run->start;
+    for (unsigned long k = 0; k <= run->steps; ++k) {
+        if (k > 0) {
+            if ((status = apply(run, api, c, number, k))) return status;
+            char label[96];
+            snprintf(label, sizeof label, "fmi2DoStep(t = %.17g, h = %.17g)", time, run->step);
+            fflush(stdout);
+            CHECK(api->do_step(c, time, run->step, fmi2True), label);
+            time += run->step;
+        }
+        if ((status = print_outputs(run, api, c, time))) return status;
+    }
+    fflush(stdout);
+    CHECK(api->terminate(c), "fmi2Terminate");
+    return 0;
+}
+
+static fmi2Component instantiate(const Run *run, const Api *api)
+{
+    static const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
+    fmi2Component c = api->instantiate(run->instance_name, fmi2CoSimulation, run->guid, run->resources, &callbacks,
+                                       fmi2False, run->logging ? fmi2True : fmi2False);
+    if (!c) fprintf(stderr, "host: fmi2Instantiate returned NULL\n");
+    return c;
+}
+
+static void close_library(Api *api, fmi2Component *c)
+{
+    if (*c) api->free_instance(*c);
+    *c = NULL;
+    if (api->library) dlclose(api->library);
+    api->library = NULL;
+}
+
+static int parse_assignment(char *spec, Assignment *set)
+{
+    char kind = 'r';
+    if (spec[0] && spec[1] == ':') {
+        kind = spec[0];
+        spec += 2;
+    }
+    char *equals = strchr(spec, '=');
+    unsigned long vr;
+    if (!equals) return 0;
+    *equals = '\0';
+    if (!strchr("rbis", kind) || !parse_ulong(spec, &vr) || (kind == 'r' && !parse_double(equals + 1, &set->real)))
+        return 0;
+    set->kind = kind;
+    set->vr = (fmi2ValueReference)vr;
+    set->text = equals + 1;
+    return 1;
 }
 
 int main(int argc, char **argv)
@@ -230,7 +319,7 @@ int main(int argc, char **argv)
     static Assignment sets[MAX_SETS];
     Run run = {0};
     unsigned long runs = 1;
-    int have_step = 0, have_steps = 0, exit_normally = 0;
+    int have_step = 0, have_steps = 0, exit_immediately = 0, reuse = 0, continue_after_error = 0;
     const char *identifier = "EngineMount";
 
     run.instance_name = "host";
@@ -243,11 +332,15 @@ int main(int argc, char **argv)
     const char *fmu_dir = argv[1];
     run.guid = argv[2];
     for (int k = 3; k < argc; ++k) {
-        const char *arg = argv[k];
+        char *arg = argv[k];
         if (!strcmp(arg, "--logging")) {
             run.logging = 1;
-        } else if (!strcmp(arg, "--exit-normally")) {
-            exit_normally = 1;
+        } else if (!strcmp(arg, "--exit-immediately")) {
+            exit_immediately = 1;
+        } else if (!strcmp(arg, "--reuse")) {
+            reuse = 1;
+        } else if (!strcmp(arg, "--continue-after-error")) {
+            continue_after_error = 1;
         } else if (!strcmp(arg, "--identifier") && k + 1 < argc) {
             identifier = argv[++k];
         } else if (!strcmp(arg, "--instance") && k + 1 < argc) {
@@ -264,32 +357,37 @@ int main(int argc, char **argv)
             if (!parse_ulong(argv[++k], &runs) || runs == 0) { usage(); return 2; }
         } else if (!strcmp(arg, "--output") && k + 1 < argc) {
             char *spec = argv[++k];
+            char kind = 'r';
+            if (spec[0] && spec[1] == ':' && strchr("rib", spec[0])) {
+                kind = spec[0];
+                spec += 2;
+            }
             char *colon = strchr(spec, ':');
             unsigned long vr;
             if (colon) *colon = '\0';
             if (run.n_outputs == MAX_OUTPUTS || !parse_ulong(spec, &vr)) { usage(); return 2; }
+            outputs[run.n_outputs].kind = kind;
             outputs[run.n_outputs].vr = (fmi2ValueReference)vr;
             outputs[run.n_outputs].name = colon ? colon + 1 : spec;
             ++run.n_outputs;
-        } else if (strchr(arg, '=') && arg[0] != '-') {
-            char *spec = argv[k];
-            char kind = 'r';
-            if (spec[0] && spec[1] == ':') {
-                kind = spec[0];
-                spec += 2;
-            }
-            char *equals = strchr(spec, '=');
-            unsigned long vr;
-            *equals = '\0';
+        } else if (!strcmp(arg, "--at") && k + 1 < argc) {
+            char *spec = argv[++k];
+            char *first = strchr(spec, ':');
+            char *second = first ? strchr(first + 1, ':') : NULL;
+            if (!second || run.n_sets == MAX_SETS) { usage(); return 2; }
+            *first = *second = '\0';
             Assignment *set = &sets[run.n_sets];
-            if (!strchr("rbis", kind) || run.n_sets == MAX_SETS || !parse_ulong(spec, &vr)
-                || (kind == 'r' && !parse_double(equals + 1, &set->real))) {
-                fprintf(stderr, "host: cannot read the assignment %s=%s\n", arg, equals + 1);
+            if (!parse_ulong(spec, &set->run) || !parse_ulong(first + 1, &set->step)
+                || !parse_assignment(second + 1, set)) {
+                fprintf(stderr, "host: cannot read --at %s:%s:%s\n", spec, first + 1, second + 1);
                 return 2;
             }
-            set->kind = kind;
-            set->vr = (fmi2ValueReference)vr;
-            set->text = equals + 1;
+            ++run.n_sets;
+        } else if (strchr(arg, '=') && arg[0] != '-') {
+            if (run.n_sets == MAX_SETS || !parse_assignment(arg, &sets[run.n_sets])) {
+                fprintf(stderr, "host: cannot read the assignment %s\n", argv[k]);
+                return 2;
+            }
             ++run.n_sets;
         } else {
             usage();
@@ -312,10 +410,34 @@ int main(int argc, char **argv)
     run.library_path = library_path;
     run.resources = resources;
 
+    Api api = {0};
+    fmi2Component component = NULL;
     int status = 0;
-    for (unsigned long k = 0; k < runs && status == 0; ++k) status = run_once(&run);
+    for (unsigned long k = 1; k <= runs; ++k) {
+        if (component && reuse) {
+            fmi2Status reset = api.reset(component);
+            if (reset > fmi2Warning) {
+                fprintf(stderr, "host: fmi2Reset returned %s\n", status_name(reset));
+                status = 5;
+                break;
+            }
+        } else {
+            if ((status = load(&run, &api))) break;
+            if (!(component = instantiate(&run, &api))) {
+                status = 4;
+                close_library(&api, &component);
+                break;
+            }
+        }
+        status = simulate(&run, &api, component, k);
+        fflush(stdout);
+        if (status) fprintf(stderr, "host: run %lu failed (exit status %d)\n", k, status);
+        if (!reuse || k == runs) close_library(&api, &component);
+        if (status && !continue_after_error) break;
+    }
+    close_library(&api, &component);
     fflush(stdout);
     fflush(stderr);
-    if (exit_normally) return status;
-    _exit(status);
+    if (exit_immediately) _exit(status);
+    return status;
 }
