@@ -192,7 +192,10 @@ def make_evaluator(settings: EvaluationSettings, args):
             return DaskEvaluator(settings, args.scheduler)
         except RuntimeError as error:
             raise UsageError(str(error)) from None
-    return LocalEvaluator(settings, workers=args.workers)
+    try:
+        return LocalEvaluator(settings, workers=args.workers)
+    except FMUError as error:  # e.g. fmi2Instantiate refused: the FMU's own words
+        raise UsageError(str(error)) from None
 
 
 # -- commands ------------------------------------------------------------------------------------
@@ -270,13 +273,8 @@ def report_errors(command: str, function, args, after_interrupt: str) -> int:
 
 
 def entry() -> None:
-    """Console-script and ``python -m optimize`` entry: ``main``, then leave without the
-    interpreter's teardown, during which pythonfmu 0.7 can corrupt the heap after the work is
-    done and written (docs/fmi-tools.md, "Known pythonfmu issue: a crash at process exit")."""
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    """Console-script and ``python -m optimize`` entry."""
+    sys.exit(main())
 
 
 if __name__ == "__main__":

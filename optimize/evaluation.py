@@ -13,9 +13,11 @@ A failed candidate is returned as NaN with the FMU's message beside it; it is ne
 from __future__ import annotations
 
 import concurrent.futures
-import multiprocessing
+import multiprocessing.context
 import os
+import threading
 import shutil
+import signal
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -75,6 +77,9 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_start(settings: EvaluationSettings) -> None:
+    # Ctrl-C reaches the whole process group: the parent handles it and shuts the pool down, so a
+    # worker finishes its task quietly instead of dying with a KeyboardInterrupt traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     os.environ.update(SINGLE_THREAD_ENV)
     _WORKER["instance"] = FMUInstance(settings.fmu, settings.fixed, instance_name=f"worker-{os.getpid()}",
                                       unzip_directory=settings.unzip_directory)
@@ -92,6 +97,27 @@ def _worker_advance(optimizers: list) -> list:
 def _worker_pid(hold: float) -> int:
     time.sleep(hold)  # keeps this worker busy so that the pool starts the next one
     return os.getpid()
+
+
+class _WorkerProcess(multiprocessing.context.SpawnProcess):
+    """A spawned worker that ignores SIGINT from its first instruction: the parent ignores it for
+    the instant of the fork and exec (an ignored signal stays ignored across exec, and Python then
+    installs no KeyboardInterrupt handler). So a Ctrl-C while a worker is still importing numpy
+    and the FMU cannot print its traceback. (_worker_start ignores it too, for a worker spawned
+    from another thread, where the disposition cannot be changed.)"""
+
+    def start(self):
+        if threading.current_thread() is not threading.main_thread():
+            return super().start()
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            return super().start()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+
+
+class _WorkerContext(multiprocessing.context.SpawnContext):
+    Process = _WorkerProcess
 
 
 class LocalEvaluator:
@@ -118,19 +144,21 @@ class LocalEvaluator:
             self._instance = FMUInstance(self.settings.fmu, self.settings.fixed, unzip_directory=self._directory)
 
     def _start_pool(self) -> ProcessPoolExecutor:
+        """Start the workers (all of them now, not mid-study) and keep the pool in ``_pool``."""
         saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
         os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers before numpy loads
         try:
-            pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                       initializer=_worker_start, initargs=(self.settings,))
-            list(pool.map(_worker_pid, [0.2] * self.workers))  # start them all now, not mid-study
+            # in _pool before the workers start, so that close() shuts them down after a Ctrl-C
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=_WorkerContext(),
+                                             initializer=_worker_start, initargs=(self.settings,))
+            list(self._pool.map(_worker_pid, [0.2] * self.workers))
         finally:
             for key, value in saved.items():
                 if value is None:
                     os.environ.pop(key, None)
                 else:
                     os.environ[key] = value
-        return pool
+        return self._pool
 
     def worker_pids(self) -> list[int]:
         """Process ids of the live workers (for tests that kill one)."""

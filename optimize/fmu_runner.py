@@ -136,12 +136,17 @@ class ModelInterface:
                              f"{kinds.get(variable.type, variable.type)}") from None
 
 
+def fmi_message_text(message: bytes | None) -> str:
+    """A logger message as text: FMI 2.0 (2.1.5) doubles a literal '%' (printf-like messages) and
+    '#' (which starts a variable reference)."""
+    return (message or b"").decode("utf-8", "replace").replace("%%", "%").replace("##", "#")
+
+
 def make_callbacks(sink: list) -> fmi2CallbackFunctions:
     """FMI callbacks whose logger appends (status, category, message) to ``sink``."""
 
     def logger(environment, instance_name, status, category, message):
-        sink.append((int(status), (category or b"").decode("utf-8", "replace"),
-                     (message or b"").decode("utf-8", "replace")))
+        sink.append((int(status), (category or b"").decode("utf-8", "replace"), fmi_message_text(message)))
 
     callbacks = fmi2CallbackFunctions()
     callbacks.logger = fmi2CallbackLoggerTYPE(logger)
@@ -185,8 +190,15 @@ class FMUInstance:
     def _instantiate(self) -> None:
         self._slave = FMU2Slave(guid=self.interface.guid, unzipDirectory=str(self.unzip_directory),
                                 modelIdentifier=self.interface.model_identifier, instanceName=self.instance_name)
-        # pythonfmu forwards log records only with logging on; the FMU logs errors only.
-        self._slave.instantiate(callbacks=self._callbacks, loggingOn=True)
+        # pythonfmu's stock binary forwards log records only with logging on; the FMU logs errors only.
+        self.messages.clear()
+        try:
+            self._slave.instantiate(callbacks=self._callbacks, loggingOn=True)
+        except Exception:  # fmpy: "Failed to instantiate model" when fmi2Instantiate returns NULL
+            self._slave = None
+            said = "; ".join(dict.fromkeys(text for status, _, text in self.messages if status >= 2))
+            raise FMUError(f"{self.interface.path} could not be instantiated: {said or 'fmi2Instantiate returned NULL'}"
+                           ) from None
         self._fresh = True
 
     def _apply(self, design: Iterable[float] | None) -> None:
@@ -239,10 +251,10 @@ class FMUInstance:
             self._slave.enterInitializationMode()
             call = "fmi2ExitInitializationMode"
             self._slave.exitInitializationMode()
-        except FMICallException as error:
+        except FMICallException as error:  # the FMU's own binary: fmi2Error, reset at the next start
             raise self._failure(call, error, mark) from None
-        # pythonfmu cannot fail initialisation with fmi2Error, so the FMU logs the error and
-        # refuses to step; report it here, where it belongs.
+        # pythonfmu's stock binary cannot fail initialisation with fmi2Error, so the FMU logs the
+        # error and refuses to step; report it here, where it belongs.
         logged = [text for status, _, text in self.messages[mark:] if status >= 3]
         if logged:
             raise EvaluationError("; ".join(dict.fromkeys(logged)), 3)

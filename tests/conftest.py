@@ -1,8 +1,6 @@
-"""Shared fixtures: one FMU built per test session, from the working tree."""
+"""Shared fixtures: one FMU built per test session, from the working tree, with its own Linux
+binary (fmu_src/native/; the suite needs a C compiler: the stock-binary fallback has its own test)."""
 from __future__ import annotations
-
-import os
-import sys
 
 import pytest
 
@@ -11,20 +9,25 @@ import pytest
 def fmu_path(tmp_path_factory):
     import build_fmu
 
-    return build_fmu.build(tmp_path_factory.mktemp("fmu") / "EngineMount.fmu")
+    return build_fmu.build(tmp_path_factory.mktemp("fmu") / "EngineMount.fmu", binary="native")
 
 
-def pytest_sessionfinish(session, exitstatus):
-    session.config.engine_mount_exitstatus = int(exitstatus)
+@pytest.fixture(scope="session")
+def host(tmp_path_factory):
+    """optimize/c_host/host.c, compiled: a host process without Python."""
+    import sys
+
+    from optimize import native_host
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("the C host is built on Linux only")
+    if native_host.find_compiler() is None:
+        pytest.skip("no C compiler")
+    return native_host.compile(native_host.HOST_SOURCE, tmp_path_factory.mktemp("c_host") / "host")
 
 
-@pytest.hookimpl(trylast=True)
-def pytest_unconfigure(config):
-    """Leave without the interpreter's teardown once the results are printed: pythonfmu 0.7
-    destroys its interpreter state twice at process exit, which can corrupt the heap after
-    every test passed (docs/fmi-tools.md, "Known pythonfmu issue: a crash at process exit")."""
-    status = getattr(config, "engine_mount_exitstatus", None)
-    if status is not None:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(status)
+@pytest.fixture(scope="session")
+def extracted(fmu_path, tmp_path_factory):
+    from optimize import native_host
+
+    return native_host.extract(fmu_path, tmp_path_factory.mktemp("c_host_fmu"))
