@@ -1,5 +1,6 @@
-"""EngineMount.fmu in other FMI hosts (issue #6): libcosim (libcosimpy), a C host process without
-Python, many instances in one process, saved states, reference results, the doctor command.
+"""EngineMount.fmu in other FMI hosts (issues #6, #13): libcosim (libcosimpy and its C API), a C host
+process without Python, many instances in one process, saved states, reference results, the
+doctor command.
 
 Every host is compared with fmpy driving the same FMU with the same communication steps (or with
 the in-process model), to 1e-12 relative. docs/fmi-tools.md quotes the error texts captured here.
@@ -21,6 +22,7 @@ import fmpy
 import libcosimpy
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from libcosimpy.CosimEnums import CosimVariableType
 from libcosimpy.CosimExecution import CosimExecution
@@ -235,24 +237,43 @@ def test_libcosim_follows_the_speed_input_like_fmpy(fmu_path, unzipped):
     assert rows[-1]["crank_angle"] == pytest.approx(expected_angle, rel=1e-12)
 
 
+def fmpy_initialisation_error(unzipped, values):
+    """The message fmpy's logger gets when fmi2ExitInitializationMode refuses ``values`` (fmi2Error)."""
+    instance = FmpyInstance(unzipped)
+    with pytest.raises(FMICallException) as failure:
+        instance.initialise(values)
+    assert failure.value.status == 3
+    instance.free()
+    return next(text for status, _, text in instance.messages if status == 3)
+
+
 def test_libcosim_shows_the_parameter_error_and_stops(fmu_path, unzipped, capfd):
+    """libcosim ends the process on an fmi2Error during initialisation (see the C API test below),
+    so in a libcosim process the FMU returns it from the first step: libcosim reports it there."""
     cosim = Cosim()
     cosim.add(fmu_path, "engine", {"bore": -1.0})
     assert not cosim.execution.step(1)
     error = get_last_error_message()
-    assert "Step not complete" in error and "engine" in error
+    fmpy_error = fmpy_initialisation_error(unzipped, {"bore": -1.0})  # the same words as through fmpy
+    assert "bore = -1 m is not allowed: a finite number > 0 m" in fmpy_error
+    assert f"Simulation error: engine: Model error: {fmpy_error} (from fmi2ExitInitializationMode" in error
+    assert not cosim.execution.step(1)  # and it stays refused (FMI's error state)
     assert math.isnan(cosim.outputs("engine")["peak_mount_displacement"])
     captured = capfd.readouterr()
-    # the same words as through fmpy
-    instance = FmpyInstance(unzipped)
-    instance.initialise({"bore": -1.0})
-    fmpy_error = next(text for status, _, text in instance.messages if status == 3)
-    instance.free()
-    assert "bore = -1 m is not allowed: a finite number > 0 m" in fmpy_error
     log = captured.out  # libcosim's console log goes to standard output
     assert f"[error]   [FMI status=error, category=logStatusError] {fmpy_error}" in log
-    assert f"EngineMount (engine): error: {fmpy_error}" in captured.err  # the FMU's own copy
+    assert "EngineMount (engine): error:" not in captured.err  # no copy on stderr: the logger has it
     print(f"libcosim error: {error.strip()}\nlibcosim log: {log.strip().splitlines()[0]}")
+
+
+def test_libcosim_reports_a_bad_speed_during_the_run(fmu_path):
+    cosim = Cosim()
+    cosim.add(fmu_path, "engine")
+    cosim.run(3)
+    cosim.override("engine", {"omega": -10.0})
+    assert not cosim.execution.step(1)
+    assert "engine: Model error: omega = -10 rad/s is not allowed: a finite engine speed >= 0 rad/s" \
+        in get_last_error_message()
 
 
 def test_libcosim_has_no_state_api_so_a_saved_fmpy_state_continues_its_trajectory(fmu_path, unzipped):
@@ -324,34 +345,14 @@ def test_osp_system_structure_from_the_docs_runs_in_libcosim(fmu_path, unzipped,
 
 
 # --- a host process without Python: optimize/c_host/host.c ---------------------------------------
-@pytest.fixture(scope="module")
-def host(tmp_path_factory):
-    if not LINUX:
-        pytest.skip("the C host is built on Linux only")
-    if native_host.find_compiler() is None:
-        pytest.skip("no C compiler")
-    return native_host.compile(native_host.HOST_SOURCE, tmp_path_factory.mktemp("c_host") / "host")
-
-
-@pytest.fixture(scope="module")
-def extracted(fmu_path, tmp_path_factory):
-    return native_host.extract(fmu_path, tmp_path_factory.mktemp("c_host_fmu"))
-
-
+# The fixtures `host` (the compiled C host) and `extracted` (the session's FMU, unzipped) are in
+# conftest.py; tests/test_native_fmu.py has the tests of issue #13 (exits, statuses, environments).
 @pytest.fixture(scope="module")
 def embedding():
     embedding = native_host.python_embedding()
     if embedding.libpython is None:
         pytest.skip("this Python has no shared libpython: " + "; ".join(embedding.problems))
     return embedding
-
-
-def host_environment(embedding, drop=(), **extra):
-    env = native_host.clean_environment(embedding.environment())
-    for name in drop:
-        env.pop(name, None)
-    env.update(extra)
-    return env
 
 
 def test_the_embedding_environment_is_this_interpreters(embedding):
@@ -366,11 +367,24 @@ def test_the_embedding_environment_is_this_interpreters(embedding):
     assert ctypes.CDLL(env["LD_PRELOAD"]).Py_IsInitialized  # it is the library with the C API
 
 
+def test_the_fmu_records_this_interpreter_for_hosts_without_python(fmu_path, embedding):
+    recorded = native_host.recorded_python(fmu_path)
+    assert recorded is not None and native_host.has_own_binary(fmu_path)
+    assert recorded.version == sys.version.split()[0]
+    assert recorded.library.resolve() == embedding.libpython.resolve()
+    assert recorded.home == Path(sys.base_prefix)
+    import numpy
+    import scipy
+
+    for module in (numpy, scipy):
+        assert any(Path(module.__file__).resolve().is_relative_to(p) for p in recorded.path), module.__name__
+
+
 @pytest.mark.parametrize("values", [{}, DESIGN], ids=["default", "design"])
-def test_c_host_equals_fmpy_and_survives_unloading_the_library(host, extracted, embedding, unzipped, values):
+def test_c_host_equals_fmpy_and_survives_unloading_the_library(host, extracted, unzipped, values):
     steps = 50
     result = native_host.run(host, extracted, step=STEP, steps=steps, values=values, runs=2,
-                             env=host_environment(embedding, ENGINE_MOUNT_FMU_QUIET="1"))
+                             env=native_host.bare_environment())
     assert result.returncode == 0, result.explain() + "\n" + result.stderr
     assert result.stderr == ""
     reference = fmpy_trajectory(unzipped, values, steps, with_start=True)
@@ -384,79 +398,16 @@ def test_c_host_equals_fmpy_and_survives_unloading_the_library(host, extracted, 
           f"{largest_difference(result.rows, reference):.3g}")
 
 
-def test_c_host_logger_gets_the_error_only_with_logging_on_and_stderr_gets_a_copy(host, extracted, embedding,
-                                                                                  unzipped):
-    instance = FmpyInstance(unzipped)
-    instance.initialise({"bore": -1.0})
-    expected = next(text for status, _, text in instance.messages if status == 3)
-    instance.free()
-    # logging on, the stderr copy off: the master's logger receives the error
-    logged = native_host.run(host, extracted, step=STEP, steps=3, values={"bore": -1.0}, logging=True,
-                             env=host_environment(embedding, ENGINE_MOUNT_FMU_QUIET="1"))
-    assert logged.returncode == 6  # fmi2DoStep: fmi2Discard
-    assert f"[fmi2Error] host (logStatusError): {expected}\n" in logged.stderr
-    assert "host: fmi2DoStep(t = 0, h = " in logged.stderr and "returned fmi2Discard" in logged.stderr
-    assert len(logged.rows) == 1 and math.isnan(logged.rows[0]["peak_mount_displacement"])
-    # logging off (what many tools do by default): only the FMU's own copy on stderr
-    silent = native_host.run(host, extracted, step=STEP, steps=3, values={"bore": -1.0},
-                             env=host_environment(embedding))
-    assert silent.returncode == 6
-    assert "[fmi2Error]" not in silent.stderr
-    assert f"EngineMount (host): error: {expected}\n" in silent.stderr
-    print("C host, logging on:\n" + logged.stderr + "C host, logging off:\n" + silent.stderr)
-
-
-def _home_without_site_packages(directory: Path) -> Path:
-    """A PYTHONHOME with this Python's standard library but no site-packages (a Python without numpy)."""
-    version = f"python{sys.version_info.major}.{sys.version_info.minor}"
-    source = Path(sys.base_prefix) / "lib" / version
-    target = directory / "lib" / version
-    target.mkdir(parents=True)
-    for entry in source.iterdir():
-        if entry.name != "site-packages":
-            (target / entry.name).symlink_to(entry)
-    return directory
-
-
-FAILURES = {
-    # name: (variables to drop, variables to set (callable of tmp_path), expected exit status)
-    "no LD_PRELOAD": (("LD_PRELOAD",), {}, 3),
-    "no PYTHONHOME": (("PYTHONHOME",), {}, 4),
-    "wrong PYTHONHOME": ((), {"PYTHONHOME": lambda tmp: str(tmp)}, 1),  # Py_Initialize exits the process
-    "no numpy on PYTHONPATH": (("PYTHONPATH",), {"PYTHONHOME": lambda tmp: str(_home_without_site_packages(tmp))}, 4),
-}
-
-
-@pytest.mark.parametrize("case", list(FAILURES))
-def test_what_a_host_without_python_shows_when_the_environment_is_missing(host, extracted, embedding, tmp_path,
-                                                                          case):
-    drop, setting, expected_status = FAILURES[case]
-    env = host_environment(embedding, drop=drop, **{k: f(tmp_path) for k, f in setting.items()})
-    result = native_host.run(host, extracted, step=STEP, steps=2, logging=True, env=env)
-    print(f"--- {case}: {result.explain()}\n{result.stderr}")
-    if case == "no PYTHONHOME" and result.returncode == 0:
-        pytest.skip("this Python finds its standard library without PYTHONHOME")
-    assert result.returncode == expected_status, result.stderr
-    assert result.stdout == ""
-    if case == "no LD_PRELOAD":
-        match = re.search(r"host: cannot load the FMU: (.*)/EngineMount\.so: undefined symbol: (\w+)", result.stderr)
-        assert match and Path(match.group(1)) == extracted.directory.resolve() / "binaries" / "linux64"
-        assert hasattr(ctypes.CDLL(embedding.environment()["LD_PRELOAD"]), match.group(2))  # a libpython symbol
-    elif case == "no PYTHONHOME":
-        assert "[fmi2Fatal] host (): Fatal py exception encountered: [ctor] findClass" in result.stderr
-        assert "ModuleNotFoundError" in result.stderr
-        assert "host: fmi2Instantiate returned NULL" in result.stderr
-    elif case == "wrong PYTHONHOME":
-        assert "Fatal Python error: init_fs_encoding: failed to get the Python codec of the filesystem encoding" \
-            in result.stderr
-        assert "ModuleNotFoundError: No module named 'encodings'" in result.stderr
-    else:
-        assert "[fmi2Fatal] host (): Fatal py exception encountered: [ctor] findClass" in result.stderr
-        assert "ModuleNotFoundError(\"No module named 'numpy'\")" in result.stderr
-        assert "host: fmi2Instantiate returned NULL" in result.stderr
-        # a master that did not turn logging on learns nothing but the failure
-        silent = native_host.run(host, extracted, step=STEP, steps=2, env=env)
-        assert (silent.returncode, silent.stderr) == (4, "host: fmi2Instantiate returned NULL\n")
+def test_c_host_gets_the_error_through_its_logger_with_or_without_logging(host, extracted, unzipped):
+    expected = fmpy_initialisation_error(unzipped, {"bore": -1.0})
+    for logging in (True, False):  # errors reach the logger whatever loggingOn says; no stderr copy
+        result = native_host.run(host, extracted, step=STEP, steps=3, values={"bore": -1.0}, logging=logging)
+        assert result.returncode == 5, result.stderr  # fmi2ExitInitializationMode: fmi2Error
+        assert result.stderr == (f"[fmi2Error] host (logStatusError): {expected}\n"
+                                 "host: fmi2ExitInitializationMode returned fmi2Error\n"
+                                 "host: run 1 failed (exit status 5)\n")
+        assert result.stdout == ""
+    print("C host:\n" + result.stderr)
 
 
 # --- libcosim's C API in a process without Python (what the cosim command line does) -------------
@@ -470,7 +421,6 @@ LIBCOSIM_HOST_SOURCE = r"""
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
-#include <unistd.h>
 
 typedef void *(*create_t)(const char *, bool, int64_t);
 typedef void *(*observer_t)(void);
@@ -500,17 +450,16 @@ int main(int argc, char **argv)
     double values[256];
     for (size_t k = 0; k < n && k < 256; ++k) vrs[k] = (uint32_t)strtoul(argv[4 + k], NULL, 10);
     void *execution = create(argv[2], false, 0);
-    if (!execution) { fprintf(stderr, "cosim_run: %s\n", last_error()); fflush(stderr); _exit(3); }
+    if (!execution) { fprintf(stderr, "cosim_run: %s\n", last_error()); return 3; }
     void *observer = observer_create();
     add_observer(execution, observer);
     for (long k = 0; k < steps; ++k) {
-        if (step(execution, 1) != 0) { fprintf(stderr, "cosim_run: %s\n", last_error()); fflush(stderr); _exit(6); }
+        if (step(execution, 1) != 0) { fprintf(stderr, "cosim_run: %s\n", last_error()); return 6; }
         get_real(observer, 0, vrs, n, values);
         for (size_t j = 0; j < n; ++j) printf(j ? ",%.17g" : "%.17g", values[j]);
         printf("\n");
     }
-    fflush(stdout);
-    _exit(0);
+    return 0; /* a normal exit: libcosim's and the FMU's exit handlers run */
 }
 """
 
@@ -528,8 +477,8 @@ def cosim_host(tmp_path_factory):
     return directory / "cosim_run", library
 
 
-def test_libcosim_in_a_process_without_python_runs_the_docs_osp_config(cosim_host, fmu_path, unzipped, embedding,
-                                                                       extracted, tmp_path):
+def test_libcosim_in_a_process_without_python_runs_the_docs_osp_config(cosim_host, fmu_path, unzipped, extracted,
+                                                                       tmp_path):
     program, library = cosim_host
     text = DOCS.read_text(encoding="utf-8")
     xml = re.search(r"<!-- OspSystemStructure\.xml: tested -->\s*```xml\n(.*?)```", text, re.S).group(1)
@@ -543,7 +492,7 @@ def test_libcosim_in_a_process_without_python_runs_the_docs_osp_config(cosim_hos
     command = [str(program), str(library), str(tmp_path / "OspSystemStructure.xml"), str(steps), *vrs]
     scratch = tmp_path / "tmp"  # libcosim unpacks FMUs under TMPDIR
     scratch.mkdir()
-    env = host_environment(embedding, TMPDIR=str(scratch), ENGINE_MOUNT_FMU_QUIET="1")
+    env = native_host.bare_environment({"TMPDIR": str(scratch)})  # no LD_PRELOAD, PYTHONHOME, PYTHONPATH
     result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     rows = [dict(zip(OUTPUT_NAMES, map(float, line.split(",")), strict=True)) for line in result.stdout.splitlines()]
@@ -551,14 +500,35 @@ def test_libcosim_in_a_process_without_python_runs_the_docs_osp_config(cosim_hos
     assert len(rows) == steps
     for got, expected in zip(rows, reference, strict=True):
         assert got == outputs_of(expected)  # bit for bit
-    # without LD_PRELOAD: what `cosim run` users see
-    failed = subprocess.run(command, env=host_environment(embedding, drop=("LD_PRELOAD",), TMPDIR=str(scratch)),
-                            capture_output=True, text=True, timeout=300)
-    print(f"--- libcosim without LD_PRELOAD: exit status {failed.returncode}\n{failed.stderr}")
-    assert failed.returncode == 3
-    assert re.search(r"\[FMI Library: FMICAPI\] Could not load the FMU binary: \S+/binaries/linux64/EngineMount\.so: "
-                     r"undefined symbol: _?Py\w+", failed.stderr), failed.stderr
-    assert "cosim_run: Error loading dynamic library" in failed.stderr
+
+
+def test_libcosim_in_a_process_without_python_survives_an_invalid_parameter(cosim_host, fmu_path, unzipped,
+                                                                             extracted, tmp_path):
+    """An fmi2Error from fmi2ExitInitializationMode ends a libcosim process (std::terminate in its
+    thread pool): shown here with the FMU's workaround forced off. With it (the default in a process
+    that loaded libcosim), the first step fails with the FMU's message and the process lives."""
+    program, library = cosim_host
+    text = DOCS.read_text(encoding="utf-8")
+    xml = re.search(r"<!-- OspSystemStructure\.xml: tested -->\s*```xml\n(.*?)```", text, re.S).group(1)
+    xml = xml.replace('<InitialValue variable="balancer_mass_1">', '<InitialValue variable="bore">', 1)
+    xml = xml.replace('<Real value="0.5"/>', '<Real value="-1"/>', 1)
+    (tmp_path / "OspSystemStructure.xml").write_text(xml, encoding="utf-8")
+    shutil.copyfile(fmu_path, tmp_path / "EngineMount.fmu")
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    command = [str(program), str(library), str(tmp_path / "OspSystemStructure.xml"), "3",
+               str(extracted.variables["peak_mount_displacement"][0])]
+    expected = fmpy_initialisation_error(unzipped, {"bore": -1.0})
+    survived = subprocess.run(command, env=native_host.bare_environment({"TMPDIR": str(scratch)}),
+                              capture_output=True, text=True, timeout=300)
+    assert survived.returncode == 6, survived.stderr  # cosim_run: the step failed, reported, exit
+    assert f"cosim_run: Simulation error: engine: Model error: {expected}" in survived.stderr
+    aborted = subprocess.run(command, env=native_host.bare_environment(
+        {"TMPDIR": str(scratch), "ENGINE_MOUNT_DEFER_INITIALIZATION_ERRORS": "0"}), capture_output=True, text=True,
+        timeout=300)
+    assert aborted.returncode == -6, aborted.stderr  # SIGABRT: libcosim's std::terminate
+    assert "terminate called after throwing an instance of 'cosim::error'" in aborted.stderr
+    print(f"--- libcosim C API, bore = -1:\n{survived.stderr}--- without the workaround:\n{aborted.stderr}")
 
 
 # --- many instances in one process -------------------------------------------------------------
@@ -687,8 +657,8 @@ def test_reference_results_command_line_matches_fmpy_and_the_in_process_model(tm
 
 
 # --- doctor --------------------------------------------------------------------------------------
-@pytest.mark.skipif(not LINUX, reason="the printed lines are for Linux")
-def test_doctor_builds_a_missing_fmu_prints_the_environment_and_its_lines_suffice(tmp_path, unzipped):
+@pytest.mark.skipif(not LINUX, reason="the FMU's own binary is built on Linux")
+def test_doctor_builds_a_missing_fmu_and_proves_a_host_without_python_needs_no_environment(tmp_path, unzipped):
     fmu = tmp_path / "dist" / "EngineMount.fmu"
     result = subprocess.run([sys.executable, "-m", "optimize.doctor", "--fmu", str(fmu)], capture_output=True,
                             text=True, timeout=300, cwd=REPOSITORY)
@@ -696,38 +666,42 @@ def test_doctor_builds_a_missing_fmu_prints_the_environment_and_its_lines_suffic
     assert result.returncode == 0, result.stdout + result.stderr
     assert f"FMU {fmu} does not exist: building it with build_fmu.build()" in result.stdout
     assert fmu.is_file()
-    exports = dict(re.findall(r"^\s+export (\w+)=(\S+)$", result.stdout, re.M))
-    libpython = Path(sysconfig.get_config_var("LIBDIR")) / sysconfig.get_config_var("LDLIBRARY")
-    assert exports["LD_PRELOAD"] == str(libpython)
-    assert exports["PYTHONHOME"] == sys.base_prefix
-    assert sysconfig.get_paths()["purelib"] in exports["PYTHONPATH"].split(":")
-    for check in ("libpython", "numpy/scipy from PYTHONPATH", "fmpy (this process)", "C host"):
+    assert "A host without Python needs no environment variables" in result.stdout
+    assert "export " not in result.stdout
+    assert f"home:      {sys.base_prefix}" in result.stdout
+    for check in ("libpython", "numpy/scipy from the recorded packages", "fmpy (a Python process)",
+                  "C host (PATH only)"):
         assert re.search(rf"^  PASS  {re.escape(check)}", result.stdout, re.M), check
     assert "All checks passed." in result.stdout
-    # exactly the printed lines make the C host run the FMU it built, like fmpy does
+    # independently of the doctor: PATH alone makes the C host run the FMU it built, like fmpy
     if native_host.find_compiler() is None:
         return
     host = native_host.compile(native_host.HOST_SOURCE, tmp_path / "host")
     extracted = native_host.extract(fmu, tmp_path / "unzipped")
-    run = native_host.run(host, extracted, step=STEP, steps=20, env=native_host.clean_environment(exports))
+    run = native_host.run(host, extracted, step=STEP, steps=20, env={"PATH": "/usr/bin:/bin"})
     assert run.returncode == 0, run.stderr
     reference = fmpy_trajectory(unzipped, {}, 20, with_start=True)
     for got, expected in zip(run.rows, reference, strict=True):
         assert_close(got, expected)
 
 
-def test_doctor_fails_clearly_on_a_python_without_libpython(fmu_path, monkeypatch, capsys):
+def test_an_fmu_built_by_a_python_without_libpython_runs_in_python_hosts_and_says_why_not_elsewhere(
+        tmp_path, monkeypatch, host, capsys):
+    import build_fmu
     from optimize import doctor
 
     real = sysconfig.get_config_var
-    monkeypatch.setattr(sysconfig, "get_config_var",
-                        lambda name: 0 if name == "Py_ENABLE_SHARED" else real(name))
-    assert doctor.main(["--fmu", str(fmu_path)]) == 1
+    monkeypatch.setattr(sysconfig, "get_config_var", lambda name: 0 if name == "Py_ENABLE_SHARED" else real(name))
+    fmu = tmp_path / "EngineMount.fmu"
+    with pytest.warns(build_fmu.BinaryWarning, match=r"static build \(Py_ENABLE_SHARED = 0\).*hosts that are "
+                                                     r"themselves Python"):
+        build_fmu.build(fmu)
+    assert native_host.recorded_python(fmu).library is None
+    assert doctor.main(["--fmu", str(fmu)]) == 1
     out = capsys.readouterr().out
-    assert "WARNING: no libpython to preload" in out and "static build (Py_ENABLE_SHARED = 0)" in out
-    assert "export LD_PRELOAD" not in out and f"export PYTHONHOME={sys.base_prefix}" in out
+    assert "libpython: (none: a static build)" in out
     assert re.search(r"^  FAIL  libpython", out, re.M)
-    assert re.search(r"^  PASS  fmpy \(this process\)", out, re.M)  # the FMU itself is fine
+    assert re.search(r"^  PASS  fmpy \(a Python process\)", out, re.M)  # a Python host is fine
+    assert re.search(r"^  FAIL  C host \(PATH only\): exit status 4 \(fmi2Instantiate returned NULL\)", out, re.M)
+    assert "no libpython is recorded in" in out and "runs only in a host that is itself Python" in out
     assert "check(s) FAILED" in out
-
-

@@ -13,6 +13,7 @@ from pathlib import Path
 import fmpy
 import numpy as np
 import pytest
+from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from fmu_src import parameters as P
@@ -54,6 +55,36 @@ class Instance:
         self.slave.setupExperiment(startTime=start_time)
         self.slave.enterInitializationMode()
         self.slave.exitInitializationMode()
+
+    def errors(self):
+        return [m for status, _, m in self.messages if status == 3]
+
+    def refused_initialisation(self, **values) -> str:
+        """Initialise with invalid ``values``: fmi2ExitInitializationMode must answer fmi2Error, and
+        every step after it too (FMI's error state); the first error message."""
+        self.set(**values)
+        self.slave.setupExperiment(startTime=0.0)
+        self.slave.enterInitializationMode()
+        with pytest.raises(FMICallException) as failure:
+            self.slave.exitInitializationMode()
+        assert failure.value.status == 3, "fmi2Error from the call that cannot proceed"
+        first = self.errors()
+        assert first, f"no error logged for {values}"
+        with pytest.raises(FMICallException) as refused:
+            self.slave.doStep(0.0, 1e-3)
+        assert refused.value.status == 3
+        assert "fmi2DoStep is not allowed after fmi2ExitInitializationMode returned fmi2Error" in self.errors()[-1]
+        return first[0]
+
+    def refused_step(self, time, step) -> str:
+        """fmi2DoStep(time, step) must answer fmi2Error; the message logged for it."""
+        count = len(self.errors())
+        with pytest.raises(FMICallException) as failure:
+            self.slave.doStep(time, step)
+        assert failure.value.status == 3
+        errors = self.errors()[count:]
+        assert errors, f"no error logged for the step ({time}, {step})"
+        return errors[0]
 
     def outputs(self):
         return dict(zip(OUTPUT_NAMES, self.slave.getReal([self.vr[n] for n in OUTPUT_NAMES])))
@@ -300,40 +331,46 @@ def test_saved_state_restores_the_trajectory_exactly(fmu_path):
 ])
 def test_invalid_parameter_is_reported_and_the_instance_recovers_after_reset(fmu_path, name, value, fragment):
     instance = Instance(fmu_path)
-    instance.initialise(**{name: value})
-    errors = [m for status, _, m in instance.messages if status == 3]
-    assert errors and name in errors[0] and fragment in errors[0]
-    with pytest.raises(fmpy.fmi1.FMICallException) as failure:
-        instance.slave.doStep(0.0, 0.001)
-    assert failure.value.status == 2  # fmi2Discard: the step is refused, the host survives
-    assert all(math.isnan(v) for v in instance.outputs().values())
+    error = instance.refused_initialisation(**{name: value})
+    assert name in error and fragment in error
+    assert all(math.isnan(v) for v in instance.outputs().values())  # outputs stay readable (for diagnosis)
     instance.slave.reset()
     instance.initialise(balancer_mass_2=0.5)
     row = instance.run([CYCLE])[0]
     assert row["peak_mount_displacement"] == pytest.approx(_peak({"balancer_mass_2": 0.5}), rel=1e-12)
 
 
-def test_errors_also_reach_standard_error_when_the_master_did_not_enable_logging(fmu_path, tmp_path):
-    # fmpy's command line instantiates with logging off unless --debug-logging is given
+def test_an_invalid_parameter_makes_fmpy_fail_with_the_message_once(fmu_path, tmp_path):
+    # the command line instantiates with logging off (no --debug-logging): the error still reaches
+    # its logger, once, and it exits non-zero without writing a result
     out = tmp_path / "bad.csv"
-    result = subprocess.run(FMPY + ["simulate", str(fmu_path), "--start-values", "bore", "-1",
+    result = subprocess.run(FMPY + ["simulate", str(fmu_path), "--start-values", "engine_mass", "-250",
                                     "--output-file", str(out)], capture_output=True, text=True, timeout=300)
-    assert "bore = -1 m is not allowed: a finite number > 0 m" in result.stderr
-    rows = list(csv.DictReader(open(out, newline="")))
-    assert all(math.isnan(float(r["peak_mount_displacement"])) for r in rows)
+    message = "engine_mass = -250 kg is not allowed: a finite number > 0 kg"
+    assert result.returncode != 0
+    assert (result.stdout + result.stderr).count(message) == 1, result.stdout + result.stderr
+    assert "fmi2ExitInitializationMode failed with status 3 (error)" in result.stderr
+    assert not out.exists()
+    with pytest.raises(FMICallException) as failure:
+        fmpy.simulate_fmu(str(fmu_path), start_values={"engine_mass": -250.0})
+    assert (failure.value.function, failure.value.status) == ("fmi2ExitInitializationMode", 3)
 
 
 def test_a_wrong_communication_point_or_step_is_refused_without_harm(fmu_path):
     instance = Instance(fmu_path)
     instance.initialise()
     instance.run([0.01])
+    saved = instance.slave.getFMUstate()
+    refusals = []
     for time, step in [(0.02, 0.01), (0.01, 0.0), (0.01, -0.005), (0.01, math.inf), (0.01, math.nan)]:
-        with pytest.raises(fmpy.fmi1.FMICallException) as failure:
-            instance.slave.doStep(time, step)
-        assert failure.value.status == 2
-    assert any("does not match the FMU's time" in m for _, _, m in instance.messages)
-    assert any("communication step" in m and "> 0 s" in m for _, _, m in instance.messages)
+        refusals.append(instance.refused_step(time, step))
+        # FMI's error state: even a correct step is refused now, until a reset or a saved state
+        assert "not allowed after fmi2DoStep returned fmi2Error" in instance.refused_step(0.01, 0.01)
+        instance.slave.setFMUstate(saved)
+    assert "communication point 0.02 s does not match the FMU's time 0.01 s" in refusals[0]
+    assert all("communication step" in m and "> 0 s" in m for m in refusals[1:])
     after = instance.run([0.01], start_time=0.01)[0]
+    instance.slave.freeFMUstate(saved)
     reference = Simulation({})
     reference.advance(0.02)
     assert_close(after, reference.outputs())

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import fmpy
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -122,9 +121,4 @@ def test_through_the_fmu_invalid_sets_are_refused_with_their_name(instance, case
     name, values = case
     instance.slave.reset()
     instance.messages.clear()
-    instance.initialise(**values)
-    errors = [m for status, _, m in instance.messages if status == 3]
-    assert errors and f"{name} = " in errors[0]
-    with pytest.raises(fmpy.fmi1.FMICallException) as failure:
-        instance.slave.doStep(0.0, 1e-3)
-    assert failure.value.status == 2
+    assert f"{name} = " in instance.refused_initialisation(**values)

@@ -24,14 +24,10 @@ POSITIVE = [s.name for s in P.PARAMETERS if s.kind is float and s.exclusive_mini
 
 
 # --- the FMU ---------------------------------------------------------------------------------
-def refused(instance: Instance, name: str) -> str:
-    """The error record of a failed initialisation, after checking the step is refused."""
-    errors = [m for status, _, m in instance.messages if status == 3]
-    assert errors, f"no error logged for {name}"
-    with pytest.raises(fmpy.fmi1.FMICallException) as failure:
-        instance.slave.doStep(0.0, 1e-3)
-    assert failure.value.status == 2
-    return errors[0]
+def refused(instance: Instance, **values) -> str:
+    """The error record of an initialisation with ``values`` on a reset instance, after checking
+    that fmi2ExitInitializationMode and the next step answer fmi2Error."""
+    return fresh(instance).refused_initialisation(**values)
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +44,7 @@ def fresh(instance: Instance) -> Instance:
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "+inf", "-inf"])
 def test_non_finite_value_of_every_real_parameter(instance, bad):
     for name in REALS:
-        fresh(instance).initialise(**{name: bad})
-        message = refused(instance, name)
+        message = refused(instance, **{name: bad})
         assert f"{name} = " in message and "finite" in message, message
     fresh(instance).initialise()
     assert math.isfinite(instance.run([0.01])[0]["peak_mount_displacement"])  # and the instance still works
@@ -58,8 +53,7 @@ def test_non_finite_value_of_every_real_parameter(instance, bad):
 @pytest.mark.parametrize("bad", [0.0, -2.5], ids=["zero", "negative"])
 def test_zero_and_negative_masses_stiffnesses_lengths_inertias(instance, bad):
     for name in POSITIVE:
-        fresh(instance).initialise(**{name: bad})
-        message = refused(instance, name)
+        message = refused(instance, **{name: bad})
         assert f"{name} = " in message and ("> 0" in message or "(0, " in message), message
 
 
@@ -71,16 +65,14 @@ def test_zero_and_negative_masses_stiffnesses_lengths_inertias(instance, bad):
     ({"firing_angle_3": 90.0}, "firing_angle_3", "top dead centre"),
 ])
 def test_rule_violations(instance, values, name, fragment):
-    fresh(instance).initialise(**values)
-    message = refused(instance, name)
+    message = refused(instance, **values)
     assert name in message and fragment in message, message
 
 
 def test_garbled_pressure_trace(instance, tmp_path):
     trace = tmp_path / "garbled.csv"
     trace.write_bytes(b"\x00\xff\xfe garbage \x89PNG\r\n")
-    fresh(instance).initialise(pressure_trace_file=str(trace))
-    message = refused(instance, "pressure_trace_file")
+    message = refused(instance, pressure_trace_file=str(trace))
     assert "pressure_trace_file" in message and str(trace) in message
 
 
@@ -88,12 +80,17 @@ def test_garbled_pressure_trace(instance, tmp_path):
 def test_bad_speed_at_run_time_is_refused_and_changes_nothing(instance, omega):
     fresh(instance).initialise()
     instance.run([0.01])
+    saved = instance.slave.getFMUstate()
     instance.set(omega=omega)
-    with pytest.raises(fmpy.fmi1.FMICallException) as failure:
-        instance.slave.doStep(0.01, 0.01)
-    assert failure.value.status == 2
-    assert any("omega = " in m and "rad/s" in m for _, _, m in instance.messages)
-    instance.set(omega=159.0)
+    message = instance.refused_step(0.01, 0.01)
+    assert "omega = " in message and "rad/s" in message and "the step was not taken" in message
+    if omega == -10.0:
+        assert "omega = -10 rad/s is not allowed: a finite engine speed >= 0 rad/s" in message
+    # FMI's error state until the state saved before (with omega = 159) is restored: then the run
+    # continues exactly
+    assert "not allowed after fmi2DoStep returned fmi2Error" in instance.refused_step(0.01, 0.01)
+    instance.slave.setFMUstate(saved)
+    instance.slave.freeFMUstate(saved)
     after = instance.run([0.01], start_time=0.01)[0]
     reference = Simulation({})
     reference.advance(0.02)
@@ -217,18 +214,22 @@ def test_a_killed_study_resumes_to_the_uninterrupted_result(fmu_path, tmp_path):
 
 
 # --- misuse of the FMI interface by a master ----------------------------------------------------------
-def test_setting_an_output_a_fixed_parameter_or_a_wrong_type_is_logged_and_ignored(instance):
+def test_setting_an_output_a_fixed_parameter_or_a_wrong_type_is_refused_and_changes_nothing(instance):
     fresh(instance).initialise()
     instance.run([0.01])
     before = instance.outputs()
+    saved = instance.slave.getFMUstate()
     slave, vr = instance.slave, instance.vr
-    slave.setReal([vr["peak_mount_displacement"]], [1.0])              # an output
-    slave.setReal([vr["crank_mass"]], [9.0])                            # fixed, after initialisation
-    slave.setBoolean([vr["bore"]], [True])                              # a Real set as a Boolean
-    messages = [m for status, _, m in instance.messages if status == 3]
-    assert any("peak_mount_displacement is an output and cannot be set" in m for m in messages)
-    assert any("crank_mass is a fixed parameter" in m for m in messages)
-    assert any(f"value reference {vr['bore']} is not a Boolean variable" in m for m in messages)
+    for setter, name, value, fragment in [
+            (slave.setReal, "peak_mount_displacement", 1.0, "peak_mount_displacement is an output and cannot be set"),
+            (slave.setReal, "crank_mass", 9.0, "crank_mass is a fixed parameter"),       # after initialisation
+            (slave.setBoolean, "bore", True, f"value reference {vr['bore']} is not a Boolean variable")]:
+        with pytest.raises(fmpy.fmi1.FMICallException) as failure:
+            setter([vr[name]], [value])
+        assert failure.value.status == 3
+        assert fragment in instance.errors()[-1]
+        slave.setFMUstate(saved)  # the way out of FMI's error state without a reset
+    slave.freeFMUstate(saved)
     assert instance.outputs() == before  # nothing changed, and the instance steps on
     after = instance.run([0.01], start_time=0.01)[0]
     reference = Simulation({})
