@@ -3,6 +3,7 @@
     .venv/bin/python bench/benchmarks.py            # all sections, a few minutes
     .venv/bin/python bench/benchmarks.py --quick    # fewer repeats
     .venv/bin/python bench/benchmarks.py --only a b
+    .venv/bin/python bench/benchmarks.py --only b --binary stock   # with pythonfmu's binary instead
 
 Sections (issue numbers of the project):
   solver  #2   one steady-state cycle in-process against a textbook per-step RK4 loop (target >= 50x)
@@ -71,10 +72,11 @@ def fmt(seconds: float) -> str:
     return f"{seconds:.2f} s"
 
 
-def build_fmu() -> Path:
+def build_fmu(binary: str = "native") -> Path:
     import build_fmu
 
-    return build_fmu.build(HERE.parent / "dist" / "EngineMount.fmu")
+    name = "EngineMount.fmu" if binary == "native" else f"EngineMount_{binary}.fmu"
+    return build_fmu.build(HERE.parent / "dist" / name, binary=binary)
 
 
 # --- the three ways of evaluating one steady-state cycle -------------------------------------------
@@ -273,6 +275,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats (noisier)")
     parser.add_argument("--only", nargs="+", choices=["solver", "a", "b", "c", "d", "e"], default=None)
+    parser.add_argument("--binary", choices=["native", "stock"], default="native",
+                        help="the FMU's Linux binary: its own (default, what build_fmu.py ships) or pythonfmu's")
     args = parser.parse_args(argv)
     args.repeats = 5 if args.quick else 9
     args.repeats_slow = 3 if args.quick else 5
@@ -281,9 +285,9 @@ def main(argv=None) -> int:
     wanted = set(args.only or ["solver", "a", "b", "c", "d", "e"])
     os.environ.setdefault("ENGINE_MOUNT_FMU_QUIET", "1")
     rows: list[tuple[str, str, str, str]] = []
-    fmu = build_fmu() if wanted & {"a", "b", "d"} else None
+    fmu = build_fmu(args.binary) if wanted & {"a", "b", "d"} else None
     print(f"machine: {platform.platform()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"numpy {np.__version__}", flush=True)
+          f"numpy {np.__version__}, FMU binary: {args.binary}", flush=True)
     solver = section_solver(args, rows) if "solver" in wanted else None
     if wanted & {"a", "b"}:
         section_a_b(args, rows, fmu, solver)

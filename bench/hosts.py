@@ -1,0 +1,348 @@
+"""EngineMount.fmu in other FMI hosts: does it load and run, does it agree with fmpy, does the
+host process exit cleanly? The table of docs/fmi-tools.md ("Hosts the FMU was run in").
+
+    .venv/bin/python bench/hosts.py                         # the hosts installed in this venv
+    .venv/bin/python bench/hosts.py --exits 20 \\
+        --python ecospy=/tmp/hosts-venv/bin/python --python cofmupy=/tmp/cofmupy-venv/bin/python \\
+        --python gemseo-fmu=/tmp/gemseo-venv/bin/python
+
+Every host runs the same experiment (the DESIGN below, STEPS steps of STEP) in a
+process of its own, once per exit counted: the outputs after each step are compared with fmpy's
+(largest relative difference over all outputs and steps), and an exit is a crash when the
+process ends by a signal or with a status other than the host's success. The hosts that are
+Python packages are run with the interpreter given for them by --python NAME=PATH (a throwaway
+virtual environment: they pin their own fmpy versions), or this one; a host that is not
+installed there is reported as such. The C host and libcosim's C API are compiled here (needs a
+C compiler); the `ecos` command line comes with ecospy.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPOSITORY = HERE.parent
+sys.path.insert(0, str(REPOSITORY))
+sys.path.insert(0, str(REPOSITORY / "tests"))
+
+from optimize import native_host  # noqa: E402
+
+STEP = 0.001        # exactly 1,000,000 ns: libcosim's and ecos's clocks
+STEPS = 40
+DESIGN = {"balancer_mass_1": 0.42, "balancer_lead_angle_1": 163.0, "balancer_mass_3": 0.77,
+          "balancer_lead_angle_3": 12.5, "gas_pressure_scale": 0.8}  # Reals only: gemseo-fmu sets Reals
+
+# Each host: a program that prints one JSON line, {"rows": [[output values after step k], ...],
+# "names": [...], "version": "..."}. {fmu}, {steps}, {step}, {design} are filled in.
+PYTHON_HOSTS = {
+    "fmpy": ("fmpy", '''
+import json, fmpy
+from fmpy.fmi2 import FMU2Slave
+fmu, design = {fmu!r}, {design!r}
+d = fmpy.read_model_description(fmu)
+v = {{x.name: x for x in d.modelVariables}}
+names = [x.name for x in d.modelVariables if x.causality == "output"]
+s = FMU2Slave(guid=d.guid, unzipDirectory=fmpy.extract(fmu), modelIdentifier="EngineMount", instanceName="fmpy")
+s.instantiate()
+for n, x in design.items():
+    (s.setBoolean if v[n].type == "Boolean" else s.setReal)([v[n].valueReference], [x])
+s.setupExperiment(startTime=0.0); s.enterInitializationMode(); s.exitInitializationMode()
+s.getReal([v[n].valueReference for n in names])
+rows, t = [], 0.0
+for k in range({steps}):
+    s.doStep(t, {step}); t += {step}
+    rows.append(s.getReal([v[n].valueReference for n in names]))
+s.terminate(); s.freeInstance()
+print(json.dumps({{"rows": rows, "names": names, "version": "fmpy " + fmpy.__version__}}))
+'''),
+    "libcosimpy": ("libcosimpy", '''
+import json, importlib.metadata
+from libcosimpy.CosimEnums import CosimVariableType
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimObserver import CosimObserver
+from libcosimpy.CosimSlave import CosimLocalSlave
+fmu, design = {fmu!r}, {design!r}
+e = CosimExecution.from_step_size(round({step} * 1e9))
+o = CosimObserver.create_last_value(); e.add_observer(o)
+slave = CosimLocalSlave(fmu_path=fmu, instance_name="engine")
+i = e.add_local_slave(slave)
+v = {{x.name.decode(): x for x in e.slave_variables(i)}}
+names = [n for n, x in v.items() if x.causality == 2]
+for n, x in design.items():
+    (e.boolean_initial_value if isinstance(x, bool) else e.real_initial_value)(i, v[n].reference, x)
+rows = []
+for k in range({steps}):
+    assert e.step(1)
+    rows.append(o.last_real_values(i, [v[n].reference for n in names]))
+print(json.dumps({{"rows": rows, "names": names, "version": "libcosimpy " + importlib.metadata.version("libcosimpy"),
+                   "points": "libcosim"}}))
+'''),
+    "ecospy": ("ecospy", '''
+import json, importlib.metadata, os
+from ecospy import EcosSimulation, EcosSimulationStructure
+fmu, design, proxy = {fmu!r}, {design!r}, {proxy!r}
+names = {names!r}
+with EcosSimulationStructure() as ss:
+    ss.add_model("engine", ("proxyfmu://localhost?file=" + fmu) if proxy else fmu)
+    ss.add_parameter_set("design", {{f"engine::{{n}}": x for n, x in design.items()}})
+    with EcosSimulation(structure=ss, step_size={step}) as sim:
+        sim.init(parameter_set="design")
+        rows = []
+        for k in range({steps}):
+            sim.step()
+            rows.append([sim.get_real(f"engine::{{n}}") for n in names])
+        sim.terminate()
+print(json.dumps({{"rows": rows, "names": names, "version": "ecospy " + importlib.metadata.version("ecospy")
+                   + (" (proxyfmu)" if proxy else " (in-process)")}}))
+'''),
+    "cofmupy": ("cofmupy", '''
+import json, importlib.metadata, tempfile, os
+from cofmupy import Coordinator
+fmu, design, names = {fmu!r}, {design!r}, {names!r}
+# cofmupy sets an unconnected input to 0 unless it is initialised: omega = 0, a stopped engine
+config = {{"fmus": [{{"id": "engine", "path": fmu, "initialization": {{**design, "omega": 159.0}}}}],
+           "connections": []}}
+path = os.path.join(tempfile.mkdtemp(), "config.json")
+open(path, "w").write(json.dumps(config))
+c = Coordinator(); c.start(path)
+rows = []
+for k in range({steps}):
+    c.do_step({step})
+    rows.append([float(c.get_variable(("engine", n))[-1]) for n in names])
+print(json.dumps({{"rows": rows, "names": names, "version": "cofmupy " + importlib.metadata.version("cofmupy")
+                   + ", fmpy " + importlib.metadata.version("fmpy")}}))
+'''),
+    "gemseo-fmu": ("gemseo_fmu", '''
+import json, importlib.metadata
+import numpy as np
+from gemseo_fmu.disciplines.fmu_discipline import FMUDiscipline
+fmu, design, names = {fmu!r}, {design!r}, {names!r}
+d = FMUDiscipline(fmu, input_names=list(design), output_names=names, initial_time=0.0,
+                  final_time={steps} * {step}, time_step={step})
+out = d.execute({{n: np.array([float(x)]) for n, x in design.items()}})
+rows = [[float(out[n][k]) for n in names] for k in range(1, {steps} + 1)]
+print(json.dumps({{"rows": rows, "names": names, "version": "gemseo-fmu " + importlib.metadata.version("gemseo-fmu")
+                   + ", fmpy " + importlib.metadata.version("fmpy")}}))
+'''),
+}
+
+
+NATIVE_HOSTS = ("C host", "libcosim C API")
+
+
+def fmpy_reference(fmu: Path, points: str) -> tuple[list[str], list[list[float]]]:
+    """fmpy in a process of this interpreter: uniform steps of STEP, or libcosim's nanosecond
+    points (t = k * 1e6 ns / 1e9, h the difference of two such times)."""
+    code = f'''
+import json, fmpy
+from fmpy.fmi2 import FMU2Slave
+fmu, design = {str(fmu)!r}, {DESIGN!r}
+d = fmpy.read_model_description(fmu)
+v = {{x.name: x for x in d.modelVariables}}
+names = [x.name for x in d.modelVariables if x.causality == "output"]
+s = FMU2Slave(guid=d.guid, unzipDirectory=fmpy.extract(fmu), modelIdentifier="EngineMount", instanceName="reference")
+s.instantiate()
+for n, x in design.items():
+    (s.setBoolean if v[n].type == "Boolean" else s.setReal)([v[n].valueReference], [x])
+s.setupExperiment(startTime=0.0); s.enterInitializationMode(); s.exitInitializationMode()
+s.getReal([v[n].valueReference for n in names])
+rows = []
+times = [k * {round(STEP * 1e9)} / 1e9 for k in range({STEPS} + 1)]
+for k in range({STEPS}):
+    t, h = ({points!r} == "libcosim") and (times[k], times[k + 1] - times[k]) or (k * {STEP}, {STEP})
+    s.doStep(t, h)
+    rows.append(s.getReal([v[n].valueReference for n in names]))
+print(json.dumps([names, rows]))
+'''
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    if result.returncode != 0:
+        raise RuntimeError(result.stderr)
+    return json.loads(result.stdout.splitlines()[-1])
+
+
+def difference(rows, names, reference_names, reference) -> float:
+    index = [reference_names.index(n) for n in names]
+    worst = 0.0
+    if len(rows) != len(reference):
+        return math.inf
+    for got, expected in zip(rows, reference, strict=True):
+        for value, k in zip(got, index, strict=True):
+            y = expected[k]
+            if value != y:
+                worst = max(worst, abs(value - y) / max(abs(y), 1e-300))
+    return worst
+
+
+def run_python_host(name: str, python: str, fmu: Path, names: list[str], proxy: bool = False):
+    module, template = PYTHON_HOSTS[name]
+    code = template.format(fmu=str(fmu), steps=STEPS, step=STEP, design=DESIGN, names=names, proxy=proxy)
+    with tempfile.TemporaryDirectory(prefix="engine_mount_host_") as directory:
+        result = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=600, cwd=directory,
+                                env={**os.environ, "TMPDIR": directory})
+    return result
+
+
+def installed(python: str, module: str) -> bool:
+    return subprocess.run([python, "-c", f"import {module}"], capture_output=True, timeout=120).returncode == 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--fmu", type=Path, default=None, help="the FMU (default: build one with build_fmu.py)")
+    parser.add_argument("--exits", type=int, default=10, help="process exits per host (default 10)")
+    parser.add_argument("--python", action="append", default=[], metavar="HOST=PYTHON",
+                        help="interpreter for a Python host (fmpy, libcosimpy, ecospy, cofmupy, gemseo-fmu)")
+    args = parser.parse_args(argv)
+    pythons = dict(item.split("=", 1) for item in args.python)
+    with tempfile.TemporaryDirectory(prefix="engine_mount_hosts_") as scratch:
+        scratch = Path(scratch)
+        fmu = args.fmu
+        if fmu is None:
+            import build_fmu
+
+            fmu = build_fmu.build(scratch / "EngineMount.fmu")
+        fmu = Path(fmu).resolve()
+        print(f"machine: {platform.platform()}, Python {platform.python_version()}, FMU {fmu} "
+              f"({'its own binary' if native_host.has_own_binary(fmu) else 'pythonfmu binary'})", flush=True)
+        references = {points: fmpy_reference(fmu, points) for points in ("uniform", "libcosim")}
+        names = references["uniform"][0]
+        table = []
+
+        def record(host, how, results, parse):
+            crashes = [r for r in results if r.returncode != 0]
+            good = [r for r in results if r.returncode == 0 and ('{"rows"' in r.stdout or host in NATIVE_HOSTS)]
+            if not good:
+                table.append((host, how, "does not run: " + (results[0].stderr.strip().splitlines() or ["?"])[-1],
+                              "", f"{len(crashes)} of {len(results)}"))
+                return
+            version, rows, row_names, points = parse(good[0])
+            reference_names, reference = references[points]
+            worst = difference(rows, row_names, reference_names, reference)
+            signals = sorted({-r.returncode for r in crashes if r.returncode < 0})
+            table.append((host if not version else version, how, f"{worst:.3g}" + (" (same points)" if points ==
+                                                                                   "libcosim" else ""),
+                          f"{len(rows)} steps x {len(row_names)} outputs",
+                          f"{len(crashes)} of {len(results)}" + (f" (signals {signals})" if signals else "")))
+
+        def parse_json(result):
+            data = json.loads(next(line for line in reversed(result.stdout.splitlines())
+                                   if line.startswith('{"rows"')))
+            return data["version"], data["rows"], data["names"], data.get("points", "uniform")
+
+        for host, how, proxy in [("fmpy", "FMU2Slave, in the host's Python", False),
+                                 ("libcosimpy", "CosimExecution, local slave, in the host's Python", False),
+                                 ("ecospy", "EcosSimulation, in the host's Python", False),
+                                 ("ecospy", "EcosSimulation with proxyfmu:// (a proxy process without Python)", True),
+                                 ("cofmupy", "Coordinator, in the host's Python", False),
+                                 ("gemseo-fmu", "FMUDiscipline, in the host's Python", False)]:
+            python = pythons.get(host, sys.executable)
+            module = PYTHON_HOSTS[host][0]
+            if not installed(python, module):
+                table.append((host, how, f"not installed for {python}", "", ""))
+                continue
+            print(f"{host}{' (proxy)' if proxy else ''}: {args.exits} runs", flush=True)
+            results = [run_python_host(host, python, fmu, names, proxy) for _ in range(args.exits)]
+            record(host, how, results, parse_json)
+
+        # hosts without Python: the C host, libcosim's C API, the ecos command line
+        compiler = native_host.find_compiler()
+        extracted = native_host.extract(fmu, scratch / "unzipped")
+        if compiler:
+            host = native_host.compile(native_host.HOST_SOURCE, scratch / "host", compiler)
+            command = native_host.host_command(host, extracted, step=STEP, steps=STEPS, values=DESIGN)
+            print(f"C host: {args.exits} runs", flush=True)
+            results = [subprocess.run(command, env=native_host.bare_environment(), capture_output=True, text=True,
+                                      timeout=300) for _ in range(args.exits)]
+
+            def parse_c_host(result):
+                rows = native_host.parse_csv(result.stdout)[0][1:]
+                row_names = [n for n in rows[0] if n != "time"]
+                return "optimize/c_host/host.c", [[r[n] for n in row_names] for r in rows], row_names, "uniform"
+
+            record("C host", "dlopen, PATH only, returns from main", results, parse_c_host)
+            cosim = _libcosim_c_api(scratch, compiler, fmu, extracted, names, args.exits)
+            if cosim is not None:
+                record("libcosim C API", "libcosimc from libcosimpy, PATH only, returns from main", *cosim)
+        ecos = _ecos_command_line(pythons.get("ecospy", sys.executable))
+        if ecos is not None:
+            results = []
+            for k in range(args.exits):
+                directory = scratch / f"ecos{k}"
+                directory.mkdir()
+                shutil.copyfile(fmu, directory / "EngineMount.fmu")
+                results.append(subprocess.run([str(ecos), "simulate", "--path", "EngineMount.fmu", "--stopTime",
+                                               repr(STEPS * STEP), "--stepSize", repr(STEP), "-l", "err",
+                                               "--noParallel"], cwd=directory, capture_output=True, text=True,
+                                              env=native_host.bare_environment(), timeout=300))
+
+            crashes = [r for r in results if r.returncode != 0]
+            table.append(("ecos command line", "`ecos simulate`, PATH only", "runs (default parameters)", "",
+                          f"{len(crashes)} of {len(results)}"))
+    print("\n| host | how | largest relative difference to fmpy | compared | crashes in exits |\n|---|---|---|---|---|")
+    for row in table:
+        print("| " + " | ".join(row) + " |")
+    return 0
+
+
+def _libcosim_c_api(scratch: Path, compiler: str, fmu: Path, extracted, names, exits):
+    """libcosim's C API (the libcosimc that libcosimpy ships) in a process without Python."""
+    try:
+        import libcosimpy
+    except ImportError:
+        return None
+    from test_fmi_tools import LIBCOSIM_HOST_SOURCE
+
+    source = scratch / "cosim_run.c"
+    source.write_text(LIBCOSIM_HOST_SOURCE, encoding="utf-8")
+    program = scratch / "cosim_run"
+    subprocess.run([compiler, "-std=c99", "-O2", str(source), "-o", str(program), "-ldl"], check=True)
+    library = Path(libcosimpy.__file__).parent / "libcosimc" / "libcosimc.so"
+    values = "".join(f'<InitialValue variable="{n}"><{"Boolean" if isinstance(x, bool) else "Real"} '
+                     f'value="{str(x).lower() if isinstance(x, bool) else x}"/></InitialValue>'
+                     for n, x in DESIGN.items())
+    config = scratch / "cosim" / "OspSystemStructure.xml"
+    config.parent.mkdir()
+    shutil.copyfile(fmu, config.parent / "EngineMount.fmu")
+    config.write_text(f'<?xml version="1.0" encoding="utf-8"?><OspSystemStructure '
+                      f'xmlns="http://opensimulationplatform.com/MSMI/OSPSystemStructure" version="0.1">'
+                      f'<StartTime>0.0</StartTime><BaseStepSize>{STEP}</BaseStepSize><Algorithm>fixedStep</Algorithm><Simulators>'
+                      f'<Simulator name="engine" source="EngineMount.fmu"><InitialValues>{values}</InitialValues>'
+                      f'</Simulator></Simulators></OspSystemStructure>', encoding="utf-8")
+    vrs = [str(extracted.variables[n][0]) for n in names]
+    print(f"libcosim C API: {exits} runs", flush=True)
+    results = []
+    for k in range(exits):
+        tmp = scratch / f"cosim_tmp{k}"
+        tmp.mkdir()
+        results.append(subprocess.run([str(program), str(library), str(config), str(STEPS), *vrs],
+                                      env=native_host.bare_environment({"TMPDIR": str(tmp)}), capture_output=True,
+                                      text=True, timeout=300))
+
+    def parse(result):
+        import importlib.metadata
+
+        rows = [list(map(float, line.split(","))) for line in result.stdout.splitlines()]
+        return f"libcosimc (libcosimpy {importlib.metadata.version('libcosimpy')})", rows, names, "libcosim"
+
+    return results, parse
+
+
+def _ecos_command_line(python: str) -> Path | None:
+    result = subprocess.run([python, "-c", "import ecospy, os; print(os.path.dirname(ecospy.__file__))"],
+                            capture_output=True, text=True, timeout=120)
+    if result.returncode != 0:
+        return None
+    ecos = Path(result.stdout.strip()) / "binaries" / "ecos"
+    return ecos if ecos.is_file() and os.access(ecos, os.X_OK) else None
+
+
+if __name__ == "__main__":
+    sys.exit(main())
