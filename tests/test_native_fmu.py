@@ -35,7 +35,6 @@ from test_fmu import Instance, assert_close
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 STEP = 0.001
-LINUX = sys.platform.startswith("linux")
 
 
 def fmpy_rows(fmu_path, steps, values=None, step=STEP):
@@ -271,7 +270,7 @@ def test_the_python_can_be_changed_by_editing_the_resources_file(host, extracted
     environment.write_text("\n".join(f"path={packages}" if line.startswith("path=") else line for line in lines) + "\n")
     result = native_host.run(host, copy, step=STEP, steps=1)
     assert result.returncode == 4
-    assert f"EngineMount needs numpy" in result.stderr and f"packages searched in: {packages})" in result.stderr
+    assert "EngineMount needs numpy" in result.stderr and f"packages searched in: {packages})" in result.stderr
 
 
 # --- the fallback: pythonfmu's stock binary -----------------------------------------------------------
