@@ -2,6 +2,7 @@
 
     engine-mount study --out results/study          # the paper's 3 x 3 grid, 5 runs each
     engine-mount run --crossover 0.6 --mutation 0.05 --out results/run
+    engine-mount run --omega 100,159,250 --out results/robust   # worst case over three speeds
     engine-mount study --resume results/study       # continue a study that was killed
     engine-mount doctor                             # what a non-Python FMI host needs
 """
@@ -21,7 +22,7 @@ from fmu_src.atomic import atomic_write_text
 
 from . import report
 from .evaluation import EvaluationSettings, LocalEvaluator
-from .fmu_runner import DESIGN_NAMES, FMUError, ModelInterface, cycle_duration
+from .fmu_runner import DEFAULT_OBJECTIVE, DESIGN_NAMES, SPEED_INPUT, FMUError, ModelInterface, cycle_duration
 from .study import (PAPER_CROSSOVER, PAPER_MUTATION, UNBALANCED, Study, StudyConfig, StudyError,
                     expected_generations, file_sha256, run_study)
 
@@ -53,6 +54,33 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _speeds(text: str) -> tuple[float, ...]:
+    """W1,W2,... [rad/s]: finite, > 0 (a steady-state cycle needs a running engine), no repeats."""
+    speeds = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a speed in rad/s (give W1,W2,...)") from None
+        if not (math.isfinite(value) and value > 0.0):
+            raise argparse.ArgumentTypeError(f"{value:g} rad/s is not allowed: every speed must be finite and > 0 "
+                                             "rad/s (a steady-state cycle needs a running engine)")
+        if value in speeds:
+            raise argparse.ArgumentTypeError(f"{value:g} rad/s is listed twice")
+        speeds.append(value)
+    return tuple(speeds)
+
+
+def add_objective_options(parser: argparse.ArgumentParser) -> None:
+    """--objective and --omega (run, study, compare)."""
+    parser.add_argument("--objective", default=DEFAULT_OBJECTIVE, metavar="NAME",
+                        help=f"the peak output of the FMU to minimise (default {DEFAULT_OBJECTIVE}; "
+                             "peak_mount_displacement is the paper's literal objective)")
+    parser.add_argument("--omega", type=_speeds, default=None, metavar="W1,W2,...",
+                        help="engine speeds [rad/s]: a design's value is the worst of the objective over these "
+                             "speeds, each at its own steady state (default: the single start speed)")
+
+
 def _assignment(text: str) -> tuple[str, str]:
     name, separator, value = text.partition("=")
     if not separator or not name.strip():
@@ -78,6 +106,7 @@ def _common(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                         help="evaluate on the Dask cluster of this scheduler instead of local workers")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_objective_options(parser)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -154,16 +183,43 @@ def prepare_output(out: Path | None, resume: Path | None) -> Path:
                               why=f"a study; continue it with --resume {out} or choose another directory")
 
 
-def horizon_for(args, fixed: dict, interface: ModelInterface) -> float:
-    if args.horizon is not None:
-        if not (math.isfinite(args.horizon) and args.horizon > 0):
-            raise UsageError(f"--horizon {args.horizon}: must be a finite time > 0 s")
-        return args.horizon
-    omega = fixed.get("omega", interface.variables["omega"].start)
-    omega = float(omega) if omega is not None else 159.0
+def horizon_for(horizon: float | None, fixed: dict, interface: ModelInterface) -> float:
+    """--horizon, else one 720 deg cycle at the single start speed [s]."""
+    if horizon is not None:
+        if not (math.isfinite(horizon) and horizon > 0):
+            raise UsageError(f"--horizon {horizon}: must be a finite time > 0 s")
+        return horizon
+    omega = start_speed(fixed, interface)
     if not (math.isfinite(omega) and omega > 0):
         raise UsageError(f"--set omega={omega}: the start speed must be > 0 rad/s for the default horizon")
     return cycle_duration(omega)
+
+
+def start_speed(fixed: dict, interface: ModelInterface) -> float:
+    """The single start speed [rad/s]: --set omega=W, else the FMU's start value."""
+    omega = fixed.get(SPEED_INPUT, interface.start_speed())
+    return float(omega) if omega is not None else 159.0
+
+
+def objective_for(args, interface: ModelInterface) -> str:
+    try:
+        return interface.check_objective(args.objective)
+    except ValueError as error:
+        raise UsageError(f"--objective {args.objective}: {error}") from None
+
+
+def speeds_for(omega: tuple[float, ...] | None, horizon: float | None, fixed: dict,
+               interface: ModelInterface) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(speeds [rad/s], horizon of each [s]) from --omega (one 720 deg cycle at each speed unless
+    --horizon), else the single start speed with horizon_for's horizon."""
+    if omega is None:
+        return (start_speed(fixed, interface),), (horizon_for(horizon, fixed, interface),)
+    if SPEED_INPUT in fixed:
+        raise UsageError(f"--omega {','.join(f'{w:g}' for w in omega)} and --set omega={fixed[SPEED_INPUT]:g} "
+                         "both give the speed: use --omega alone (--set omega=W is the single start speed)")
+    if horizon is not None:
+        return tuple(omega), (horizon_for(horizon, fixed, interface),) * len(omega)
+    return tuple(omega), tuple(cycle_duration(w) for w in omega)
 
 
 class Progress:
@@ -177,7 +233,8 @@ class Progress:
     def __call__(self, study: Study, evaluations: int) -> None:
         if self.bar is not None:
             self.bar.update(1)
-            self.bar.set_postfix_str(f"best D {1e3 * study.best_value():.4f} mm, {evaluations} evaluations")
+            best = report.quantity(study.config.objective, study.best_value())
+            self.bar.set_postfix_str(f"best {best}, {evaluations} evaluations")
 
     def close(self) -> None:
         if self.bar is not None:
@@ -214,20 +271,22 @@ def optimise(args) -> int:
         if config.fmu_sha256 != sha256:
             raise UsageError(f"--fmu {fmu} is not the FMU this study was started with (sha256 differs); "
                              "rebuild the same sources or start a new study")
-        fixed, horizon = dict(config.fixed), config.horizon
     else:
         fixed = fixed_parameters(interface, args.fixed)
-        horizon = horizon_for(args, fixed, interface)
+        objective = objective_for(args, interface)
+        speeds, horizons = speeds_for(args.omega, args.horizon, fixed, interface)
         grid = ([(args.crossover, args.mutation)] if args.command == "run"
                 else [(c, m) for c in args.crossover for m in args.mutation])
-        config = StudyConfig(sha256, horizon, args.iterations, args.runs, args.seed, tuple(grid), fixed)
-    settings = EvaluationSettings(str(fmu), horizon, fixed)
+        config = StudyConfig(sha256, horizons[0], args.iterations, args.runs, args.seed, tuple(grid), fixed,
+                             objective=objective, speeds=speeds, horizons=horizons)
+    settings = EvaluationSettings(str(fmu), config.horizon, dict(config.fixed), objective=config.objective,
+                                  speeds=config.speeds, horizons=config.horizons)
     with make_evaluator(settings, args) as evaluator:
-        unbalanced = evaluator.evaluate(UNBALANCED[None, :])
-        if unbalanced.errors[0] is not None:
-            raise UsageError(f"the FMU rejects these settings: {unbalanced.errors[0]}")
+        unbalanced_peaks, message = evaluator.describe(UNBALANCED[None, :])[0]
+        if message is not None:
+            raise UsageError(f"the FMU rejects these settings: {message}")
         if args.resume is None:
-            study = Study(config, out, float(unbalanced.values[0]))
+            study = Study(config, out, max(unbalanced_peaks[config.objective]), unbalanced_peaks)
         progress = Progress(expected_generations(config) - study.generation, not args.no_progress)
         try:
             run_study(study, evaluator, progress)

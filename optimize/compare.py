@@ -1,6 +1,7 @@
 """``python -m optimize compare``: the paper's ACA against library optimisers at equal budgets.
 
-Every optimiser minimises the same objective, the FMU's ``peak_mount_displacement`` of a design
+Every optimiser minimises the same objective, a peak output of the FMU (``--objective``, default
+``peak_dynamic_mount_displacement``; worst case over the speeds of ``--omega``) of a design
 ``[m1..m4 kg in [0, 1], Delta1..Delta4 deg in [0, 360]]`` evaluated through
 :class:`optimize.evaluation.LocalEvaluator`, under a strict evaluation budget. The budget counter
 (:class:`Budget`) sits between the optimiser and the evaluator: it evaluates at most the
@@ -33,31 +34,34 @@ Optimisers (all from their libraries; nothing is re-implemented):
 
 Baselines treat the angles as bounded in [0, 360]; only the ACA knows they are periodic.
 A failed evaluation (NaN from the FMU) counts against the budget and is never a best value;
-baselines are given a penalty value (``FAILED_PENALTY``) for it, the ACA its own NaN rule.
+baselines are given a penalty value (``FAILED_PENALTY_FACTOR`` times the unbalanced engine's
+value) for it, the ACA its own NaN rule.
 
 The reference optimum D* is computed with :mod:`optimize.reduced` (certified: convex problem,
-many agreeing local solves, a dual lower bound and grid checks) for the same FMU parameters, and
-its design is evaluated on the FMU too.
+many agreeing local solves, a dual lower bound and grid checks) for the same FMU parameters,
+objective and speeds, and its design is evaluated on the FMU too.
 
 Outputs in ``--out`` (written atomically):
 
 ``comparison.json`` (schema ``engine-mount-aca/comparison/1``)::
 
     {"schema", "status": "complete",
-     "settings": {"fmu", "fmu_sha256", "horizon_s", "fixed_parameters", "budgets", "seeds",
+     "settings": {"fmu", "fmu_sha256", "objective", "unit", "speeds_rad_s", "horizons_s",
+                  "fixed_parameters", "budgets", "seeds",
                   "lower", "upper", "periodic", "value_tolerance_relative", "failed_penalty",
                   "optimizers": {name: {library settings}}},
-     "reference": {"D_star" [m], "D_star_lower_bound", "certified_gap", "coefficients", "design",
+     "reference": {"objective", "speeds_rad_s", "D_star" [unit], "D_star_per_speed", "unbalanced_per_speed",
+                   "D_star_lower_bound", "certified_gap", "coefficients", "design",
                    "design_value_simulation", "design_value_fmu", "unbalanced", "unbalanced_fmu",
                    "local_solves": {...}, "grid_search": {...}, ...},   (see Reference.to_dict)
      "aca_iterations": {"<budget>": {"iterations", "pilot_seeds", "pilot_evaluations", "rounds"}},
-     "runs": [{"optimizer", "seed", "budget", "best_value" [m], "gap_percent" (100 (best - D*)/D*),
+     "runs": [{"optimizer", "seed", "budget", "best_value" [unit], "gap_percent" (100 (best - D*)/D*),
                "best_design": {"balancer_mass": [4], "balancer_lead_angle": [4]},
                "evaluations", "failed_evaluations", "stop", "info": {...}, "seconds",
                "trace": [[evaluations, best value so far], ...]   (one pair per improvement;
                                                                    best after n evaluations =
                                                                    last pair with evaluations <= n)}],
-     "summary": [{"optimizer", "budget", "runs", "median", "q25", "q75", "min", "max" [m],
+     "summary": [{"optimizer", "budget", "runs", "median", "q25", "q75", "min", "max" [unit],
                   "median_gap_percent", "q25_gap_percent", "q75_gap_percent",
                   "median_evaluations"}],
      "aca_vs_best_baseline": [{"budget", "best_baseline", "aca_median_gap_percent",
@@ -66,8 +70,8 @@ Outputs in ``--out`` (written atomically):
      "below_reference": [runs whose best is below D* (1 - value_tolerance_relative); must be empty],
      "wall_time_s", "command"}
 
-``comparison.md``: median and interquartile range of the best peak displacement per optimiser
-and budget, and the gap to D* in % of D*. ``comparison.png``: best value against evaluations
+``comparison.md``: median and interquartile range of the best objective value per optimiser
+and budget (mm or N), and the gap to D* in % of D*. ``comparison.png``: best value against evaluations
 (runs at the largest budget), median and IQR band per optimiser, D* as a line.
 
 ``python -m optimize significance --study DIR --out DIR2`` tests the study's crossover x mutation
@@ -91,6 +95,7 @@ import numpy as np
 
 from fmu_src.atomic import atomic_write_bytes, atomic_write_text
 
+from . import report
 from .aca import ACAOptions, AntColonyOptimizer
 from .evaluation import EvaluationSettings, LocalEvaluator
 from .study import LOWER, PERIODIC, UNBALANCED, UPPER, design_record, file_sha256
@@ -105,7 +110,7 @@ DEFAULT_BUDGETS = (200, 500, 1000, 5000)
 DEFAULT_SEEDS = 10
 ACA_CROSSOVER, ACA_MUTATION = 0.6, 0.05
 ACA_PILOT_SEEDS = (10_000, 10_001, 10_002)   # disjoint from the compared seeds 0..seeds-1 by default
-FAILED_PENALTY = 1.0        # [m] value a baseline is given for a failed evaluation (~55 x the worst design)
+FAILED_PENALTY_FACTOR = 50.0  # a failed evaluation scores this times the unbalanced engine's value (baselines)
 VALUE_TOLERANCE = 1e-9      # relative: a best value below D* (1 - this) would contradict D*
 RANDOM_BATCH = 100
 CMA_SIGMA0 = 0.3
@@ -120,8 +125,9 @@ class BudgetExhausted(Exception):
 class Budget:
     """Strict evaluation counter and best-so-far recorder around a batch evaluator."""
 
-    def __init__(self, evaluate: Callable[[np.ndarray], Any], budget: int):
+    def __init__(self, evaluate: Callable[[np.ndarray], Any], budget: int, penalty: float = 1.0):
         self._evaluate = evaluate
+        self.penalty = float(penalty)  # what a baseline is told for a failed evaluation
         self.budget = int(budget)
         self.used = 0
         self.failed = 0
@@ -154,9 +160,8 @@ class Budget:
             raise BudgetExhausted
         return values
 
-
-def _penalised(values: np.ndarray) -> np.ndarray:
-    return np.where(np.isnan(values), FAILED_PENALTY, values)
+    def penalised(self, values: np.ndarray) -> np.ndarray:
+        return np.where(np.isnan(values), self.penalty, values)
 
 
 def _from_unit(u) -> np.ndarray:
@@ -184,7 +189,7 @@ def run_differential_evolution(objective: Budget, seed: int) -> dict:
 
     def batch(x):  # vectorized: x is (8, S)
         generations.append(x.shape[1])
-        return _penalised(objective(np.asarray(x).T))
+        return objective.penalised(objective(np.asarray(x).T))
 
     stop = "budget"
     try:
@@ -213,7 +218,7 @@ def run_cma_es(objective: Budget, seed: int) -> dict:
             popsizes.append(int(es.popsize))
             while not es.stop():
                 unit = es.ask()
-                es.tell(unit, _penalised(objective(_from_unit(np.array(unit)))).tolist())
+                es.tell(unit, objective.penalised(objective(_from_unit(np.array(unit)))).tolist())
             reasons.append({k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in es.stop().items()})
             restarts += 1
             popsize = 2 * int(es.popsize)   # IPOP
@@ -229,7 +234,7 @@ def run_nelder_mead(objective: Budget, seed: int) -> dict:
     restarts, messages = 0, []
 
     def single(u):
-        return float(_penalised(objective(_from_unit(u)[None, :]))[0])
+        return float(objective.penalised(objective(_from_unit(u)[None, :]))[0])
 
     try:
         while True:
@@ -351,19 +356,35 @@ def _gap_text(percent: float) -> str:
     return f"{percent:.3g}"
 
 
+def shown(objective: str) -> tuple[float, str, int]:
+    """(factor from SI, unit, decimals) the comparison shows the objective in: mm or N."""
+    factor, unit, _ = report.scaled(objective, 1.0)
+    return factor, unit, {"mm": 5, "N": 3}.get(unit, 6)
+
+
+def _speeds_text(settings: dict) -> str:
+    speeds = settings.get("speeds_rad_s") or []
+    if len(speeds) > 1:
+        return f", worst case over {', '.join(f'{w:g}' for w in speeds)} rad/s"
+    return f" at {speeds[0]:g} rad/s" if speeds else ""
+
+
 def markdown(results: dict) -> str:
     ref = results["reference"]
     d_star = ref["D_star"]
-    budgets = results["settings"]["budgets"]
+    settings = results["settings"]
+    objective = settings.get("objective", ref.get("objective"))
+    factor, unit, decimals = shown(objective)
+    budgets = settings["budgets"]
     rows = {(s["optimizer"], s["budget"]): s for s in results["summary"]}
     names = [n for n in OPTIMIZERS if any(k[0] == n for k in rows)]
     lines = [
         "# Optimiser comparison on EngineMount.fmu",
         "",
-        f"Best peak mount displacement after a budget of evaluations, over {len(results['settings']['seeds'])} "
-        f"seeds per optimiser and budget: median [interquartile range] in mm, and the gap to the global "
-        f"optimum D* = {1e3 * d_star:.6f} mm in % of D* (median [IQR]). Unbalanced engine: "
-        f"{1e3 * ref['unbalanced']:.6f} mm, so the best possible reduction is "
+        f"Objective: {objective}{_speeds_text(settings)}. Best value after a budget of evaluations, over "
+        f"{len(settings['seeds'])} seeds per optimiser and budget: median [interquartile range] in {unit}, and the "
+        f"gap to the global optimum D* = {factor * d_star:.{decimals + 1}f} {unit} in % of D* (median [IQR]). "
+        f"Unbalanced engine: {factor * ref['unbalanced']:.{decimals + 1}f} {unit}, so the best possible reduction is "
         f"{ref['reduction_vs_unbalanced_percent']:.2f} %.",
         "",
         "| optimiser | " + " | ".join(f"{b} evaluations" for b in budgets) + " |",
@@ -374,7 +395,8 @@ def markdown(results: dict) -> str:
         for b in budgets:
             s = rows.get((name, b))
             cells.append("–" if s is None else
-                         f"{1e3 * s['median']:.5f} [{1e3 * s['q25']:.5f}, {1e3 * s['q75']:.5f}]")
+                         f"{factor * s['median']:.{decimals}f} [{factor * s['q25']:.{decimals}f}, "
+                         f"{factor * s['q75']:.{decimals}f}]")
         lines.append(f"| {LABELS[name]} | " + " | ".join(cells) + " |")
     lines += ["", "Gap to D* [% of D*], median [IQR]:", "",
               "| optimiser | " + " | ".join(f"{b}" for b in budgets) + " |",
@@ -408,11 +430,11 @@ def markdown(results: dict) -> str:
         "",
         "## Reference optimum D*",
         "",
-        f"- D* = {d_star!r} m; certified dual lower bound {ref['D_star_lower_bound']!r} m "
-        f"(gap {ref['certified_gap_relative']:.2g} of D*).",
+        f"- D* = {d_star!r} {report.unit_of(objective)}; certified dual lower bound "
+        f"{ref['D_star_lower_bound']!r} {report.unit_of(objective)} (gap {ref['certified_gap_relative']:.2g} of D*).",
         f"- {solves['starts']} SLSQP solves from random designs agree within {solves['relative_spread']:.2g} of D* "
         f"(required: {solves['agreement_tolerance_relative']:g}).",
-        f"- The optimal design evaluates to {ref['design_value_fmu']!r} m on the FMU.",
+        f"- The optimal design evaluates to {ref['design_value_fmu']!r} {report.unit_of(objective)} on the FMU.",
         f"- c* = (a0, b0, a1, b1) = ({ref['coefficients']['a0_kg']:.6f} kg, {ref['coefficients']['b0_kg']:.6f} kg, "
         f"{ref['coefficients']['a1_kg_m']:.6f} kg m, {ref['coefficients']['b1_kg_m']:.6f} kg m); one optimal design: "
         f"m = {', '.join(f'{m:.4f}' for m in ref['design']['balancer_mass'])} kg, "
@@ -443,6 +465,8 @@ def figure(results: dict) -> bytes:
     import matplotlib.pyplot as plt
 
     d_star = results["reference"]["D_star"]
+    objective = results["settings"]["objective"]
+    factor, unit, decimals = shown(objective)
     budget = max(results["settings"]["budgets"])
     grid = np.unique(np.round(np.geomspace(1, budget, 400)).astype(int))
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
@@ -453,15 +477,15 @@ def figure(results: dict) -> bytes:
         curves = np.array([best_after(r["trace"], grid) for r in runs])
         with np.errstate(all="ignore"):
             q25, median, q75 = np.nanpercentile(curves, [25, 50, 75], axis=0)
-        line, = left.plot(grid, 1e3 * median, label=LABELS[name])
-        left.fill_between(grid, 1e3 * q25, 1e3 * q75, color=line.get_color(), alpha=0.2)
+        line, = left.plot(grid, factor * median, label=LABELS[name])
+        left.fill_between(grid, factor * q25, factor * q75, color=line.get_color(), alpha=0.2)
         gap = lambda v: 100.0 * (v - d_star) / d_star  # noqa: E731
         right.plot(grid, gap(median), color=line.get_color(), label=LABELS[name])
         right.fill_between(grid, gap(q25), gap(q75), color=line.get_color(), alpha=0.2)
-    left.axhline(1e3 * d_star, color="k", ls="--", lw=1, label=f"D* = {1e3 * d_star:.5f} mm")
+    left.axhline(factor * d_star, color="k", ls="--", lw=1, label=f"D* = {factor * d_star:.{decimals}f} {unit}")
     left.set_xscale("log")
     left.set_xlabel("evaluations")
-    left.set_ylabel("best peak mount displacement [mm]")
+    left.set_ylabel(f"best {objective}{_speeds_text(results['settings'])} [{unit}]", fontsize=8)
     left.set_title(f"best so far (runs with budget {budget}): median, IQR band")
     left.legend(fontsize=8)
     right.set_xscale("log")
@@ -483,8 +507,9 @@ RUNNERS = {"differential_evolution": run_differential_evolution, "cma_es": run_c
 
 
 def run_comparison(evaluate: Callable, budgets, seeds, optimizers=OPTIMIZERS,
-                   progress: Callable[[str], None] | None = None) -> tuple[list[dict], dict]:
-    """Every (optimiser, seed, budget) run; returns the run records and the ACA calibration."""
+                   progress: Callable[[str], None] | None = None, penalty: float = 1.0) -> tuple[list[dict], dict]:
+    """Every (optimiser, seed, budget) run; returns the run records and the ACA calibration.
+    ``penalty``: the value a baseline is told for a failed evaluation."""
     calibration = {}
     if "aca" in optimizers:
         for budget in budgets:
@@ -493,7 +518,7 @@ def run_comparison(evaluate: Callable, budgets, seeds, optimizers=OPTIMIZERS,
     for name in optimizers:
         for budget in budgets:
             for seed in seeds:
-                counter = Budget(evaluate, budget)
+                counter = Budget(evaluate, budget, penalty)
                 started = time.perf_counter()
                 if name == "aca":
                     info = run_aca(counter, seed, calibration[str(budget)]["iterations"])
@@ -512,7 +537,7 @@ def run_comparison(evaluate: Callable, budgets, seeds, optimizers=OPTIMIZERS,
 
 def register(subparsers) -> None:
     """Add the ``compare`` and ``significance`` subcommands to the CLI's subparsers."""
-    from .command_line import DEFAULT_FMU, _assignment, _positive_int
+    from .command_line import DEFAULT_FMU, _assignment, _positive_int, add_objective_options
 
     parser = subparsers.add_parser("compare", help="the paper's ACA against DE, CMA-ES, Nelder-Mead and random "
                                    "search at equal evaluation budgets, with the certified optimum D*")
@@ -533,6 +558,7 @@ def register(subparsers) -> None:
     parser.add_argument("--reference-starts", type=_positive_int, default=50,
                         help="independent local solves for D* (default 50)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_objective_options(parser)
     parser.set_defaults(func=main)
 
     sig = subparsers.add_parser("significance", help="Kruskal-Wallis and Mann-Whitney tests over a study's "
@@ -559,8 +585,8 @@ def main(args) -> int:
 
 
 def _compare(args) -> int:
-    from .command_line import UsageError, fixed_parameters, resolve_fmu
-    from .fmu_runner import FMUError, ModelInterface, cycle_duration
+    from .command_line import UsageError, fixed_parameters, objective_for, resolve_fmu, speeds_for
+    from .fmu_runner import FMUError, ModelInterface
     from .reduced import reduced_problem, solve_reference
 
     started = time.perf_counter()
@@ -574,18 +600,19 @@ def _compare(args) -> int:
     except FMUError as error:
         raise UsageError(str(error)) from None
     fixed = fixed_parameters(interface, args.fixed)
-    omega = fixed.get("omega", interface.variables["omega"].start)
-    omega = float(omega) if omega is not None else 159.0
-    if not (math.isfinite(omega) and omega > 0):
-        raise UsageError(f"--set omega={omega}: the start speed must be > 0 rad/s")
-    horizon = cycle_duration(omega)
+    objective = objective_for(args, interface)
+    speeds, horizons = speeds_for(args.omega, None, fixed, interface)
+    if not all(math.isfinite(w) and w > 0 for w in speeds):
+        raise UsageError(f"--set omega={speeds[0]}: the start speed must be > 0 rad/s")
     try:
-        problem = reduced_problem({**fixed, "omega": omega}, horizon)
+        problem = reduced_problem({k: v for k, v in fixed.items() if k != "omega"}, objective=objective,
+                                  speeds=speeds)
     except Exception as error:  # a parameter the model rejects
         raise UsageError(f"the model rejects these settings: {error}") from None
     print(f"reference optimum: {args.reference_starts} local solves, dual bound, grid checks ...", file=sys.stderr)
     reference = solve_reference(problem, starts=args.reference_starts)
-    settings = EvaluationSettings(str(fmu), horizon, fixed)
+    settings = EvaluationSettings(str(fmu), horizons[0], fixed, objective=objective, speeds=speeds,
+                                  horizons=horizons)
     total = len(optimizers) * len(budgets) * len(seeds)
     bar = None
     if not args.no_progress:
@@ -598,8 +625,9 @@ def _compare(args) -> int:
             raise UsageError(f"the FMU rejects these settings: {check.errors[0] or check.errors[1]}")
         design_fmu, unbalanced_fmu = (float(v) for v in check.values)
         if not abs(design_fmu - reference.value) <= VALUE_TOLERANCE * reference.value:
-            raise UsageError(f"the FMU gives {design_fmu!r} m for the reduced model's optimal design, not "
-                             f"D* = {reference.value!r} m: the FMU is not the model the reference was computed for")
+            raise UsageError(f"the FMU gives {design_fmu!r} for the reduced model's optimal design, not "
+                             f"D* = {reference.value!r}: the FMU is not the model the reference was computed for")
+        penalty = FAILED_PENALTY_FACTOR * unbalanced_fmu
 
         def progress(name):
             if bar is not None:
@@ -607,7 +635,7 @@ def _compare(args) -> int:
                 bar.set_postfix_str(name)
 
         try:
-            runs, calibration = run_comparison(evaluator.evaluate, budgets, seeds, optimizers, progress)
+            runs, calibration = run_comparison(evaluator.evaluate, budgets, seeds, optimizers, progress, penalty)
         finally:
             if bar is not None:
                 bar.close()
@@ -618,10 +646,11 @@ def _compare(args) -> int:
              for r in runs if r["best_value"] < d_star * (1.0 - VALUE_TOLERANCE)]
     results = {
         "schema": SCHEMA, "status": "complete",
-        "settings": {"fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "horizon_s": horizon, "omega": omega,
+        "settings": {"fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "objective": objective,
+                     "unit": report.unit_of(objective), "speeds_rad_s": list(speeds), "horizons_s": list(horizons),
                      "fixed_parameters": fixed, "budgets": budgets, "seeds": seeds,
                      "lower": LOWER.tolist(), "upper": UPPER.tolist(), "periodic": PERIODIC.tolist(),
-                     "value_tolerance_relative": VALUE_TOLERANCE, "failed_penalty": FAILED_PENALTY,
+                     "value_tolerance_relative": VALUE_TOLERANCE, "failed_penalty": penalty,
                      "workers": args.workers, "optimizers": {n: optimizer_settings()[n] for n in optimizers},
                      "versions": {"scipy": _version("scipy"), "numpy": np.__version__, "cma": _version("cma")}},
         "reference": {**reference.to_dict(), "design_value_fmu": design_fmu, "unbalanced_fmu": unbalanced_fmu},
@@ -658,8 +687,13 @@ def holm(pvalues: list[float]) -> list[float]:
     return adjusted.tolist()
 
 
+def study_objective(results: dict) -> str:
+    """The objective a study's results.json was optimised for (schema 1 knew only the literal one)."""
+    return results["settings"].get("objective", "peak_mount_displacement")
+
+
 def significance(results: dict, alpha: float = 0.05, d_star: float | None = None) -> dict:
-    """Tests over a study's combinations on the final best D of each run.
+    """Tests over a study's combinations on the final best objective value D of each run.
 
     Kruskal-Wallis across all combinations; the best combination (lowest median) against each
     other one with two-sided Mann-Whitney U tests (Holm-adjusted over the comparisons). The
@@ -672,11 +706,12 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
     if results.get("status") != "complete":
         raise ValueError("the study is not complete")
     grid = [tuple(p) for p in results["settings"]["grid"]]
+    objective = study_objective(results)
     by_combo = {}
     for pc, pm in grid:
         members = sorted((r for r in results["runs"] if (r["crossover"], r["mutation"]) == (pc, pm)),
                          key=lambda r: r["run"])
-        by_combo[(pc, pm)] = (np.array([r["best"]["peak_mount_displacement"] for r in members]),
+        by_combo[(pc, pm)] = (np.array([r["best"][objective] for r in members]),
                               [r["seed"] for r in members])
     combos = []
     for (pc, pm), (values, seeds) in by_combo.items():
@@ -724,6 +759,7 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
     paper_pair = next((p for p in pairs if (p["crossover"], p["mutation"]) == (0.6, 0.05)), None)
     return {
         "schema": SIGNIFICANCE_SCHEMA,
+        "objective": objective,
         "alpha": alpha,
         "study_settings": results["settings"],
         "D_star": d_star,
@@ -743,17 +779,21 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
 
 def significance_markdown(report: dict) -> str:
     d_star = report["D_star"]
+    objective = report.get("objective", "peak_mount_displacement")
+    factor, unit, decimals = shown(objective)
     lines = ["# Crossover x mutation: significance over runs", "",
-             f"Final best D of each run ({report['study_settings']['iterations']} iterations, "
+             f"Final best D = {objective}{_speeds_text(report['study_settings'])} of each run "
+             f"({report['study_settings']['iterations']} iterations, "
              f"{report['combinations'][0]['runs']} runs per combination, common random numbers)."]
     if d_star is not None:
-        lines.append(f"Gap in % of D* = {1e3 * d_star:.6f} mm.")
-    lines += ["", "| rank | Pc | Pm | median [mm] | IQR [mm] | mean [mm] | gap to D* [%] |",
+        lines.append(f"Gap in % of D* = {factor * d_star:.{decimals + 1}f} {unit}.")
+    lines += ["", f"| rank | Pc | Pm | median [{unit}] | IQR [{unit}] | mean [{unit}] | gap to D* [%] |",
               "| --- | --- | --- | --- | --- | --- | --- |"]
     for c in sorted(report["combinations"], key=lambda c: c["rank_by_median"]):
         gap = f"{c['median_gap_percent']:.3g}" if "median_gap_percent" in c else "–"
-        lines.append(f"| {c['rank_by_median']} | {c['crossover']:g} | {c['mutation']:g} | {1e3 * c['median']:.5f} | "
-                     f"{1e3 * c['q25']:.5f} – {1e3 * c['q75']:.5f} | {1e3 * c['mean']:.5f} | {gap} |")
+        lines.append(f"| {c['rank_by_median']} | {c['crossover']:g} | {c['mutation']:g} | "
+                     f"{factor * c['median']:.{decimals}f} | {factor * c['q25']:.{decimals}f} – "
+                     f"{factor * c['q75']:.{decimals}f} | {factor * c['mean']:.{decimals}f} | {gap} |")
     kw = report["kruskal_wallis"]
     lines += ["", f"Kruskal-Wallis across the {len(report['combinations'])} combinations: H = {kw['H']:.3f}, "
               f"p = {kw['p']:.3g}."]
@@ -793,7 +833,10 @@ def _significance(args) -> int:
     out = _prepare(args.out, "significance.json")
     settings = results["settings"]
     fixed = dict(settings.get("fixed_parameters") or {})
-    d_star = solve_reference(reduced_problem(fixed, settings["horizon_s"]), starts=20, grid=False).value
+    speeds = settings.get("speeds_rad_s") or None
+    horizons = settings.get("horizons_s") or settings.get("horizon_s")
+    problem = reduced_problem(fixed, horizons, objective=study_objective(results), speeds=speeds)
+    d_star = solve_reference(problem, starts=20, grid=False).value
     report = significance(results, args.alpha, d_star)
     report["study"] = str(args.study)
     atomic_write_text(out / "significance.json", json.dumps(report, indent=1, allow_nan=False) + "\n")

@@ -2,13 +2,15 @@
 
 A worker plugin carries the FMU's bytes to every worker (so the workers need the Python
 package, not a shared file system), extracts it once into the worker's local directory and
-keeps one FMU instance per worker thread for the worker's life. A batch goes out as a few
-tasks per worker thread; results are gathered in order, so they do not depend on the cluster.
+keeps one FMU instance per worker thread for the worker's life; it evaluates a design at every
+speed of the settings. A batch's (design, speed) evaluations go out as a few tasks per worker
+thread; results are gathered in order, so they do not depend on the cluster.
 Lost workers are handled by Dask itself: their tasks are rescheduled on the remaining workers
 (the scheduler's ``allowed-failures``), and a task that raised is retried (``retries``).
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import threading
 import uuid
@@ -16,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluation import BatchResult, EvaluationSettings, evaluate_with
+from .evaluation import BatchResult, Deferred, EvaluationSettings, design_evaluator, evaluate_batch
+from .objective import DesignEvaluator, combine, pairs
 from .study import advance_runs, split_evenly
-from .fmu_runner import FMUInstance
 
 PLUGIN_NAME = "engine-mount-fmu"
 TASKS_PER_THREAD = 4
@@ -32,7 +34,7 @@ except ImportError:  # dask is an optional dependency (pip install 'engine-mount
 
 
 class FMUPlugin(WorkerPlugin):
-    """Loads the FMU once per worker; one FMUInstance per worker thread."""
+    """Loads the FMU once per worker; one FMU instance (a DesignEvaluator) per worker thread."""
 
     idempotent = False
 
@@ -51,14 +53,14 @@ class FMUPlugin(WorkerPlugin):
         self.unzip_directory = directory / "unzipped"
         fmpy.extract(str(self.fmu_file), str(self.unzip_directory))
         self._local = threading.local()
-        self._instances: list[FMUInstance] = []
+        self._instances: list[DesignEvaluator] = []
         self._lock = threading.Lock()
 
-    def instance(self) -> FMUInstance:
+    def instance(self) -> DesignEvaluator:
         instance = getattr(self._local, "instance", None)
         if instance is None:
-            instance = FMUInstance(self.fmu_file, self.settings.fixed,
-                                   instance_name=f"dask-{threading.get_ident()}", unzip_directory=self.unzip_directory)
+            settings = dataclasses.replace(self.settings, fmu=str(self.fmu_file), unzip_directory=str(self.unzip_directory))
+            instance = design_evaluator(settings, instance_name=f"dask-{threading.get_ident()}")
             self._local.instance = instance
             with self._lock:
                 self._instances.append(instance)
@@ -66,22 +68,27 @@ class FMUPlugin(WorkerPlugin):
 
     def teardown(self, worker) -> None:
         for instance in getattr(self, "_instances", []):
-            instance.close()
+            instance.instance.close()
 
 
-def _evaluate_on_worker(designs: np.ndarray, plugin_name: str) -> tuple[np.ndarray, list]:
+def _plugin(plugin_name: str) -> FMUPlugin:
     from distributed import get_worker
 
-    plugin = get_worker().plugins[plugin_name]
-    return evaluate_with(plugin.instance(), designs, plugin.settings.horizon)
+    return get_worker().plugins[plugin_name]
+
+
+def _evaluate_pairs_on_worker(task: tuple[np.ndarray, np.ndarray], plugin_name: str) -> tuple[np.ndarray, list]:
+    designs, point_index = task
+    return _plugin(plugin_name).instance().evaluate_pairs(designs, point_index)
+
+
+def _describe_on_worker(designs: np.ndarray, plugin_name: str) -> list:
+    return _plugin(plugin_name).instance().describe(designs)
 
 
 def _advance_on_worker(optimizers: list, plugin_name: str) -> list:
-    from distributed import get_worker
-
-    plugin = get_worker().plugins[plugin_name]
-    instance = plugin.instance()
-    return advance_runs(optimizers, lambda designs: evaluate_with(instance, designs, plugin.settings.horizon))
+    instance = _plugin(plugin_name).instance()
+    return advance_runs(optimizers, lambda designs: evaluate_batch(instance, designs), instance.describe)
 
 
 class _Gathering:
@@ -115,26 +122,47 @@ class DaskEvaluator:
         return max(1, sum(w.get("nthreads", 1) for w in workers.values()))
 
     def evaluate(self, designs) -> BatchResult:
+        """The objective of each design, worst case over the speeds; the (design, speed)
+        evaluations are spread over the cluster."""
         designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        points = len(self.settings.points)
         if len(designs) == 0:
-            return BatchResult(np.zeros(0), [])
-        tasks = min(len(designs), TASKS_PER_THREAD * self._threads())
-        chunks = [c for c in np.array_split(designs, tasks) if len(c)]
-        futures = self.client.map(_evaluate_on_worker, chunks, plugin_name=self.plugin_name,
+            return BatchResult(np.zeros(0), [], np.zeros((0, points)))
+        design_index, point_index = pairs(len(designs), points)
+        tasks = min(len(design_index), TASKS_PER_THREAD * self._threads())
+        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, tasks),
+                                                  np.array_split(point_index, tasks)) if len(d)]
+        futures = self.client.map(_evaluate_pairs_on_worker, chunks, plugin_name=self.plugin_name,
                                   pure=False, retries=TASK_RETRIES)
         results = self.client.gather(futures)
-        return BatchResult(np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]])
+        return combine(np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]],
+                       design_index, point_index, len(designs), points)
+
+    def describe(self, designs) -> list:
+        """Every peak output at every speed of each design (see DesignEvaluator.describe)."""
+        designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        future = self.client.submit(_describe_on_worker, designs, plugin_name=self.plugin_name, pure=False,
+                                    retries=TASK_RETRIES)
+        return future.result()
 
     overlaps = True  # the work runs on the cluster: the study writes its checkpoint meanwhile
 
     def advance(self, optimizers: list) -> list:
         return self.submit(optimizers).result()
 
+    def _values_and_errors(self, designs) -> tuple[np.ndarray, list]:
+        result = self.evaluate(designs)
+        return result.values, result.errors
+
     def submit(self, optimizers: list) -> "_Gathering":
         """Start one generation of each optimiser, the runs spread over the cluster in a few tasks
-        per worker thread (each task carries whole runs: their ask/tell and their evaluations)."""
+        per worker thread (each task carries whole runs: their ask/tell and their evaluations).
+        With fewer runs than worker threads the runs advance here and their (design, speed)
+        evaluations are spread over the cluster instead."""
         if not optimizers:
             return _Gathering(self.client, [])
+        if len(optimizers) < self._threads():
+            return Deferred(lambda: advance_runs(optimizers, self._values_and_errors, self.describe))
         tasks = min(len(optimizers), TASKS_PER_THREAD * self._threads())
         chunks = split_evenly(list(optimizers), tasks)
         return _Gathering(self.client, self.client.map(_advance_on_worker, chunks, plugin_name=self.plugin_name,

@@ -1,11 +1,13 @@
 """Evaluating designs on the FMU, in this process or in worker processes.
 
 Each worker process holds one :class:`FMUInstance` for its life (created by the pool's
-initialiser from an FMU extracted once by the parent). ``evaluate`` splits a batch of designs
-into one contiguous chunk per worker; ``submit``/``submit_group`` send whole ACA runs, whose
-ask/tell then runs in the workers too. Results come back in order, so they do not depend on the
-number of workers. A worker that dies is replaced and its chunk evaluated again (evaluation is
-deterministic, so nothing changes).
+initialiser from an FMU extracted once by the parent), which evaluates a design at every speed
+of the settings (:class:`optimize.objective.DesignEvaluator`). ``evaluate`` splits the
+(design, speed) evaluations of a batch into one contiguous chunk per worker; ``submit``/
+``submit_group`` send whole ACA runs, whose ask/tell then runs in the workers too (with fewer
+runs than workers, the runs' (design, speed) evaluations are split instead). Results come back
+in order, so they do not depend on the number of workers. A worker that dies is replaced and its
+chunk evaluated again (evaluation is deterministic, so nothing changes).
 
 A failed candidate is returned as NaN with the FMU's message beside it; it is never scored as
 +inf. The optimiser treats NaN as "not an improvement" and the study records the message.
@@ -13,6 +15,7 @@ A failed candidate is returned as NaN with the FMU's message beside it; it is ne
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import multiprocessing
 import os
 import shutil
@@ -21,14 +24,14 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Mapping
 
 import fmpy
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .fmu_runner import EvaluationError, FMUInstance
+from .fmu_runner import DEFAULT_OBJECTIVE, FMUInstance
+from .objective import BatchResult, DesignEvaluator, OperatingPoint, combine, operating_points, pairs
 from .study import advance_runs, split_evenly
 
 # Worker processes must not fight over the cores with BLAS threads, and single-threaded BLAS
@@ -44,31 +47,29 @@ class EvaluationSettings:
     """Everything a worker needs to evaluate designs (picklable)."""
 
     fmu: str
-    horizon: float
+    horizon: float                          # simulated time per evaluation [s] (at each speed unless horizons)
     fixed: Mapping[str, Any] = field(default_factory=dict)
     unzip_directory: str | None = None
-
-
-@dataclass
-class BatchResult:
-    values: np.ndarray                 # (k,) peak mount displacement [m]; NaN where the evaluation failed
-    errors: list[str | None]           # the FMU's message for each failed candidate
+    objective: str = DEFAULT_OBJECTIVE      # the peak output minimised (worst case over the speeds)
+    speeds: tuple[float, ...] = ()          # start values of omega [rad/s]; () = the start speed of fixed / the FMU
+    horizons: tuple[float, ...] = ()        # simulated time at each speed [s]; () = horizon at each
 
     @property
-    def failed(self) -> list[int]:
-        return [i for i, e in enumerate(self.errors) if e is not None]
+    def points(self) -> tuple[OperatingPoint, ...]:
+        return operating_points(self.speeds, self.horizons, self.horizon)
 
 
-def evaluate_with(instance: FMUInstance, designs: np.ndarray, horizon: float) -> tuple[np.ndarray, list]:
-    """Evaluate each row of ``designs`` (k, 8) on one FMU instance."""
-    values = np.full(len(designs), np.nan)
-    errors: list[str | None] = [None] * len(designs)
-    for i, design in enumerate(designs):
-        try:
-            values[i] = instance.evaluate(design, horizon)
-        except EvaluationError as error:
-            errors[i] = error.message
-    return values, errors
+def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
+    """One FMU instance, set up once, for every design and speed of these settings."""
+    instance = FMUInstance(settings.fmu, settings.fixed, instance_name=instance_name,
+                           unzip_directory=settings.unzip_directory, objective=settings.objective)
+    return DesignEvaluator(instance, settings.points)
+
+
+def evaluate_batch(evaluator: DesignEvaluator, designs: np.ndarray) -> tuple[np.ndarray, list]:
+    """(worst-case values, errors) of designs (k, 8): what an optimiser is told."""
+    result = evaluator.evaluate(designs)
+    return result.values, result.errors
 
 
 _WORKER: dict[str, Any] = {}
@@ -76,17 +77,21 @@ _WORKER: dict[str, Any] = {}
 
 def _worker_start(settings: EvaluationSettings) -> None:
     os.environ.update(SINGLE_THREAD_ENV)
-    _WORKER["instance"] = FMUInstance(settings.fmu, settings.fixed, instance_name=f"worker-{os.getpid()}",
-                                      unzip_directory=settings.unzip_directory)
-    _WORKER["horizon"] = settings.horizon
+    _WORKER["evaluator"] = design_evaluator(settings, instance_name=f"worker-{os.getpid()}")
 
 
-def _worker_evaluate(designs: np.ndarray) -> tuple[np.ndarray, list]:
-    return evaluate_with(_WORKER["instance"], designs, _WORKER["horizon"])
+def _worker_evaluate_pairs(task: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, list]:
+    designs, point_index = task
+    return _WORKER["evaluator"].evaluate_pairs(designs, point_index)
+
+
+def _worker_describe(designs: np.ndarray) -> list:
+    return _WORKER["evaluator"].describe(designs)
 
 
 def _worker_advance(optimizers: list) -> list:
-    return advance_runs(optimizers, lambda designs: evaluate_with(_WORKER["instance"], designs, _WORKER["horizon"]))
+    evaluator = _WORKER["evaluator"]
+    return advance_runs(optimizers, lambda designs: evaluate_batch(evaluator, designs), evaluator.describe)
 
 
 def _worker_pid(hold: float) -> int:
@@ -103,8 +108,8 @@ class LocalEvaluator:
         self.workers = workers
         self._directory = tempfile.mkdtemp(prefix="engine_mount_fmu_")
         fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
-        self.settings = EvaluationSettings(settings.fmu, settings.horizon, dict(settings.fixed), self._directory)
-        self._instance: FMUInstance | None = None
+        self.settings = dataclasses.replace(settings, fixed=dict(settings.fixed), unzip_directory=self._directory)
+        self._evaluator: DesignEvaluator | None = None
         self._pool: ProcessPoolExecutor | None = None
         self.pool_rebuilds = 0
         self._quiet_before = os.environ.get("ENGINE_MOUNT_FMU_QUIET")
@@ -115,7 +120,7 @@ class LocalEvaluator:
             # one BLAS thread, as in the workers: one worker is one core, and the arithmetic is
             # the same whatever the number of workers (until close)
             self._blas_limit = threadpool_limits(limits=1, user_api="blas")
-            self._instance = FMUInstance(self.settings.fmu, self.settings.fixed, unzip_directory=self._directory)
+            self._evaluator = design_evaluator(self.settings)
 
     def _start_pool(self) -> ProcessPoolExecutor:
         saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
@@ -139,27 +144,44 @@ class LocalEvaluator:
         return [p.pid for p in self._pool._processes.values()]  # noqa: SLF001 - no public accessor
 
     def evaluate(self, designs) -> BatchResult:
-        """Peak mount displacement of each design (k, 8), split over the workers."""
+        """The objective of each design (k, 8), worst case over the speeds; the (design, speed)
+        evaluations are split over the workers."""
         designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        points = len(self.settings.points)
         if len(designs) == 0:
-            return BatchResult(np.zeros(0), [])
-        if self._instance is not None:
-            values, errors = evaluate_with(self._instance, designs, self.settings.horizon)
-            return BatchResult(values, errors)
-        results = self._map(_worker_evaluate, [c for c in np.array_split(designs, self.workers) if len(c)])
-        return BatchResult(np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]])
+            return BatchResult(np.zeros(0), [], np.zeros((0, points)))
+        if self._evaluator is not None:
+            return self._evaluator.evaluate(designs)
+        design_index, point_index = pairs(len(designs), points)
+        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, self.workers),
+                                                  np.array_split(point_index, self.workers)) if len(d)]
+        results = self._map(_worker_evaluate_pairs, chunks)
+        values = np.concatenate([r[0] for r in results])
+        errors = [e for r in results for e in r[1]]
+        return combine(values, errors, design_index, point_index, len(designs), points)
+
+    def _values_and_errors(self, designs) -> tuple[np.ndarray, list]:
+        result = self.evaluate(designs)
+        return result.values, result.errors
+
+    def describe(self, designs) -> list:
+        """Every peak output at every speed of each design (see DesignEvaluator.describe)."""
+        designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        if self._evaluator is not None:
+            return self._evaluator.describe(designs)
+        return self._map(_worker_describe, [designs])[0]
 
     @property
     def overlaps(self) -> bool:
         """True when generations run in worker processes, so the caller can work meanwhile."""
-        return self._instance is None
+        return self._evaluator is None
 
     @property
     def stream_groups(self) -> int:
         """Groups of runs the study keeps in flight (0: advance all runs together). Two per
         worker, so that a worker finishing one group finds the next waiting, and no worker
         waits for the slowest group of a generation."""
-        return 0 if self._instance is not None else 2 * self.workers
+        return 0 if self._evaluator is not None else 2 * self.workers
 
     def submit_group(self, optimizers: list) -> Pending:
         """One generation of these optimisers as a single task."""
@@ -180,8 +202,13 @@ class LocalEvaluator:
         """Start one generation of each optimiser, the optimisers split over the workers (so that
         the ACA's own bookkeeping runs in parallel too); ``.result()`` waits for it. In between,
         the caller can do its own work (the study writes its checkpoint) while the workers compute."""
-        if self._instance is not None:
-            return Done(advance_runs(optimizers, lambda d: evaluate_with(self._instance, d, self.settings.horizon)))
+        if self._evaluator is not None:
+            evaluator = self._evaluator
+            return Done(advance_runs(optimizers, lambda d: evaluate_batch(evaluator, d), evaluator.describe))
+        if len(optimizers) < self.workers:
+            # fewer runs than workers: ask and tell here, and split the runs' (design, speed)
+            # evaluations over the workers instead, so that every worker has work
+            return Deferred(lambda: advance_runs(optimizers, self._values_and_errors, self.describe))
         chunks = split_evenly(list(optimizers), self.workers)
         return Pending(self, _worker_advance, chunks, flatten=True)
 
@@ -197,9 +224,9 @@ class LocalEvaluator:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
-        if self._instance is not None:
-            self._instance.close()
-            self._instance = None
+        if self._evaluator is not None:
+            self._evaluator.instance.close()
+            self._evaluator = None
             if self._quiet_before is None:
                 os.environ.pop("ENGINE_MOUNT_FMU_QUIET", None)
             else:
@@ -223,6 +250,20 @@ class Done:
         self.value = value
 
     def result(self):
+        return self.value
+
+
+class Deferred:
+    """Work done when its result is asked for (in this process, which hands the evaluations to
+    the workers): the optimisers must not advance before the caller has taken in the previous
+    generation."""
+
+    def __init__(self, work):
+        self.work, self.value, self.done = work, None, False
+
+    def result(self):
+        if not self.done:
+            self.value, self.done, self.work = self.work(), True, None
         return self.value
 
 

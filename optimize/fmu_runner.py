@@ -1,7 +1,8 @@
 """Running EngineMount.fmu through fmpy: one instance held for its life, reset per candidate.
 
 The hot path of an optimisation is :meth:`FMUInstance.evaluate`: ``fmi2Reset``, set the
-parameters by value reference, initialise, one ``fmi2DoStep`` over the horizon, read the peak.
+parameters (and the start speed) by value reference, initialise, one ``fmi2DoStep`` over the
+horizon, read the objective (one peak output).
 The FMU is extracted and its model description parsed once; value references are resolved once.
 Messages the FMU logs go to a per-instance list, so a failed evaluation carries the FMU's own
 words instead of a bare status code.
@@ -25,7 +26,10 @@ from fmu_src.parameters import DESIGN_PARAMETERS
 from fmu_src.simulation import cycle_duration  # noqa: F401 - re-exported for the optimiser
 
 MODEL_IDENTIFIER = "EngineMount"
-OBJECTIVE = "peak_mount_displacement"
+PEAK_PREFIX = "peak_"  # the FMU's scalar peak outputs (the objectives one can optimise) start with this
+DEFAULT_OBJECTIVE = "peak_dynamic_mount_displacement"  # the vibration amplitude about the static sag
+LITERAL_OBJECTIVE = "peak_mount_displacement"          # the paper's objective (mostly static sag)
+SPEED_INPUT = "omega"
 DESIGN_NAMES = DESIGN_PARAMETERS  # balancer_mass_1..4, then balancer_lead_angle_1..4
 
 
@@ -93,7 +97,7 @@ class ModelInterface:
             v.name: Variable(v.name, v.valueReference, v.type, v.causality, v.variability, v.start,
                              getattr(v, "unit", None), v.description)
             for v in description.modelVariables}
-        missing = [n for n in DESIGN_NAMES + (OBJECTIVE,) if n not in variables]
+        missing = [n for n in DESIGN_NAMES + (SPEED_INPUT,) if n not in variables]
         if missing:
             raise FMUError(f"{str(path)!r} lacks the variables {missing} of the EngineMount interface")
         experiment = description.defaultExperiment
@@ -103,6 +107,24 @@ class ModelInterface:
 
     def parameters(self) -> dict[str, Variable]:
         return {n: v for n, v in self.variables.items() if v.causality in ("parameter", "input")}
+
+    def peak_outputs(self) -> tuple[str, ...]:
+        """The scalar peak outputs (Real outputs named ``peak_...``), in model-description order."""
+        return tuple(n for n, v in self.variables.items()
+                     if v.causality == "output" and v.type == "Real" and n.startswith(PEAK_PREFIX))
+
+    def check_objective(self, name: str) -> str:
+        """``name`` if it is a peak output of the FMU; ValueError naming the allowed ones otherwise."""
+        allowed = self.peak_outputs()
+        if name not in allowed:
+            raise ValueError(f"{name!r} is not a peak output of {self.model_identifier}; "
+                             f"allowed: {', '.join(allowed)}")
+        return name
+
+    def start_speed(self) -> float | None:
+        """The start value of the speed input [rad/s] in the model description."""
+        start = self.variables[SPEED_INPUT].start
+        return None if start is None else float(start)
 
     def convert(self, name: str, value: Any) -> Any:
         """Check that ``name`` can be set and convert ``value`` (a string from the CLI, or a number)
@@ -154,8 +176,9 @@ class FMUInstance:
     """An extracted FMU with one live instance. Not thread-safe; one per worker process."""
 
     def __init__(self, fmu: str | Path, fixed: Mapping[str, Any] | None = None, instance_name: str = "evaluator",
-                 unzip_directory: str | Path | None = None):
+                 unzip_directory: str | Path | None = None, objective: str = DEFAULT_OBJECTIVE):
         self.interface = ModelInterface.read(fmu)
+        self.objective = self.interface.check_objective(objective)
         self._owns_directory = unzip_directory is None
         self.unzip_directory = Path(unzip_directory or tempfile.mkdtemp(prefix="engine_mount_fmu_"))
         if self._owns_directory or not (self.unzip_directory / "modelDescription.xml").exists():
@@ -167,7 +190,11 @@ class FMUInstance:
         self._fixed = {}
         self.set_fixed(fixed or {})
         self._design_vrs = [self.interface.variables[n].value_reference for n in DESIGN_NAMES]
-        self._objective_vr = [self.interface.variables[OBJECTIVE].value_reference]
+        # the design and the start speed go to the FMU in one fmi2SetReal call
+        self._design_and_speed_vrs = self._design_vrs + [self.interface.variables[SPEED_INPUT].value_reference]
+        self._objective_vr = [self.interface.variables[self.objective].value_reference]
+        self.peak_names = self.interface.peak_outputs()
+        self._peak_vrs = [self.interface.variables[n].value_reference for n in self.peak_names]
         self._instantiate()
 
     def set_fixed(self, fixed: Mapping[str, Any]) -> None:
@@ -189,7 +216,7 @@ class FMUInstance:
         self._slave.instantiate(callbacks=self._callbacks, loggingOn=True)
         self._fresh = True
 
-    def _apply(self, design: Iterable[float] | None) -> None:
+    def _apply(self, design: Iterable[float] | None, omega: float | None = None) -> None:
         slave = self._slave
         for kind, (vrs, values) in self._fixed_groups.items():
             if kind == "Real":
@@ -200,8 +227,12 @@ class FMUInstance:
                 slave.setInteger(vrs, values)
             else:
                 slave.setString(vrs, values)
-        if design is not None:
+        if design is not None and omega is not None:
+            slave.setReal(self._design_and_speed_vrs, [*(float(x) for x in design), float(omega)])
+        elif design is not None:
             slave.setReal(self._design_vrs, [float(x) for x in design])
+        elif omega is not None:
+            slave.setReal(self._design_and_speed_vrs[-1:], [float(omega)])
 
     def _failure(self, call: str, error: Exception, mark: int) -> EvaluationError:
         logged = [text for status, _, text in self.messages[mark:] if status >= 2]
@@ -220,8 +251,10 @@ class FMUInstance:
             pass
         self._slave = None
 
-    def start(self, design: Iterable[float] | None = None, start_time: float = 0.0) -> None:
-        """Reset (unless just instantiated), set parameters, initialise."""
+    def start(self, design: Iterable[float] | None = None, start_time: float = 0.0,
+              omega: float | None = None) -> None:
+        """Reset (unless just instantiated), set parameters (and the start value of ``omega``
+        [rad/s] if given, after the fixed ones), initialise."""
         if self._slave is None:
             self._instantiate()
         self.messages.clear()  # messages belong to one run: a long study must not accumulate them
@@ -232,7 +265,7 @@ class FMUInstance:
                 self._slave.reset()
             self._fresh = False
             call = "fmi2SetReal"
-            self._apply(design)
+            self._apply(design, omega)
             call = "fmi2SetupExperiment"
             self._slave.setupExperiment(startTime=start_time)
             call = "fmi2EnterInitializationMode"
@@ -257,14 +290,26 @@ class FMUInstance:
     def get(self, names: Iterable[str]) -> list[float]:
         return self._slave.getReal([self.interface.variables[n].value_reference for n in names])
 
-    def evaluate(self, design: Iterable[float], horizon: float) -> float:
-        """Peak mount displacement of one design (4 masses [kg], 4 lead angles [deg])."""
-        self.start(design)
+    def evaluate(self, design: Iterable[float], horizon: float, omega: float | None = None) -> float:
+        """The objective (a peak output) of one design (4 masses [kg], 4 lead angles [deg]) after
+        one step over ``horizon`` [s], starting at the speed ``omega`` [rad/s] if given."""
+        self.start(design, omega=omega)
         self.step(0.0, horizon)
         value = self._slave.getReal(self._objective_vr)[0]
         if not math.isfinite(value):
-            raise EvaluationError(f"{OBJECTIVE} is {value!r}")
+            raise EvaluationError(f"{self.objective} is {value!r}")
         return value
+
+    def evaluate_peaks(self, design: Iterable[float], horizon: float, omega: float | None = None) -> list[float]:
+        """Every peak output (``peak_names``) of one design; reading them all costs more than
+        reading the objective alone (each peak is computed when read)."""
+        self.start(design, omega=omega)
+        self.step(0.0, horizon)
+        values = self._slave.getReal(self._peak_vrs)
+        bad = [f"{n} is {v!r}" for n, v in zip(self.peak_names, values) if not math.isfinite(v)]
+        if bad:
+            raise EvaluationError("; ".join(bad))
+        return list(values)
 
     def close(self) -> None:
         if self._slave is not None:

@@ -5,13 +5,17 @@ Why the problem is convex
 With the speed fixed, the model is linear and depends on the design only through the five
 coefficients ``c = (1, a0, b0, a1, b1)`` (:func:`fmu_src.forces.balancer_coefficients`):
 ``a0 + i b0 = S0 = sum_j w_j`` [kg] and ``a1 + i b1 = S1 = sum_j z_j w_j`` [kg m] with the
-complex balancer phasors ``w_j = m_j e^{i Delta_j}`` and the balancer stations ``z_j``. Every mount
-deflection at every solver grid point of the evaluated cycle is ``U_p c`` (``U_p`` a 3 x 5 real
-matrix: the model's five-column response basis), so the objective is
+complex balancer phasors ``w_j = m_j e^{i Delta_j}`` and the balancer stations ``z_j``. The
+quantity of every peak output (mount deflection ``u``, dynamic deflection ``u - u_static``,
+dynamic force ``k (u - u_static) + c u'``) at every solver grid point of the evaluated cycle is
+``U_p c`` (``U_p`` a 3 x 5 real matrix: the model's five-column response basis,
+:func:`fmu_src.simulation.response_basis`), so the objective is
 
-    D(c) = max_p || U_p c ||_2        (p = (grid point, mount))
+    D(c) = max_p || U_p c ||_2        (p = (speed, grid point, mount))
 
-a maximum of norms of affine functions: convex in ``s = (a0, b0, a1, b1)``. The designs reachable
+a maximum of norms of affine functions: convex in ``s = (a0, b0, a1, b1)``. Over a set of speeds
+(a robust design: the worst speed) the points of every speed are stacked; it is still a maximum
+of norms of affine functions of the same ``s``. The designs reachable
 with ``m_j in [0, 1]`` are exactly ``|w_j| <= 1`` (any complex ``w_j`` with ``|w_j| <= 1`` is
 ``m_j e^{i Delta_j}`` with ``m_j = |w_j|``), a product of discs, and ``s`` is a linear image of
 ``w``: in the Cartesian balancer coordinates ``w`` (eight reals) the problem
@@ -41,25 +45,26 @@ Evidence computed here (:func:`solve_reference`)
    shrinking boxes around ``s*`` (``s*`` itself left out) must lie above ``D*`` (for a convex
    function, being lowest inside a closed surface means being the global minimum).
 
-The reduced model is built from the same :class:`fmu_src.simulation.Simulation` the FMU runs,
-over the same grid points the FMU's running peak covers, and is checked against
-:func:`fmu_src.simulation.peak_mount_displacement` on random designs when it is built.
+The reduced model is built from the same simulation the FMU runs, over the same grid points the
+FMU's running peak covers (:func:`fmu_src.simulation.response_basis`), and is checked against
+the full simulation (:func:`fmu_src.simulation.peak_outputs`) on random designs when it is built.
 """
 from __future__ import annotations
 
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from scipy.optimize import minimize
 
 from fmu_src import parameters as P
 from fmu_src.forces import balancer_coefficients
-from fmu_src.simulation import GRID_TOLERANCE, Simulation, cycle_duration, peak_mount_displacement
+from fmu_src.model import model_for
+from fmu_src.simulation import PEAK_OUTPUTS, cycle_duration, peak_outputs, response_basis
 
-from .fmu_runner import design_values
+from .fmu_runner import DEFAULT_OBJECTIVE, design_values
 
 __all__ = ["ReducedProblem", "Reference", "reduced_problem", "solve_reference", "design_values",
            "LOCAL_AGREEMENT_RTOL", "SELF_CHECK_RTOL"]
@@ -73,13 +78,42 @@ DUAL_GAP_RTOL = 1e-7          # certified bound: (D(w) - dual lower bound) / D(w
 class ReducedProblem:
     """``D(s) = max_p ||g_p + H_p s||`` with ``s = (a0, b0, a1, b1)``, and its w-space form."""
 
-    offset: np.ndarray        # (P, 3) engine-only deflection g_p [m]
-    matrix: np.ndarray        # (P, 3, 4) deflection per unit coefficient H_p
+    offset: np.ndarray        # (P, 3) engine-only quantity g_p [unit of the objective: m or N]
+    matrix: np.ndarray        # (P, 3, 4) quantity per unit coefficient H_p
     stations: np.ndarray      # (4,) balancer stations z_j [m]
-    omega: float
-    horizon: float
-    grid_points: int          # solver grid points in the peak window
+    speeds: tuple[float, ...]   # [rad/s]
+    horizons: tuple[float, ...]  # simulated time at each speed [s]
+    point_speed: np.ndarray   # (P,) index into speeds of each point
+    objective: str = DEFAULT_OBJECTIVE
     values: dict = field(default_factory=dict)  # the model parameters (omega excluded)
+
+    @property
+    def grid_points(self) -> list[int]:
+        """Solver grid points in the peak window, per speed."""
+        return (np.bincount(self.point_speed, minlength=len(self.speeds)) // 3).tolist()
+
+    @property
+    def omega(self) -> float:
+        """The speed of a single-speed problem [rad/s]."""
+        if len(self.speeds) != 1:
+            raise ValueError(f"a problem over {len(self.speeds)} speeds has no single omega")
+        return self.speeds[0]
+
+    def peak_per_speed(self, s) -> np.ndarray:
+        """(S,) the objective at each speed for one s (4,)."""
+        s = np.asarray(s, dtype=float)
+        r = self.offset + self.matrix @ s
+        norms = np.sqrt(np.einsum("pa,pa->p", r, r))
+        out = np.full(len(self.speeds), -np.inf)
+        np.maximum.at(out, self.point_speed, norms)
+        return out
+
+    def simulate(self, design) -> float:
+        """The objective of a design through the full in-process simulation (independent of the
+        reduced form): the largest over the speeds of the peak output."""
+        values = {**self.values, **design_values(design)}
+        return max(peak_outputs(values, omega=w, horizon=h)[self.objective]
+                   for w, h in zip(self.speeds, self.horizons))
 
     @property
     def to_s(self) -> np.ndarray:
@@ -137,46 +171,50 @@ class ReducedProblem:
         return np.concatenate([x, y])
 
 
-def reduced_problem(fixed: Mapping[str, Any] | None = None, horizon: float | None = None,
-                    check_designs: int = 8, seed: int = 12345) -> ReducedProblem:
-    """The reduced model for the FMU's settings ``fixed`` (``--set`` values; ``omega`` = start speed).
+def reduced_problem(fixed: Mapping[str, Any] | None = None, horizon: float | Sequence[float] | None = None,
+                    check_designs: int = 8, seed: int = 12345, objective: str = DEFAULT_OBJECTIVE,
+                    speeds: Sequence[float] | None = None) -> ReducedProblem:
+    """The reduced model of ``objective`` for the FMU's settings ``fixed`` (``--set`` values;
+    ``omega`` = the start speed), worst case over ``speeds`` [rad/s] (default: the start speed).
 
-    The grid points are those the FMU's peak covers for one ``fmi2DoStep`` over ``horizon``
-    (default one 720 deg cycle) from t = 0; the result is checked against the full simulation on
-    ``check_designs`` random designs (``ValueError`` if any differs by more than SELF_CHECK_RTOL).
+    At each speed the grid points are those the FMU's peak covers for one ``fmi2DoStep`` over
+    ``horizon`` (one value for every speed, or one per speed; default one 720 deg cycle at each
+    speed) from t = 0; the result is checked against
+    the full simulation on ``check_designs`` random designs (``ValueError`` if any differs by more
+    than SELF_CHECK_RTOL).
     """
+    if objective not in PEAK_OUTPUTS:
+        raise ValueError(f"{objective!r} is not a peak output; allowed: {', '.join(PEAK_OUTPUTS)}")
     fixed = dict(fixed or {})
-    omega = float(fixed.pop("omega", P.OMEGA_START))
+    start_speed = float(fixed.pop("omega", P.OMEGA_START))
+    if speeds is not None and len(speeds) == 0:
+        raise ValueError("speeds: at least one speed is needed")
+    speeds = tuple(float(w) for w in (speeds if speeds is not None else [start_speed]))
+    if not all(math.isfinite(w) and w > 0.0 for w in speeds):
+        raise ValueError(f"speeds {list(speeds)}: every speed must be finite and > 0 rad/s (a steady-state cycle)")
     values = fixed
-    horizon = cycle_duration(omega) if horizon is None else float(horizon)
-    simulation = Simulation(values, omega=omega, start_time=0.0)
-    # the grid points Simulation.advance(horizon) folds into the running peak
-    steps = horizon / simulation.step
-    nearest = round(steps)
-    if abs(steps - nearest) <= GRID_TOLERANCE * max(1.0, abs(steps)):
-        target = int(nearest)
+    if horizon is None:
+        horizons = tuple(cycle_duration(w) for w in speeds)
+    elif np.ndim(horizon) == 0:
+        horizons = (float(horizon),) * len(speeds)
     else:
-        target = int(math.floor(steps))
-    if target < 1:
-        raise ValueError(f"horizon {horizon!r} s is shorter than one solver step ({simulation.step!r} s)")
-    segment = simulation.model.segment(simulation.state, simulation.grid_theta, simulation.omega,
-                                       simulation.step, target)
-    first = simulation._first_index_in_window(target + 1)  # noqa: SLF001 - same rule as the FMU
-    basis = segment.mount_displacement[..., first:]         # (5, mount, axis, points)
-    if basis.shape[-1] == 0:
-        raise ValueError("no solver grid point lies in the peak window (settle_time >= horizon)")
-    u = basis.transpose(1, 3, 2, 0).reshape(-1, 3, 5)      # (P, axis, column)
-    problem = ReducedProblem(offset=np.ascontiguousarray(u[:, :, 0]),
-                             matrix=np.ascontiguousarray(u[:, :, 1:]),
-                             stations=np.array(simulation.model.balancer_z, dtype=float),
-                             omega=omega, horizon=horizon, grid_points=basis.shape[-1], values=values)
+        horizons = tuple(float(h) for h in horizon)
+        if len(horizons) != len(speeds):
+            raise ValueError(f"{len(horizons)} horizons for {len(speeds)} speeds")
+    bases = [response_basis(values, objective, omega=w, horizon=h) for w, h in zip(speeds, horizons)]
+    # (5, mount, axis, point) -> (point, mount) rows of (axis, column), speed after speed
+    u = np.concatenate([b.transpose(3, 1, 2, 0).reshape(-1, 3, 5) for b in bases])
+    point_speed = np.concatenate([np.full(3 * b.shape[-1], k) for k, b in enumerate(bases)])
+    problem = ReducedProblem(offset=np.ascontiguousarray(u[:, :, 0]), matrix=np.ascontiguousarray(u[:, :, 1:]),
+                             stations=np.array(model_for(values).balancer_z, dtype=float), speeds=speeds,
+                             horizons=horizons, point_speed=point_speed, objective=objective, values=values)
     rng = np.random.default_rng(seed)
     for _ in range(check_designs):
         design = np.concatenate([rng.random(4), 360.0 * rng.random(4)])
-        full = peak_mount_displacement({**values, **design_values(design)}, omega=omega, horizon=horizon)
+        full = problem.simulate(design)
         reduced = problem.peak_of_design(design)
         if not abs(full - reduced) <= SELF_CHECK_RTOL * full:
-            raise ValueError(f"reduced model disagrees with the simulation: {reduced!r} vs {full!r} m "
+            raise ValueError(f"reduced model disagrees with the simulation: {reduced!r} vs {full!r} "
                              f"for design {design.tolist()}")
     return problem
 
@@ -414,7 +452,7 @@ def grid_search(problem: ReducedProblem, s_star: np.ndarray, d_star: float, poin
 # -- the reference optimum --------------------------------------------------------------------------
 @dataclass
 class Reference:
-    value: float                  # D* [m]
+    value: float                  # D* [unit of the objective: m or N]
     coefficients: np.ndarray      # c* = (1, a0, b0, a1, b1)
     design: np.ndarray            # (m1..m4 [kg], Delta1..Delta4 [deg]) achieving D*
     design_value: float           # D of that design through the full in-process simulation [m]
@@ -424,6 +462,10 @@ class Reference:
     grid: dict
     unbalanced: float             # D of the design without balancers (all masses 0)
     seconds: float
+    objective: str = DEFAULT_OBJECTIVE
+    speeds: tuple[float, ...] = ()
+    value_per_speed: np.ndarray | None = None       # the objective of c* at each speed
+    unbalanced_per_speed: np.ndarray | None = None  # the objective without balancers at each speed
 
     @property
     def certified_gap(self) -> float:
@@ -434,7 +476,11 @@ class Reference:
         spread = float(self.local_values.max() - self.local_values.min())
         c_spread = np.abs(self.local_coefficients - self.coefficients[1:]).max(axis=0)
         return {
+            "objective": self.objective,
+            "speeds_rad_s": list(self.speeds),
             "D_star": self.value,
+            "D_star_per_speed": None if self.value_per_speed is None else self.value_per_speed.tolist(),
+            "unbalanced_per_speed": None if self.unbalanced_per_speed is None else self.unbalanced_per_speed.tolist(),
             "D_star_lower_bound": self.lower_bound,
             "certified_gap": self.certified_gap,
             "certified_gap_relative": self.certified_gap / self.value,
@@ -451,9 +497,9 @@ class Reference:
                              "agreement_tolerance_relative": LOCAL_AGREEMENT_RTOL,
                              "coefficient_max_abs_deviation": c_spread.tolist()},
             "grid_search": _jsonable(self.grid),
-            "argument": ("convex: D is a maximum of norms of affine functions of the Cartesian balancer "
-                         "coordinates w_j = m_j e^{i Delta_j}, over the convex set |w_j| <= 1; every local "
-                         "minimum is global"),
+            "argument": ("convex: D (the worst over the speeds of the peak output) is a maximum of norms of "
+                         "affine functions of the Cartesian balancer coordinates w_j = m_j e^{i Delta_j}, over "
+                         "the convex set |w_j| <= 1; every local minimum is global"),
             "seconds": self.seconds,
         }
 
@@ -506,10 +552,9 @@ def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, gr
     if not feasible:
         w_design = best.w
     design = ReducedProblem.design_of_w(w_design)
-    design_value = peak_mount_displacement({**problem.values, **design_values(design)}, omega=problem.omega,
-                                           horizon=problem.horizon)
+    design_value = problem.simulate(design)
     if not abs(design_value - d_star) <= 1e-9 * d_star:
-        raise RuntimeError(f"the optimal design gives D = {design_value!r} m in the simulation, not {d_star!r}")
+        raise RuntimeError(f"the optimal design gives {design_value!r} in the simulation, not D* = {d_star!r}")
     grid_result = {}
     if grid:
         grid_result = grid_search(problem, s_star, d_star, **dict(grid_options or {}))
@@ -519,4 +564,5 @@ def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, gr
     coefficients = np.concatenate([[1.0], s_star])
     return Reference(d_star, coefficients, design, design_value, lower, values,
                      np.array([to_s @ s.w for s in solves]), grid_result, unbalanced,
-                     time.perf_counter() - started)
+                     time.perf_counter() - started, problem.objective, problem.speeds,
+                     problem.peak_per_speed(s_star), problem.peak_per_speed(np.zeros(4)))

@@ -1,13 +1,53 @@
 """Study outputs beside results.json: Table 2 (Markdown and CSV), convergence figures, summary."""
 from __future__ import annotations
 
+import cmath
 import csv
 import io
+import math
 from pathlib import Path
 
 from fmu_src.atomic import atomic_write_bytes, atomic_write_text
+from fmu_src.simulation import OUTPUTS
 
-TABLE2_COLUMNS = ["Run", "m1", "m2", "m3", "m4", "Δ1", "Δ2", "Δ3", "Δ4", "D"]
+# short column labels of the FMU's peak outputs (others are shown by name)
+PEAK_LABELS = {"peak_mount_displacement": "D", "peak_dynamic_mount_displacement": "D_dyn",
+               "peak_dynamic_mount_force": "F_dyn"}
+PEAK_MEANINGS = {"peak_mount_displacement": "peak mount displacement |u| (the paper's objective; mostly static sag)",
+                 "peak_dynamic_mount_displacement": "peak dynamic mount displacement |u - u_static| (vibration)",
+                 "peak_dynamic_mount_force": "peak dynamic force a mount transmits to the chassis"}
+DISPLAY = {"m": (1e3, "mm", 4), "N": (1.0, "N", 2)}  # SI unit -> (factor, shown unit, decimals)
+
+
+def unit_of(name: str) -> str:
+    return OUTPUTS.get(name, ("",))[0]
+
+
+def scaled(name: str, value: float) -> tuple[float, str, int]:
+    """(value in the shown unit, that unit, decimals) of a peak output given in SI."""
+    factor, unit, decimals = DISPLAY.get(unit_of(name), (1.0, unit_of(name), 6))
+    return value * factor, unit, decimals
+
+
+def quantity(name: str, value: float) -> str:
+    """'0.6581 mm', '38.68 N'."""
+    number, unit, decimals = scaled(name, value)
+    return f"{number:.{decimals}f} {unit}".rstrip()
+
+
+def label(name: str) -> str:
+    return f"{PEAK_LABELS.get(name, name)} [{scaled(name, 0.0)[1]}]"
+
+
+def peak_names(results: dict) -> list[str]:
+    """The peak outputs recorded for the unbalanced engine (the FMU's order), or the objective alone."""
+    return list(results["unbalanced"].get("peak_outputs") or [results["settings"]["objective"]])
+
+
+def resultant(best: dict) -> tuple[float, float]:
+    """|sum m_j e^{i Delta_j}| [kg] and its angle [deg in [0, 360)] of a design record."""
+    total = sum(m * cmath.exp(1j * math.radians(a)) for m, a in zip(best["balancer_mass"], best["balancer_lead_angle"]))
+    return abs(total), math.degrees(cmath.phase(total)) % 360.0
 
 
 def best_runs(results: dict) -> list[dict]:
@@ -16,35 +56,105 @@ def best_runs(results: dict) -> list[dict]:
             if r["crossover"] == best["crossover"] and r["mutation"] == best["mutation"]]
 
 
+def chosen_run(results: dict) -> dict:
+    """The run with the lowest objective in the best combination (first on ties)."""
+    objective = results["settings"]["objective"]
+    return min(best_runs(results), key=lambda r: r["best"][objective])
+
+
+def settings_text(results: dict) -> str:
+    """'objective NAME, worst case over 100, 159, 250 rad/s; --set a=1, b=2' (or 'no --set overrides')."""
+    settings = results["settings"]
+    speeds = ", ".join(f"{w:g}" for w in settings["speeds_rad_s"]) or "the FMU's start speed"
+    fixed = settings["fixed_parameters"]
+    overrides = ", ".join(f"{k}={v}" for k, v in fixed.items()) if fixed else "none"
+    kind = "worst case over" if len(settings["speeds_rad_s"]) > 1 else "at"
+    return f"objective {settings['objective']}, {kind} {speeds} rad/s; --set overrides: {overrides}"
+
+
+def _value(record: dict, name: str, objective: str) -> float | None:
+    if name == objective:
+        return record[objective]
+    peaks = record.get("peak_outputs")
+    return None if peaks is None or name not in peaks else peaks[name]["max_over_speeds"]
+
+
 def table2_rows(results: dict) -> list[list]:
+    """Run, m1..m4 [kg], Delta1..4 [deg], |R| [kg], angle of R [deg], then each peak output
+    (worst case over the speeds) in SI units."""
+    objective = results["settings"]["objective"]
+    names = peak_names(results)
     rows = []
     for r in best_runs(results):
         b = r["best"]
-        rows.append([r["run"], *b["balancer_mass"], *b["balancer_lead_angle"], b["peak_mount_displacement"]])
+        rows.append([r["run"], *b["balancer_mass"], *b["balancer_lead_angle"], *resultant(b),
+                     *(_value(b, n, objective) for n in names)])
     return rows
+
+
+def _cell(name: str, value: float | None) -> str:
+    if value is None:
+        return "–"
+    number, _, decimals = scaled(name, value)
+    return f"{number:.{decimals}f}"
 
 
 def table2_markdown(results: dict) -> str:
     best = results["best_combination"]
+    objective = results["settings"]["objective"]
+    names = peak_names(results)
+    speeds = results["settings"]["speeds_rad_s"]
+    columns = ["Run", "m1", "m2", "m3", "m4", "Δ1", "Δ2", "Δ3", "Δ4", "R [kg]", "∠R [deg]",
+               *(f"**{label(n)}**" if n == objective else label(n) for n in names)]
     lines = [f"Table 2 — convergence of variables and objective function, best combination "
-             f"(crossover {best['crossover']:g}, mutation {best['mutation']:g}); "
-             f"m in kg, Δ in degrees, D = peak mount displacement in m.", "",
-             "| " + " | ".join(TABLE2_COLUMNS) + " |", "|" + "---|" * len(TABLE2_COLUMNS)]
+             f"(crossover {best['crossover']:g}, mutation {best['mutation']:g}).", "",
+             f"{settings_text(results)}. m in kg, Δ in degrees; R e^{{i∠R}} = Σ m_j e^{{iΔ_j}}, the discs' resultant; "
+             + "; ".join(f"{PEAK_LABELS.get(n, n)} = {PEAK_MEANINGS.get(n, n)}" for n in names)
+             + (" — each the largest over the speeds" if len(speeds) > 1 else "")
+             + ". The objective is in bold.", "",
+             "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for row in table2_rows(results):
-        cells = [str(row[0])] + [f"{m:.3f}" for m in row[1:5]] + [f"{a:.1f}" for a in row[5:9]] + [f"{row[9]:.6f}"]
+        cells = ([str(row[0])] + [f"{m:.3f}" for m in row[1:5]] + [f"{a:.1f}" for a in row[5:9]]
+                 + [f"{row[9]:.3f}", f"{row[10]:.1f}"] + [_cell(n, v) for n, v in zip(names, row[11:])])
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", f"Unbalanced engine (all masses 0): D = {results['unbalanced_peak_mount_displacement']:.6f} m."]
+    unbalanced = results["unbalanced"]
+    lines += ["", "Unbalanced engine (all masses 0): " + ", ".join(
+        f"{PEAK_LABELS.get(n, n)} = {quantity(n, v)}" for n in names
+        if (v := _value(unbalanced, n, objective)) is not None) + "."]
+    if len(speeds) > 1:
+        lines += ["", f"{PEAK_LABELS.get(objective, objective)} [{scaled(objective, 0.0)[1]}] at each speed:", "",
+                  "| Run | " + " | ".join(f"{w:g} rad/s" for w in speeds) + " |", "|" + "---|" * (1 + len(speeds))]
+        for r in [*best_runs(results), None]:
+            record = unbalanced if r is None else r["best"]
+            per_speed = record.get(f"{objective}_per_speed")
+            cells = ["–"] * len(speeds) if per_speed is None else [_cell(objective, v) for v in per_speed]
+            lines.append(f"| {'unbalanced' if r is None else r['run']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def table2_csv(results: dict) -> str:
+    """Values in mm and N; with several speeds also every peak output at each speed."""
+    names = peak_names(results)
+    objective = results["settings"]["objective"]
+    speeds = results["settings"]["speeds_rad_s"]
+    units = {n: scaled(n, 0.0)[1] for n in names}
+    per_speed_columns = [(n, k) for n in names for k in range(len(speeds))] if len(speeds) > 1 else []
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["run", "m1_kg", "m2_kg", "m3_kg", "m4_kg", "delta1_deg", "delta2_deg", "delta3_deg",
-                     "delta4_deg", "D_m", "crossover", "mutation"])
+                     "delta4_deg", "resultant_kg", "resultant_angle_deg",
+                     *(f"{PEAK_LABELS.get(n, n)}_{units[n]}" for n in names),
+                     *(f"{PEAK_LABELS.get(n, n)}_{units[n]}_at_{speeds[k]:g}_rad_s" for n, k in per_speed_columns),
+                     "objective", "speeds_rad_s", "set_overrides", "crossover", "mutation"])
     best = results["best_combination"]
-    for row in table2_rows(results):
-        writer.writerow([*row, best["crossover"], best["mutation"]])
+    fixed = results["settings"]["fixed_parameters"]
+    overrides = ";".join(f"{k}={v}" for k, v in fixed.items())
+    for r, row in zip(best_runs(results), table2_rows(results)):
+        peaks = r["best"].get("peak_outputs") or {}
+        per_speed = [scaled(n, peaks[n]["per_speed"][k])[0] if n in peaks else "" for n, k in per_speed_columns]
+        writer.writerow([*row[:11], *(scaled(n, v)[0] if v is not None else "" for n, v in zip(names, row[11:])),
+                         *per_speed, objective, ";".join(f"{w:g}" for w in speeds), overrides,
+                         best["crossover"], best["mutation"]])
     return buffer.getvalue()
 
 
@@ -60,6 +170,9 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
     import numpy as np
 
+    objective = results["settings"]["objective"]
+    factor = scaled(objective, 1.0)[0]
+    axis_label = f"best {PEAK_LABELS.get(objective, objective)} [{scaled(objective, 0.0)[1]}]"
     written = []
     overlay, axis_overlay = plt.subplots(figsize=(7, 4.5))
     for combo in results["combinations"]:
@@ -69,8 +182,8 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
             continue
         figure, axis = plt.subplots(figsize=(6, 4))
         for r in members:
-            axis.plot(np.arange(len(r["history"])), 1e3 * np.array(r["history"]), label=f"run {r['run']}")
-        axis.set(xlabel="iteration", ylabel="best peak mount displacement D [mm]",
+            axis.plot(np.arange(len(r["history"])), factor * np.array(r["history"]), label=f"run {r['run']}")
+        axis.set(xlabel="iteration", ylabel=axis_label,
                  title=f"ACA convergence, crossover {combo['crossover']:g}, mutation {combo['mutation']:g}")
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
@@ -80,8 +193,8 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
         written.append(path)
         length = min(len(r["history"]) for r in members)
         mean = np.mean([r["history"][:length] for r in members], axis=0)
-        axis_overlay.plot(np.arange(length), 1e3 * mean, label=f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}")
-    axis_overlay.set(xlabel="iteration", ylabel="mean over runs of best D [mm]",
+        axis_overlay.plot(np.arange(length), factor * mean, label=f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}")
+    axis_overlay.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}",
                      title="ACA convergence, all crossover x mutation combinations")
     axis_overlay.grid(alpha=0.3)
     axis_overlay.legend(fontsize=8, ncol=3)
@@ -99,22 +212,56 @@ def _save(figure, path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
+def _change(value: float, reference: float) -> str:
+    return f"{100 * (value / reference - 1):+.1f} %" if reference else "n/a"
+
+
+def raised_peaks(design: dict, unbalanced: dict, speeds: list[float]) -> list[str]:
+    """Every peak output the design raises above the unbalanced engine's, at any speed."""
+    raised = []
+    for name, peaks in (design.get("peak_outputs") or {}).items():
+        reference = unbalanced.get("peak_outputs", {}).get(name)
+        if reference is None:
+            continue
+        for k, (value, base) in enumerate(zip(peaks["per_speed"], reference["per_speed"])):
+            if value > base:
+                where = f" at {speeds[k]:g} rad/s" if speeds else ""
+                raised.append(f"{name}{where}: {quantity(name, value)} against {quantity(name, base)} "
+                              f"unbalanced ({_change(value, base)})")
+    return raised
+
+
 def summary(results: dict, wall_time: float | None = None) -> str:
-    d0 = results["unbalanced_peak_mount_displacement"]
-    lines = [f"Unbalanced engine (all balancer masses 0): D = {1e3 * d0:.4f} mm", "",
-             "crossover  mutation  best D [mm]  mean D [mm]  std [mm]  evaluations"]
+    settings = results["settings"]
+    objective = settings["objective"]
+    names = peak_names(results)
+    unbalanced = results["unbalanced"]
+    d0 = unbalanced[objective]
+    unit = scaled(objective, 0.0)[1]
+    factor = scaled(objective, 1.0)[0]
+    lines = [f"Optimised: {settings_text(results)}",
+             "Unbalanced engine (all balancer masses 0): " + ", ".join(
+                 f"{n} {quantity(n, v)}" for n in names if (v := _value(unbalanced, n, objective)) is not None),
+             "", f"crossover  mutation  best [{unit}]  mean [{unit}]  std [{unit}]  evaluations"]
     for c in results["combinations"]:
         if c["mean"] is None:
             continue
-        lines.append(f"{c['crossover']:9g}  {c['mutation']:8g}  {1e3 * c['best']:11.4f}  {1e3 * c['mean']:11.4f}"
-                     f"  {1e3 * c['std']:8.4f}  {c['evaluations']:11d}")
+        lines.append(f"{c['crossover']:9g}  {c['mutation']:8g}  {factor * c['best']:9.4f}  {factor * c['mean']:9.4f}"
+                     f"  {factor * c['std']:8.4f}  {c['evaluations']:11d}")
     best = results["best_combination"]
     if best is not None:
         combo = next(c for c in results["combinations"]
                      if c["crossover"] == best["crossover"] and c["mutation"] == best["mutation"])
         lines += ["", f"Best combination: crossover {best['crossover']:g}, mutation {best['mutation']:g}: "
-                      f"mean D = {1e3 * combo['mean']:.4f} mm ({100 * (combo['mean'] / d0 - 1):+.1f} % against the "
-                      f"unbalanced engine), best D = {1e3 * combo['best']:.4f} mm"]
+                      f"mean {objective} = {quantity(objective, combo['mean'])} ({_change(combo['mean'], d0)} against "
+                      f"the unbalanced engine), best = {quantity(objective, combo['best'])}"]
+        run = chosen_run(results)
+        design = run["best"]
+        parts = [f"{n} {quantity(n, v)} ({_change(v, u)})" for n in names
+                 if (v := _value(design, n, objective)) is not None and (u := _value(unbalanced, n, objective))]
+        lines.append(f"Its best design (run {run['run']}), against the unbalanced engine: " + ", ".join(parts))
+        for text in raised_peaks(design, unbalanced, settings["speeds_rad_s"]):
+            lines.append(f"WARNING: this design raises {text}")
     failed = sum(len(r["failed_evaluations"]) for r in results["runs"])
     if failed:
         lines.append(f"{failed} evaluations failed; their FMU messages are in results.json (failed_evaluations)")

@@ -25,6 +25,7 @@ import numpy as np
 from fmu_src.atomic import atomic_write_text
 
 from .aca import ACAOptions, AntColonyOptimizer
+from .fmu_runner import DEFAULT_OBJECTIVE
 
 LOWER = np.array([0.0] * 4 + [0.0] * 4)
 UPPER = np.array([1.0] * 4 + [360.0] * 4)
@@ -32,8 +33,8 @@ PERIODIC = np.array([False] * 4 + [True] * 4)
 PAPER_CROSSOVER = (0.6, 0.7, 0.8)
 PAPER_MUTATION = (0.03, 0.04, 0.05)
 UNBALANCED = np.array([0.0] * 4 + [180.0] * 4)
-CHECKPOINT_SCHEMA = "engine-mount-aca/checkpoint/1"
-RESULTS_SCHEMA = "engine-mount-aca/study-results/1"
+CHECKPOINT_SCHEMA = "engine-mount-aca/checkpoint/2"
+RESULTS_SCHEMA = "engine-mount-aca/study-results/2"
 
 
 class StudyError(RuntimeError):
@@ -53,24 +54,35 @@ class StudyConfig:
     """What determines a study's results (and nothing that does not, like the worker count)."""
 
     fmu_sha256: str
-    horizon: float
+    horizon: float                 # simulated time per evaluation [s] (at each speed unless horizons)
     iterations: int
     runs: int
     seed: int
     grid: tuple[tuple[float, float], ...]
     fixed: dict = field(default_factory=dict)
     aca: dict = field(default_factory=dict)  # ACAOptions fields other than crossover, mutation, iterations
+    objective: str = DEFAULT_OBJECTIVE       # the peak output minimised, worst case over the speeds
+    speeds: tuple[float, ...] = ()           # start values of omega [rad/s]; () = the start speed of fixed / the FMU
+    horizons: tuple[float, ...] = ()         # simulated time at each speed [s]; () = horizon at each
 
     def to_dict(self) -> dict:
         data = asdict(self)
         data["grid"] = [list(pair) for pair in self.grid]
+        data["speeds"], data["horizons"] = list(self.speeds), list(self.horizons)
         return data
 
     @classmethod
     def from_dict(cls, data: dict) -> "StudyConfig":
         data = dict(data)
         data["grid"] = tuple((float(a), float(b)) for a, b in data["grid"])
+        data["speeds"] = tuple(float(w) for w in data.get("speeds", ()))
+        data["horizons"] = tuple(float(h) for h in data.get("horizons", ()))
         return cls(**data)
+
+    @property
+    def horizons_s(self) -> list[float]:
+        """The simulated time of each evaluation [s], one per speed (one entry without speeds)."""
+        return list(self.horizons) if self.horizons else [self.horizon] * max(1, len(self.speeds))
 
     def options(self, crossover: float, mutation: float) -> ACAOptions:
         return ACAOptions(crossover=crossover, mutation=mutation, iterations=self.iterations, **self.aca)
@@ -86,6 +98,7 @@ class Run:
     failures: list = field(default_factory=list)
     state_json: str | None = None  # the optimizer's state as JSON, made where the run advanced
     generation: int = 0            # generations (ask, evaluate, tell) this run has done
+    best_peaks: dict | None = None  # every peak output per speed of the final best design (once done)
 
     @property
     def done(self) -> bool:
@@ -99,10 +112,13 @@ def run_seed(base_seed: int, run_index: int) -> int:
 
 
 class Study:
-    def __init__(self, config: StudyConfig, out: Path, unbalanced_peak: float):
+    def __init__(self, config: StudyConfig, out: Path, unbalanced: float, unbalanced_peaks: dict | None = None):
+        """``unbalanced``: the objective of the engine without balancers; ``unbalanced_peaks``:
+        its every peak output per speed (``{name: [value per speed]}``), if known."""
         self.config = config
         self.out = Path(out)
-        self.unbalanced_peak = unbalanced_peak
+        self.unbalanced = unbalanced
+        self.unbalanced_peaks = unbalanced_peaks
         self.runs: list[Run] = []
         for crossover, mutation in config.grid:
             for r in range(1, config.runs + 1):
@@ -121,14 +137,14 @@ class Study:
         already serialised from wherever the runs advanced (in parallel on the workers), so this
         serial step is mostly string assembly."""
         head = json.dumps({"schema": CHECKPOINT_SCHEMA, "config": self.config.to_dict(),
-                           "generation": self.generation,
-                           "unbalanced_peak_mount_displacement": self.unbalanced_peak})
+                           "generation": self.generation, "unbalanced": self.unbalanced,
+                           "unbalanced_peaks": self.unbalanced_peaks})
         runs = []
         for r in self.runs:
             if r.state_json is None:
                 r.state_json = json.dumps(r.optimizer.state_dict())
             identity = json.dumps({"crossover": r.crossover, "mutation": r.mutation, "run": r.run, "seed": r.seed,
-                                   "generation": r.generation, "failures": r.failures})
+                                   "generation": r.generation, "failures": r.failures, "best_peaks": r.best_peaks})
             runs.append(f'{identity[:-1]}, "optimizer": {r.state_json}}}')
         atomic_write_text(self.checkpoint_path, f'{head[:-1]}, "runs": [{", ".join(runs)}]}}')
         atomic_write_text(self.out / "results.json", json.dumps(self.results(), indent=1) + "\n")
@@ -144,14 +160,15 @@ class Study:
             raise StudyError(f"--resume {str(out)!r}: checkpoint.json is unreadable: {error}") from None
         if checkpoint.get("schema") != CHECKPOINT_SCHEMA:
             raise StudyError(f"--resume {str(out)!r}: checkpoint schema {checkpoint.get('schema')!r} is not "
-                             f"{CHECKPOINT_SCHEMA!r}")
+                             f"{CHECKPOINT_SCHEMA!r} (a study of another version of this tool; start it again)")
         study = cls.__new__(cls)
         study.config = StudyConfig.from_dict(checkpoint["config"])
         study.out = Path(out)
-        study.unbalanced_peak = checkpoint["unbalanced_peak_mount_displacement"]
+        study.unbalanced = checkpoint["unbalanced"]
+        study.unbalanced_peaks = checkpoint["unbalanced_peaks"]
         study.runs = [Run(r["crossover"], r["mutation"], r["run"], r["seed"],
                           AntColonyOptimizer.from_state_dict(r["optimizer"]), r["failures"],
-                          generation=r["generation"])
+                          generation=r["generation"], best_peaks=r["best_peaks"])
                       for r in checkpoint["runs"]]
         return study
 
@@ -176,11 +193,13 @@ class Study:
     def apply(self, active: list[Run], advanced: list) -> int:
         """Take in one generation of the ``active`` runs (what ``backend.advance`` returned)."""
         evaluations = 0
-        for run, (optimizer, failures, count, state_json) in zip(active, advanced):
+        for run, (optimizer, failures, count, state_json, best_peaks) in zip(active, advanced):
             run.optimizer, run.state_json = optimizer, state_json
             run.failures.extend(failures)
             run.generation += 1
             evaluations += count
+            if best_peaks is not None:
+                run.best_peaks = best_peaks
         return evaluations
 
     @property
@@ -198,6 +217,7 @@ class Study:
 
     # -- results -------------------------------------------------------------------------------
     def results(self) -> dict:
+        objective, speeds = self.config.objective, list(self.config.speeds)
         runs = []
         for r in self.runs:
             record = {"crossover": r.crossover, "mutation": r.mutation, "run": r.run, "seed": r.seed,
@@ -205,31 +225,36 @@ class Study:
                       "failed_evaluations": r.failures}
             if r.optimizer.initialized:
                 res = r.optimizer.result()
-                record["best"] = {**design_record(res.x), "peak_mount_displacement": float(res.fun)}
+                record["best"] = {**design_record(res.x), objective: float(res.fun),
+                                  **peak_summary(r.best_peaks, objective, speeds)}
                 record["history"] = [float(v) for v in res.history]
             runs.append(record)
-        combinations = summarise(runs, self.config.grid)
+        combinations = summarise(runs, self.config.grid, objective)
         best = min(combinations, key=lambda c: (c["mean"], c["median"])) if all(
             c["mean"] is not None for c in combinations) else None
         return {
             "schema": RESULTS_SCHEMA,
             "status": "complete" if self.done else "running",
             "generation": self.generation,
-            "settings": {"iterations": self.config.iterations, "runs": self.config.runs, "seed": self.config.seed,
-                         "horizon_s": self.config.horizon, "grid": [list(p) for p in self.config.grid],
+            "settings": {"objective": objective, "speeds_rad_s": speeds, "horizons_s": self.config.horizons_s,
+                         "iterations": self.config.iterations, "runs": self.config.runs, "seed": self.config.seed,
+                         "grid": [list(p) for p in self.config.grid],
                          "fixed_parameters": self.config.fixed, "aca_options": self.config.aca,
                          "fmu_sha256": self.config.fmu_sha256},
-            "unbalanced_peak_mount_displacement": self.unbalanced_peak,
+            "unbalanced": {objective: self.unbalanced, **peak_summary(self.unbalanced_peaks, objective, speeds)},
             "best_combination": None if best is None else {"crossover": best["crossover"], "mutation": best["mutation"]},
             "combinations": combinations,
             "runs": runs,
         }
 
 
-def advance_runs(optimizers, evaluate) -> list[tuple[AntColonyOptimizer, list, int, str]]:
+def advance_runs(optimizers, evaluate, describe=None) -> list[tuple[AntColonyOptimizer, list, int, str, Any]]:
     """One ask -> evaluate -> tell of each optimiser; ``evaluate(designs)`` returns
     ``(values, errors)`` with NaN and the FMU's message for a failed candidate. Also returns
-    each optimiser's new state as JSON, so that checkpointing costs the parent little."""
+    each optimiser's new state as JSON, so that checkpointing costs the parent little, and, for
+    an optimiser that finished with this generation, every peak output of its best design
+    (``describe(designs)``, see :meth:`optimize.objective.DesignEvaluator.describe`; one more
+    evaluation per speed, not counted in the run's evaluations) or None."""
     out = []
     for optimizer in optimizers:
         designs = optimizer.ask()
@@ -237,22 +262,28 @@ def advance_runs(optimizers, evaluate) -> list[tuple[AntColonyOptimizer, list, i
         optimizer.tell(designs, values)
         failures = [{"design": design_record(designs[i]), "message": message}
                     for i, message in enumerate(errors) if message is not None]
-        out.append((optimizer, failures, len(designs), json.dumps(optimizer.state_dict())))
+        best_peaks = None
+        if describe is not None and optimizer.stop():
+            peaks, message = describe(optimizer.result().x[None, :])[0]
+            best_peaks = peaks if message is None else {"error": message}
+        out.append((optimizer, failures, len(designs), json.dumps(optimizer.state_dict()), best_peaks))
     return out
 
 
 class SerialBackend:
-    """Advance runs in this process with any batch evaluator (``evaluate(designs) -> BatchResult``)."""
+    """Advance runs in this process with any batch evaluator (``evaluate(designs) -> BatchResult``);
+    ``describe``, if given, gives the final best designs' peak outputs (see advance_runs)."""
 
-    def __init__(self, evaluate: Callable[[np.ndarray], Any]):
+    def __init__(self, evaluate: Callable[[np.ndarray], Any], describe: Callable | None = None):
         self.evaluate = evaluate
+        self.describe = describe
 
     def advance(self, optimizers):
         def evaluate(designs):
             result = self.evaluate(designs)
             return result.values, result.errors
 
-        return advance_runs(optimizers, evaluate)
+        return advance_runs(optimizers, evaluate, self.describe)
 
 
 def design_record(x) -> dict:
@@ -262,12 +293,28 @@ def design_record(x) -> dict:
             "balancer_lead_angle": [float(v) % 360.0 for v in x[4:]]}
 
 
-def summarise(runs: list[dict], grid) -> list[dict]:
-    """Per combination: best, mean, median and standard deviation of the runs' best peaks."""
+def peak_summary(peaks: dict | None, objective: str, speeds: list[float]) -> dict:
+    """The results.json fields of a design's peak outputs (``{name: [value per speed]}``): the
+    objective per speed beside its worst case, the worst speed, and every peak output at the
+    worst speed, as its maximum over the speeds and per speed. Empty if not known."""
+    if not peaks:
+        return {}
+    if "error" in peaks:
+        return {"peak_outputs_error": peaks["error"]}
+    per_speed = peaks[objective]
+    worst = int(np.argmax(per_speed))
+    return {f"{objective}_per_speed": list(per_speed),
+            "worst_speed_rad_s": speeds[worst] if speeds else None,
+            "peak_outputs": {name: {"at_worst_speed": values[worst], "max_over_speeds": max(values),
+                                    "per_speed": list(values)} for name, values in peaks.items()}}
+
+
+def summarise(runs: list[dict], grid, objective: str = DEFAULT_OBJECTIVE) -> list[dict]:
+    """Per combination: best, mean, median and standard deviation of the runs' best objective values."""
     out = []
     for crossover, mutation in grid:
         members = [r for r in runs if r["crossover"] == crossover and r["mutation"] == mutation]
-        values = [r["best"]["peak_mount_displacement"] for r in members if r["best"] is not None]
+        values = [r["best"][objective] for r in members if r["best"] is not None]
         complete = len(values) == len(members) and bool(values)
         out.append({"crossover": crossover, "mutation": mutation, "runs": len(members),
                     "best": min(values) if complete else None,
@@ -284,13 +331,16 @@ def run_study(study: Study, backend, progress: Callable[[Study, int], None] | No
     ``backend`` is anything with ``advance(optimizers)`` (LocalEvaluator, DaskEvaluator), or a
     plain batch-evaluation function, which is then run in this process. Runs are independent, so
     a backend with worker processes (``stream_groups``) gets the runs in groups, each group
-    resubmitted the moment it returns: no worker waits for the slowest group of a generation.
+    resubmitted the moment it returns: no worker waits for the slowest group of a generation
+    (unless there are fewer runs than workers: then the runs advance together).
     The study is saved each time every unfinished run has done one more generation.
     """
     if not hasattr(backend, "advance"):
         backend = SerialBackend(backend)
     study.out.mkdir(parents=True, exist_ok=True)
-    if getattr(backend, "stream_groups", 0):
+    # with fewer runs than workers, whole runs cannot keep every worker busy: advance them
+    # together and let the backend split their evaluations instead
+    if getattr(backend, "stream_groups", 0) and len(study.active_runs()) >= getattr(backend, "workers", 1):
         _run_streaming(study, backend, progress)
     else:
         _run_in_generations(study, backend, progress)

@@ -1,7 +1,8 @@
 """The certified optimum D* (optimize/reduced.py) and the optimiser comparison CLI (#7).
 
 D* is checked against references that do not use the reduced model: the full simulation
-(fmu_src.simulation.peak_mount_displacement) and CMA-ES over the eight design variables on it.
+(fmu_src.simulation.peak_outputs), the FMU through fmpy, and CMA-ES over the eight design
+variables on the full simulation.
 Tolerances: D* is certified to ~1e-13 (dual bound); a value below D* by more than 1e-12 of D*
 would contradict it (rounding of the simulation is ~1e-15).
 """
@@ -13,7 +14,7 @@ import math
 import numpy as np
 import pytest
 
-from fmu_src.simulation import peak_mount_displacement
+from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
 from optimize import compare
 from optimize.command_line import main
 from optimize.reduced import (design_values, dual_lower_bound, feasible_exact, grid_search,
@@ -21,11 +22,31 @@ from optimize.reduced import (design_values, dual_lower_bound, feasible_exact, g
 from optimize.study import LOWER, UPPER
 
 BELOW_TOLERANCE = 1e-12   # relative: no value may be below D* by more than this
+OBJECTIVE = "peak_dynamic_mount_displacement"  # the default objective
+
+
+def simulated(values, objective=OBJECTIVE, **kw):
+    return peak_outputs(values, **kw)[objective]
+
+
+# the certification evidence is checked for every objective, both side-force models and a speed set
+CASES = {
+    "dynamic (default)": ({}, OBJECTIVE, None),
+    "literal": ({}, "peak_mount_displacement", None),
+    "force, couple model": ({"side_force_model": 1}, "peak_dynamic_mount_force", None),
+    "dynamic, gas off, 3 speeds": ({"gas_pressure_scale": 0.0}, OBJECTIVE, (100.0, 159.0, 250.0)),
+}
+
+
+@pytest.fixture(scope="module", params=list(CASES))
+def case(request):
+    return CASES[request.param]
 
 
 @pytest.fixture(scope="module")
-def problem():
-    return reduced_problem()
+def problem(case):
+    fixed, objective, speeds = case
+    return reduced_problem(fixed, objective=objective, speeds=speeds)
 
 
 @pytest.fixture(scope="module")
@@ -33,38 +54,84 @@ def reference(problem):
     return solve_reference(problem, starts=8, seed=3, grid=False)
 
 
+@pytest.fixture(scope="module")
+def default_reference():
+    return solve_reference(reduced_problem(), starts=8, seed=3, grid=False)
+
+
+def simulated_case(case, design_or_empty):
+    """The objective of the case through the full in-process simulation (largest over its speeds)."""
+    fixed, objective, speeds = case
+    values = {**fixed, **(design_values(design_or_empty) if len(design_or_empty) else {})}
+    return max(simulated(values, objective, omega=w) for w in (speeds or [159.0]))
+
+
 def random_designs(count, seed):
     rng = np.random.default_rng(seed)
     return np.hstack([rng.random((count, 4)), 360.0 * rng.random((count, 4))])
 
 
-def test_reduced_model_is_the_simulation(problem):
-    for design in random_designs(20, 1):
-        assert problem.peak_of_design(design) == pytest.approx(peak_mount_displacement(design_values(design)),
-                                                               rel=1e-12)
+@pytest.mark.parametrize("side_force_model", [0, 1])
+@pytest.mark.parametrize("objective", PEAK_OUTPUTS)
+def test_reduced_model_is_the_simulation_for_every_objective(objective, side_force_model):
+    fixed = {"side_force_model": side_force_model}
+    problem = reduced_problem(fixed, objective=objective, check_designs=0)
+    for design in random_designs(10, 1):
+        assert problem.peak_of_design(design) == pytest.approx(
+            simulated({**fixed, **design_values(design)}, objective), rel=1e-12)
     # other settings: speed and gas pressure change the basis; still the same objective
-    other = reduced_problem({"omega": 120.0, "gas_pressure_scale": 0.5})
-    for design in random_designs(5, 2):
+    other = reduced_problem({"omega": 120.0, "gas_pressure_scale": 0.5, **fixed}, objective=objective,
+                            check_designs=0)
+    for design in random_designs(3, 2):
         assert other.peak_of_design(design) == pytest.approx(
-            peak_mount_displacement({**design_values(design), "gas_pressure_scale": 0.5}, omega=120.0), rel=1e-12)
+            simulated({**design_values(design), "gas_pressure_scale": 0.5, **fixed}, objective, omega=120.0),
+            rel=1e-12)
 
 
-def test_reference_is_certified_and_its_design_achieves_it(problem, reference):
+def test_reduced_model_over_speeds_is_the_worst_speed_of_the_simulation():
+    speeds = (100.0, 159.0, 250.0)
+    fixed = {"gas_pressure_scale": 0.0}
+    problem = reduced_problem(fixed, speeds=speeds, check_designs=0)
+    assert problem.speeds == speeds and len(problem.grid_points) == 3
+    for design in random_designs(5, 4):
+        values = {**fixed, **design_values(design)}
+        per_speed = [simulated(values, omega=w) for w in speeds]
+        s = problem.s_of_design(design)
+        assert problem.peak_per_speed(s) == pytest.approx(per_speed, rel=1e-12)
+        assert problem.peak(s) == pytest.approx(max(per_speed), rel=1e-12)
+
+
+def test_reduced_model_is_the_fmu(fmu_path):
+    """The FMU through fmpy (an independent host of the same physics) on a few designs, each objective."""
+    from optimize.fmu_runner import FMUInstance, cycle_duration
+
+    designs = random_designs(3, 9)
+    with FMUInstance(fmu_path, {"gas_pressure_scale": 0.3}) as instance:
+        fmu = [instance.evaluate_peaks(d, cycle_duration(200.0), omega=200.0) for d in designs]
+    for k, objective in enumerate(instance.peak_names):
+        problem = reduced_problem({"gas_pressure_scale": 0.3}, objective=objective, speeds=[200.0], check_designs=0)
+        for design, values in zip(designs, fmu):
+            assert problem.peak_of_design(design) == pytest.approx(values[k], rel=1e-12)
+
+
+def test_reference_is_certified_and_its_design_achieves_it(case, problem, reference):
     assert reference.local_values.max() - reference.local_values.min() <= 1e-9 * reference.value
     assert reference.lower_bound <= reference.value
     assert reference.certified_gap <= 1e-9 * reference.value
     assert np.all((reference.design[:4] >= 0.0) & (reference.design[:4] <= 1.0))
-    full = peak_mount_displacement(design_values(reference.design))
+    full = simulated_case(case, reference.design)
     assert full == pytest.approx(reference.value, rel=1e-12)
-    assert reference.value < peak_mount_displacement({})  # the balancers do help
+    assert reference.value < simulated_case(case, [])  # the balancers do help
+    assert reference.unbalanced == pytest.approx(simulated_case(case, []), rel=1e-12)
+    assert max(reference.value_per_speed) == reference.value
     # the design's own coefficients are c*
     assert np.allclose(problem.s_of_design(reference.design), reference.coefficients[1:], atol=1e-9)
 
 
-def test_dual_bound_is_below_every_design(problem, reference):
+def test_dual_bound_is_below_every_design(case, problem, reference):
     """The dual bound holds for any weights: random weights on random points, random designs."""
     rng = np.random.default_rng(5)
-    values = np.array([peak_mount_displacement(design_values(d)) for d in random_designs(200, 6)])
+    values = np.array([simulated_case(case, d) for d in random_designs(60, 6)])
     for _ in range(20):
         w = problem.w_of_design(random_designs(1, int(rng.integers(1000)))[0])
         weights = np.zeros(len(problem.offset))
@@ -89,7 +156,7 @@ def test_grid_finds_no_feasible_point_below_d_star(problem, reference):
     assert not feasible_exact(problem, np.array([3.9, 0.0, -3.9 * z[0], 0.0]))[0]  # |S1| > sum |z_j| |w_j|
 
 
-def test_d_star_agrees_with_cma_es_on_the_eight_design_variables(reference):
+def test_d_star_agrees_with_cma_es_on_the_eight_design_variables(default_reference):
     """An independent global optimisation: CMA-ES over (m, Delta) on the full simulation."""
     import cma
 
@@ -100,12 +167,12 @@ def test_d_star_agrees_with_cma_es_on_the_eight_design_variables(reference):
                                        "maxfevals": 20000, "tolfun": 1e-16, "tolx": 1e-16, "tolflatfitness": 100})
         while not es.stop():
             unit = es.ask()
-            values = [peak_mount_displacement(design_values(LOWER + np.asarray(u) * (UPPER - LOWER))) for u in unit]
+            values = [simulated(design_values(LOWER + np.asarray(u) * (UPPER - LOWER))) for u in unit]
             lowest_seen = min(lowest_seen, min(values))
             es.tell(unit, values)
         best = min(best, es.result.fbest)
-    assert lowest_seen >= reference.value * (1 - BELOW_TOLERANCE)
-    assert best == pytest.approx(reference.value, rel=1e-8)
+    assert lowest_seen >= default_reference.value * (1 - BELOW_TOLERANCE)
+    assert best == pytest.approx(default_reference.value, rel=1e-8)
 
 
 def test_budget_is_strict_and_traces_the_best():
@@ -142,9 +209,10 @@ def test_significance_picks_the_clearly_better_combination():
     for (pc, pm), shift in {(0.6, 0.05): 0.0, (0.7, 0.05): 1.0, (0.8, 0.05): 1.0}.items():
         for r in range(1, 21):
             runs.append({"crossover": pc, "mutation": pm, "run": r, "seed": r - 1,
-                         "best": {"peak_mount_displacement": 10.0 + shift + 0.1 * rng.random()}})
+                         "best": {OBJECTIVE: 10.0 + shift + 0.1 * rng.random()}})
     results = {"status": "complete", "runs": runs,
-               "settings": {"grid": [[0.6, 0.05], [0.7, 0.05], [0.8, 0.05]], "iterations": 50}}
+               "settings": {"grid": [[0.6, 0.05], [0.7, 0.05], [0.8, 0.05]], "iterations": 50,
+                            "objective": OBJECTIVE}}
     report = compare.significance(results, d_star=10.0)
     assert report["best_by_median"] == {"crossover": 0.6, "mutation": 0.05}
     assert report["kruskal_wallis"]["p"] < 1e-6 and report["friedman"]["p"] < 1e-6
@@ -161,11 +229,11 @@ def short_comparison(fmu_path, tmp_path_factory):
     return out
 
 
-def test_compare_outputs_are_consistent(short_comparison, reference):
+def test_compare_outputs_are_consistent(short_comparison, default_reference):
     results = json.loads((short_comparison / "comparison.json").read_text())
     assert results["schema"] == "engine-mount-aca/comparison/1" and results["status"] == "complete"
     d_star = results["reference"]["D_star"]
-    assert d_star == pytest.approx(reference.value, rel=1e-12)
+    assert d_star == pytest.approx(default_reference.value, rel=1e-12)
     assert results["reference"]["design_value_fmu"] == pytest.approx(d_star, rel=1e-12)
     assert results["settings"]["budgets"] == [40, 80] and results["settings"]["seeds"] == [0, 1]
     assert len(results["runs"]) == len(compare.OPTIMIZERS) * 2 * 2
@@ -183,7 +251,7 @@ def test_compare_outputs_are_consistent(short_comparison, reference):
         design = r["best_design"]
         assert all(0.0 <= m <= 1.0 for m in design["balancer_mass"])
         values = design_values(design["balancer_mass"] + design["balancer_lead_angle"])
-        assert peak_mount_displacement(values) == pytest.approx(r["best_value"], rel=1e-12)
+        assert simulated(values) == pytest.approx(r["best_value"], rel=1e-12)
     # the same seed gives the same first candidate: random search and DE runs at 40 and 80 share a prefix
     for name in ("random_search", "differential_evolution"):
         for seed in (0, 1):

@@ -17,6 +17,10 @@ from optimize.study import Study, StudyConfig, file_sha256, run_study
 
 SHORT = ["--iterations", "4", "--runs", "2", "--crossover", "0.6", "0.8", "--mutation", "0.03", "--no-progress"]
 HORIZON = cycle_duration(159.0)
+SPEEDS = (100.0, 159.0, 250.0)
+THREE_SPEEDS = ["--omega", "100,159,250", "--set", "gas_pressure_scale=0.5"]
+SPEED_SETTINGS = dict(fixed={"gas_pressure_scale": 0.5}, speeds=SPEEDS,
+                      horizons=tuple(cycle_duration(w) for w in SPEEDS))
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +41,57 @@ def test_two_workers_give_the_results_of_one(fmu_path, reference_results, tmp_pa
 
 
 @pytest.fixture(scope="module")
+def three_speed_results(fmu_path, tmp_path_factory):
+    out = tmp_path_factory.mktemp("three-speeds")
+    assert main(["study", "--fmu", str(fmu_path), "--out", str(out), *SHORT, *THREE_SPEEDS]) == 0
+    return (out / "results.json").read_bytes()
+
+
+def test_a_three_speed_study_gives_the_same_results_with_two_workers(fmu_path, three_speed_results, tmp_path):
+    results = json.loads(three_speed_results)
+    assert results["settings"]["speeds_rad_s"] == list(SPEEDS)
+    assert all(len(r["best"]["peak_dynamic_mount_displacement_per_speed"]) == 3 for r in results["runs"])
+    assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT, *THREE_SPEEDS,
+                 "--workers", "2"]) == 0
+    assert (tmp_path / "results.json").read_bytes() == three_speed_results
+
+
+def one_run(fmu_path):
+    return ["run", "--fmu", str(fmu_path), "--iterations", "3", "--no-progress", *THREE_SPEEDS]
+
+
+@pytest.fixture(scope="module")
+def one_run_results(fmu_path, tmp_path_factory):
+    out = tmp_path_factory.mktemp("one-run")
+    assert main([*one_run(fmu_path), "--out", str(out)]) == 0
+    return (out / "results.json").read_bytes()
+
+
+def test_one_run_on_two_workers_splits_its_design_speed_evaluations(fmu_path, one_run_results, tmp_path):
+    """Fewer runs than workers: the runs advance in this process and their (design, speed)
+    evaluations are split over the workers; the run is the run of one process."""
+    assert main([*one_run(fmu_path), "--out", str(tmp_path), "--workers", "2"]) == 0
+    assert (tmp_path / "results.json").read_bytes() == one_run_results
+    assert "peak_outputs" in json.loads(one_run_results)["runs"][0]["best"]
+
+
+def test_design_speed_evaluations_split_over_workers_give_the_values_of_one(fmu_path):
+    designs = random_designs(7, seed=5)
+    designs[3, 0] = 1.5  # rejected by the FMU at every speed
+    settings = EvaluationSettings(str(fmu_path), HORIZON, **SPEED_SETTINGS)
+    with LocalEvaluator(settings, workers=1) as one, LocalEvaluator(settings, workers=2) as two:
+        a, b = one.evaluate(designs), two.evaluate(designs)
+        described = two.describe(designs[:2])
+        assert described == one.describe(designs[:2])
+    assert np.array_equal(a.values, b.values, equal_nan=True) and np.array_equal(a.per_speed, b.per_speed, equal_nan=True)
+    assert a.errors == b.errors and a.failed == [3]
+    assert b.errors[3].startswith("at omega = 100 rad/s: ") and "balancer_mass_1 = 1.5 kg is not allowed" in b.errors[3]
+    assert np.array_equal(b.values, np.max(b.per_speed, axis=1), equal_nan=True)
+    for k in (0, 1):  # describe reads every peak output: the objective among them is the same number
+        assert described[k][0]["peak_dynamic_mount_displacement"] == b.per_speed[k].tolist()
+
+
+@pytest.fixture(scope="module")
 def cluster():
     distributed = pytest.importorskip("distributed")
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
@@ -48,6 +103,34 @@ def test_dask_cluster_gives_the_results_of_one_process(fmu_path, reference_resul
     assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT,
                  "--scheduler", cluster.scheduler_address]) == 0
     assert (tmp_path / "results.json").read_bytes() == reference_results
+
+
+def test_a_three_speed_study_on_dask_gives_the_results_of_one_process(fmu_path, three_speed_results, tmp_path,
+                                                                      cluster):
+    assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT, *THREE_SPEEDS,
+                 "--scheduler", cluster.scheduler_address]) == 0
+    assert (tmp_path / "results.json").read_bytes() == three_speed_results
+
+
+def test_one_run_on_dask_spreads_its_design_speed_evaluations(fmu_path, one_run_results, tmp_path, cluster):
+    assert main([*one_run(fmu_path), "--out", str(tmp_path), "--scheduler", cluster.scheduler_address]) == 0
+    assert (tmp_path / "results.json").read_bytes() == one_run_results
+
+
+def test_design_speed_evaluations_on_dask_give_the_values_of_one_process(fmu_path, cluster):
+    from distributed import Client
+
+    from optimize.dask_backend import DaskEvaluator
+
+    designs = random_designs(9, seed=6)
+    settings = EvaluationSettings(str(fmu_path), HORIZON, **SPEED_SETTINGS)
+    with Client(cluster.scheduler_address) as client:
+        with DaskEvaluator(settings, cluster.scheduler_address, client=client) as ev:
+            result, described = ev.evaluate(designs), ev.describe(designs[:1])
+    with LocalEvaluator(settings, workers=1) as single:
+        expected, expected_description = single.evaluate(designs), single.describe(designs[:1])
+    assert np.array_equal(result.values, expected.values) and np.array_equal(result.per_speed, expected.per_speed)
+    assert described == expected_description
 
 
 def _kill_soon(pid, delay):
@@ -78,10 +161,15 @@ def test_a_worker_killed_mid_batch_is_replaced_and_its_candidates_evaluated_agai
 
 
 def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, reference_results, tmp_path):
-    config = json.loads(reference_results)["settings"]
-    study_config = StudyConfig(file_sha256(fmu_path), config["horizon_s"], config["iterations"], config["runs"],
-                               config["seed"], tuple(tuple(p) for p in config["grid"]))
-    with LocalEvaluator(EvaluationSettings(str(fmu_path), HORIZON), workers=2) as evaluator:
+    results = json.loads(reference_results)
+    config = results["settings"]
+    speeds, horizons = tuple(config["speeds_rad_s"]), tuple(config["horizons_s"])
+    study_config = StudyConfig(file_sha256(fmu_path), horizons[0], config["iterations"], config["runs"],
+                               config["seed"], tuple(tuple(p) for p in config["grid"]),
+                               objective=config["objective"], speeds=speeds, horizons=horizons)
+    settings = EvaluationSettings(str(fmu_path), HORIZON, objective=config["objective"], speeds=speeds,
+                                  horizons=horizons)
+    with LocalEvaluator(settings, workers=2) as evaluator:
         class KillingBackend:
             """The evaluator as the study drives it (groups of runs streamed to the workers),
             with one worker killed while the sixth group is in flight."""
@@ -99,8 +187,9 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, referen
                     os.kill(evaluator.worker_pids()[1], signal.SIGKILL)
                 return pending
 
-        unbalanced = json.loads(reference_results)["unbalanced_peak_mount_displacement"]
-        study = run_study(Study(study_config, tmp_path, unbalanced), KillingBackend())
+        unbalanced = results["unbalanced"]
+        peaks = {name: peak["per_speed"] for name, peak in unbalanced["peak_outputs"].items()}
+        study = run_study(Study(study_config, tmp_path, unbalanced[config["objective"]], peaks), KillingBackend())
         assert evaluator.pool_rebuilds >= 1
     assert (tmp_path / "results.json").read_bytes() == reference_results
     assert study.done

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from fmu_src.simulation import peak_mount_displacement
+from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
 from optimize.command_line import main
 from optimize.evaluation import EvaluationSettings, LocalEvaluator
 from optimize.fmu_runner import cycle_duration
@@ -28,9 +28,25 @@ def short_study(fmu_path, tmp_path_factory):
     return out
 
 
+OBJECTIVE = "peak_dynamic_mount_displacement"  # the default
+
+
+def assert_peaks_recorded(record, expected):
+    """A results.json record of one speed holds every peak output as the in-process model gives it."""
+    for name in PEAK_OUTPUTS:
+        peak = record["peak_outputs"][name]
+        assert peak["per_speed"] == [pytest.approx(expected[name], rel=1e-12)]
+        assert peak["at_worst_speed"] == peak["max_over_speeds"] == peak["per_speed"][0]
+    assert record[f"{OBJECTIVE}_per_speed"] == [record[OBJECTIVE]]
+    assert record[OBJECTIVE] == record["peak_outputs"][OBJECTIVE]["at_worst_speed"]  # the same number, bit for bit
+
+
 def test_results_json_holds_every_run_as_documented(short_study):
     results = json.loads((short_study / "results.json").read_text())
-    assert results["schema"] == "engine-mount-aca/study-results/1" and results["status"] == "complete"
+    assert results["schema"] == "engine-mount-aca/study-results/2" and results["status"] == "complete"
+    settings = results["settings"]
+    assert settings["objective"] == OBJECTIVE and settings["speeds_rad_s"] == [159.0]
+    assert settings["horizons_s"] == [cycle_duration(159.0)]
     assert len(results["runs"]) == 4
     assert {(r["crossover"], r["mutation"]) for r in results["runs"]} == {(0.6, 0.05), (0.8, 0.05)}
     for r in results["runs"]:
@@ -41,13 +57,14 @@ def test_results_json_holds_every_run_as_documented(short_study):
         assert all(0.0 <= a < 360.0 for a in best["balancer_lead_angle"])
         assert len(r["history"]) == 4  # initial colony + 3 iterations
         assert all(a >= b for a, b in zip(r["history"], r["history"][1:]))  # best-so-far never rises
-        assert r["history"][-1] == best["peak_mount_displacement"]
+        assert r["history"][-1] == best[OBJECTIVE]
         assert 20 <= r["evaluations"] <= 20 + 3 * 20
-        # independent check of the recorded objective: the in-process model on that design
-        assert best["peak_mount_displacement"] == pytest.approx(peak_mount_displacement(design_values(best)), rel=1e-12)
-    assert results["unbalanced_peak_mount_displacement"] == pytest.approx(peak_mount_displacement({}), rel=1e-12)
+        # independent check of the recorded values: the in-process model on that design
+        assert best["worst_speed_rad_s"] == 159.0
+        assert_peaks_recorded(best, peak_outputs(design_values(best)))
+    assert_peaks_recorded(results["unbalanced"], peak_outputs({}))
     for combo in results["combinations"]:
-        values = [r["best"]["peak_mount_displacement"] for r in results["runs"]
+        values = [r["best"][OBJECTIVE] for r in results["runs"]
                   if (r["crossover"], r["mutation"]) == (combo["crossover"], combo["mutation"])]
         assert combo["mean"] == pytest.approx(np.mean(values)) and combo["best"] == min(values)
     best = min(results["combinations"], key=lambda c: c["mean"])
@@ -59,12 +76,29 @@ def test_table2_and_figures(short_study):
     best = results["best_combination"]
     members = [r for r in results["runs"] if (r["crossover"], r["mutation"]) == (best["crossover"], best["mutation"])]
     markdown = (short_study / "table2.md").read_text()
-    assert "| Run | m1 | m2 | m3 | m4 | Δ1 | Δ2 | Δ3 | Δ4 | D |" in markdown
+    assert ("| Run | m1 | m2 | m3 | m4 | Δ1 | Δ2 | Δ3 | Δ4 | R [kg] | ∠R [deg] | D [mm] | **D_dyn [mm]** | F_dyn [N] |"
+            in markdown)
+    assert "objective peak_dynamic_mount_displacement, at 159 rad/s; --set overrides: none" in markdown
     for r in members:
-        assert f"| {r['run']} | {r['best']['balancer_mass'][0]:.3f} |" in markdown
+        b = r["best"]
+        peaks = peak_outputs(design_values(b))
+        resultant = sum(m * np.exp(1j * np.radians(a)) for m, a in zip(b["balancer_mass"], b["balancer_lead_angle"]))
+        assert (f"| {r['run']} | {b['balancer_mass'][0]:.3f} |" in markdown and
+                f"| {abs(resultant):.3f} | {np.degrees(np.angle(resultant)) % 360:.1f} | "
+                f"{1e3 * peaks['peak_mount_displacement']:.4f} | {1e3 * peaks[OBJECTIVE]:.4f} | "
+                f"{peaks['peak_dynamic_mount_force']:.2f} |" in markdown)
+    unbalanced = peak_outputs({})
+    assert (f"D = {1e3 * unbalanced['peak_mount_displacement']:.4f} mm, D_dyn = {1e3 * unbalanced[OBJECTIVE]:.4f} mm, "
+            f"F_dyn = {unbalanced['peak_dynamic_mount_force']:.2f} N." in markdown)
     rows = (short_study / "table2.csv").read_text().splitlines()
-    assert rows[0].startswith("run,m1_kg") and len(rows) == 1 + len(members)
-    assert float(rows[1].split(",")[9]) == members[0]["best"]["peak_mount_displacement"]
+    header = rows[0].split(",")
+    assert header[:2] == ["run", "m1_kg"] and len(rows) == 1 + len(members)
+    first = dict(zip(header, rows[1].split(",")))
+    peaks = members[0]["best"]["peak_outputs"]
+    assert float(first["D_dyn_mm"]) == 1e3 * members[0]["best"][OBJECTIVE]
+    assert float(first["D_mm"]) == 1e3 * peaks["peak_mount_displacement"]["max_over_speeds"]
+    assert float(first["F_dyn_N"]) == peaks["peak_dynamic_mount_force"]["max_over_speeds"]
+    assert first["objective"] == OBJECTIVE and first["speeds_rad_s"] == "159"
     figures = sorted(p.name for p in short_study.glob("*.png"))
     assert figures == ["convergence_overlay.png", "convergence_pc0.6_pm0.05.png", "convergence_pc0.8_pm0.05.png"]
     for name in figures:
@@ -89,8 +123,11 @@ def test_run_command_and_summary(fmu_path, tmp_path, capsys):
     printed = capsys.readouterr().out
     results = json.loads((tmp_path / "results.json").read_text())
     assert len(results["runs"]) == 1 and results["best_combination"] == {"crossover": 0.7, "mutation": 0.04}
-    d0 = results["unbalanced_peak_mount_displacement"]
-    assert f"D = {1e3 * d0:.4f} mm" in printed and "Best combination: crossover 0.7, mutation 0.04" in printed
+    d0 = peak_outputs({})[OBJECTIVE]
+    best = results["runs"][0]["best"][OBJECTIVE]
+    assert f"{OBJECTIVE} {1e3 * d0:.4f} mm" in printed and "Best combination: crossover 0.7, mutation 0.04" in printed
+    # the dynamic result and its reduction against the unbalanced engine
+    assert f"best = {1e3 * best:.4f} mm" in printed and f"{OBJECTIVE} {1e3 * best:.4f} mm ({100 * (best / d0 - 1):+.1f} %)" in printed
 
 
 def test_evaluator_returns_the_fmu_message_for_a_failed_candidate(fmu_path):
@@ -119,4 +156,4 @@ def test_failed_candidates_are_recorded_not_scored(fmu_path, tmp_path):
     assert all("balancer_mass_1 = 2 kg is not allowed" in f["message"] for f in run["failed_evaluations"])
     assert all(f["design"]["balancer_lead_angle"][0] < 40.0 for f in run["failed_evaluations"])
     assert study.runs[0].optimizer.result().n_failed == len(run["failed_evaluations"])
-    assert math.isfinite(run["best"]["peak_mount_displacement"]) and run["best"]["balancer_mass"][0] <= 1.0
+    assert math.isfinite(run["best"][OBJECTIVE]) and run["best"]["balancer_mass"][0] <= 1.0

@@ -1,0 +1,118 @@
+"""A design's objective: one peak output of the FMU, worst case over a set of speeds.
+
+A design is evaluated at each operating point (start speed, horizon): one steady-state run of
+the FMU from the start value of its input ``omega``, ``fmi2Reset`` between points. Its value is
+the largest of the chosen peak output over the points (a robust design minimises the worst
+speed). One FMU instance evaluates every point; a batch goes speed by speed, so the FMU's cached
+cycle at one speed serves every design of the batch before the next speed is set.
+
+The (design, point) pairs of a batch are independent, so an execution backend may spread them
+over processes (:func:`pairs`, :func:`combine`) and get exactly the values of one instance.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .fmu_runner import EvaluationError, FMUInstance
+
+
+@dataclass
+class BatchResult:
+    values: np.ndarray                 # (k,) the objective, worst case over the speeds; NaN where the evaluation failed
+    errors: list[str | None]           # the FMU's message for each failed candidate
+    per_speed: np.ndarray | None = None  # (k, S) the objective at each speed (in the order of the settings)
+
+    @property
+    def failed(self) -> list[int]:
+        return [i for i, e in enumerate(self.errors) if e is not None]
+
+
+@dataclass(frozen=True)
+class OperatingPoint:
+    omega: float | None   # start value of the input omega [rad/s]; None = the fixed parameters' or the FMU's
+    horizon: float        # simulated time from t = 0 [s]
+
+
+def operating_points(speeds: Sequence[float], horizons: Sequence[float], horizon: float) -> tuple[OperatingPoint, ...]:
+    """One point per speed (its own horizon, or ``horizon`` for each); no speeds: one point at
+    the start speed the fixed parameters or the FMU give, over ``horizon``."""
+    if not speeds:
+        return (OperatingPoint(None, float(horizon)),)
+    if horizons and len(horizons) != len(speeds):
+        raise ValueError(f"{len(horizons)} horizons for {len(speeds)} speeds")
+    return tuple(OperatingPoint(float(w), float(h)) for w, h in zip(speeds, horizons or [horizon] * len(speeds)))
+
+
+def pairs(designs: int, points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(design index, point index) of every evaluation of a batch, speed by speed."""
+    return np.tile(np.arange(designs), points), np.repeat(np.arange(points), designs)
+
+
+def combine(values: np.ndarray, errors: list, design_index: np.ndarray, point_index: np.ndarray,
+            designs: int, points: int) -> BatchResult:
+    """Per-pair results -> the worst case per design (k,), the value per design and point (k, S)
+    and the first error per design in point order. A design that failed at any point is NaN."""
+    per_point = np.full((designs, points), np.nan)
+    per_point[design_index, point_index] = values
+    first_error: list[str | None] = [None] * designs
+    for k in np.argsort(point_index, kind="stable"):  # point order, so the first speed's message wins
+        if errors[k] is not None and first_error[design_index[k]] is None:
+            first_error[design_index[k]] = errors[k]
+    worst = per_point.max(axis=1)  # NaN propagates: a failure anywhere fails the design
+    return BatchResult(worst, first_error, per_point)
+
+
+class DesignEvaluator:
+    """Evaluates designs at every operating point on one FMU instance (not thread-safe)."""
+
+    def __init__(self, instance: FMUInstance, points: Sequence[OperatingPoint]):
+        if not points:
+            raise ValueError("at least one operating point is needed")
+        self.instance = instance
+        self.points = tuple(points)
+        self.peak_names = instance.peak_names
+
+    def _label(self, point: OperatingPoint) -> str:
+        return f"at omega = {point.omega:g} rad/s: " if len(self.points) > 1 and point.omega is not None else ""
+
+    def evaluate_pairs(self, designs: np.ndarray, point_index: np.ndarray) -> tuple[np.ndarray, list]:
+        """The objective of ``designs[k]`` at point ``point_index[k]``, NaN and the FMU's message
+        where it failed."""
+        instance, points = self.instance, self.points
+        values = np.full(len(designs), np.nan)
+        errors: list[str | None] = [None] * len(designs)
+        for k, (design, p) in enumerate(zip(designs, point_index)):
+            point = points[p]
+            try:
+                values[k] = instance.evaluate(design, point.horizon, point.omega)
+            except EvaluationError as error:
+                errors[k] = self._label(point) + error.message
+        return values, errors
+
+    def evaluate(self, designs: np.ndarray) -> BatchResult:
+        """The worst case over the points, the value at each point and the errors of designs (k, 8)."""
+        designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        design_index, point_index = pairs(len(designs), len(self.points))
+        values, errors = self.evaluate_pairs(designs[design_index], point_index)
+        return combine(values, errors, design_index, point_index, len(designs), len(self.points))
+
+    def describe(self, designs: np.ndarray) -> list[tuple[dict | None, str | None]]:
+        """Every peak output at every point of each design: ``({name: [value per point]}, None)``,
+        or ``(None, message)`` if the FMU rejected the design at some point."""
+        out = []
+        for design in np.atleast_2d(np.asarray(designs, dtype=float)):
+            peaks = np.empty((len(self.points), len(self.peak_names)))
+            try:
+                for p, point in enumerate(self.points):
+                    try:
+                        peaks[p] = self.instance.evaluate_peaks(design, point.horizon, point.omega)
+                    except EvaluationError as error:
+                        raise EvaluationError(self._label(point) + error.message) from None
+            except EvaluationError as error:
+                out.append((None, error.message))
+                continue
+            out.append(({name: peaks[:, k].tolist() for k, name in enumerate(self.peak_names)}, None))
+        return out
