@@ -244,6 +244,43 @@ def test_resume_with_another_fmu_is_refused(fmu_path, tmp_path, capsys):
     assert code == 2 and "is not the FMU this study was started with (sha256 differs)" in err
 
 
+def test_unknown_objective_lists_the_allowed_ones(fmu_path, tmp_path, capsys):
+    for command in ("run", "study", "compare"):
+        code, err = cli(capsys, command, "--fmu", str(fmu_path), "--out", str(tmp_path / command), "--no-progress",
+                        "--objective", "block_x")
+        assert code == 2 and err.count("\n") == 1, err
+        assert (f"engine-mount {command}: error: --objective block_x: 'block_x' is not a peak output of EngineMount; "
+                "allowed: peak_mount_displacement, peak_dynamic_mount_displacement, peak_dynamic_mount_force") in err
+        assert not (tmp_path / command / "results.json").exists()
+
+
+def test_omega_and_set_omega_together_are_refused(fmu_path, tmp_path, capsys):
+    code, err = cli(capsys, "run", "--fmu", str(fmu_path), "--out", str(tmp_path), "--omega", "100,200",
+                    "--set", "omega=150", *SHORT[:2], "--no-progress")
+    assert code == 2 and "--omega 100,200 and --set omega=150 both give the speed" in err
+
+
+def test_a_speed_the_fmu_rejects_is_reported_with_the_speed(fmu_path, tmp_path, capsys):
+    code, err = cli(capsys, "run", "--fmu", str(fmu_path), "--out", str(tmp_path), "--omega", "100,900",
+                    *SHORT[:2], "--no-progress")
+    assert code == 2 and "the FMU rejects these settings: at omega = 900 rad/s:" in err and "omega" in err
+
+
+@pytest.mark.parametrize("command", ["run", "study", "compare"])
+@pytest.mark.parametrize("speeds, fragment", [
+    ("0,100", "argument --omega: 0 rad/s is not allowed: every speed must be finite and > 0 rad/s "
+              "(a steady-state cycle needs a running engine)"),
+    ("100,-5", "argument --omega: -5 rad/s is not allowed"),
+    ("100,fast", "argument --omega: 'fast' is not a speed in rad/s (give W1,W2,...)"),
+    ("100,nan", "argument --omega: nan rad/s is not allowed"),
+    ("100,159,100", "argument --omega: 100 rad/s is listed twice"),
+])
+def test_bad_speed_lists(tmp_path, capsys, command, speeds, fragment):
+    with pytest.raises(SystemExit) as stop:
+        main([command, "--out", str(tmp_path), "--omega", speeds])
+    assert stop.value.code == 2 and fragment in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("arguments, fragment", [
     (["--crossover", "1.5"], "argument --crossover: 1.5 is outside [0, 1]"),
     (["--mutation", "-0.1"], "argument --mutation: -0.1 is outside [0, 1]"),

@@ -1,6 +1,8 @@
 """The optimisation loop end to end: FMU evaluation through fmpy, the study CLI and its outputs (#4)."""
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 
@@ -22,10 +24,48 @@ def design_values(best):
 
 
 @pytest.fixture(scope="module")
-def short_study(fmu_path, tmp_path_factory):
+def short_study_and_summary(fmu_path, tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
-    assert main(["study", "--fmu", str(fmu_path), "--out", str(out), *SHORT]) == 0
-    return out
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["study", "--fmu", str(fmu_path), "--out", str(out), *SHORT]) == 0
+    return out, printed.getvalue()
+
+
+@pytest.fixture(scope="module")
+def short_study(short_study_and_summary):
+    return short_study_and_summary[0]
+
+
+def test_study_prints_the_dynamic_result_against_the_unbalanced_engine(short_study_and_summary):
+    """Issue #11, done when: `engine-mount study` (default objective) prints the dynamic result and
+    its reduction against the unbalanced engine."""
+    out, printed = short_study_and_summary
+    results = json.loads((out / "results.json").read_text())
+    d0 = peak_outputs({})[OBJECTIVE]
+    combination = next(c for c in results["combinations"]
+                       if (c["crossover"], c["mutation"]) == tuple(results["best_combination"].values()))
+    assert (f"Best combination: crossover {combination['crossover']:g}, mutation {combination['mutation']:g}: "
+            f"mean {OBJECTIVE} = {1e3 * combination['mean']:.4f} mm ({100 * (combination['mean'] / d0 - 1):+.1f} % "
+            f"against the unbalanced engine), best = {1e3 * combination['best']:.4f} mm") in printed
+    assert f"Unbalanced engine (all balancer masses 0): peak_mount_displacement 18.0880 mm, {OBJECTIVE} " \
+           f"{1e3 * d0:.4f} mm" in printed
+
+
+def test_significance_takes_the_objective_of_the_study(short_study, tmp_path, capsys):
+    from optimize.reduced import reduced_problem, solve_reference
+
+    assert main(["significance", "--study", str(short_study), "--out", str(tmp_path)]) == 0
+    report = json.loads((tmp_path / "significance.json").read_text())
+    assert report["objective"] == OBJECTIVE
+    d_star = solve_reference(reduced_problem(), starts=8, seed=3, grid=False).value
+    assert report["D_star"] == pytest.approx(d_star, rel=1e-9)
+    results = json.loads((short_study / "results.json").read_text())
+    for combo in report["combinations"]:
+        values = [r["best"][OBJECTIVE] for r in results["runs"]
+                  if (r["crossover"], r["mutation"]) == (combo["crossover"], combo["mutation"])]
+        assert combo["median"] == pytest.approx(np.median(values), rel=1e-15)
+    assert f"Final best D = {OBJECTIVE} at 159 rad/s" in capsys.readouterr().out
 
 
 OBJECTIVE = "peak_dynamic_mount_displacement"  # the default
