@@ -5,6 +5,7 @@ documentation quotes.
     .venv/bin/python docs/make_figures.py --tables        # also the Markdown parameter table
     .venv/bin/python docs/make_figures.py --rk4           # also the RK4 error study (about 1 min)
     .venv/bin/python docs/make_figures.py --rebuild-fmu   # rebuild dist/EngineMount.fmu first
+    .venv/bin/python docs/make_figures.py --objectives    # only the objectives table and the speed figure
 
 Figures (docs/figures/):
 
@@ -13,6 +14,9 @@ Figures (docs/figures/):
                               paper formulation and the real in-line four (section 5 of docs/model.md)
 - ``mount_displacement.png``  README figure: the three mounts' deflections over one cycle, from
                               ``fmpy simulate dist/EngineMount.fmu`` (the FMU is built if missing)
+- ``robust_speed.png``        dynamic mount displacement against speed: unbalanced, the 159 rad/s
+                              optimum and the robust optimum over 100, 159, 250 rad/s
+                              (docs/optimization.md, "Single-speed optimum against robust optimum")
 
 Everything is computed with the project's own code (fmu_src.*, the FMU through fmpy); nothing
 is typed in by hand.
@@ -401,6 +405,113 @@ def balancer_study() -> dict:
     return optima
 
 
+# -- objectives: certified optima and what each does to the others (docs/model.md, optimization.md) --
+PEAK_SHORT = {"peak_mount_displacement": "D", "peak_dynamic_mount_displacement": "D_dyn",
+              "peak_dynamic_mount_force": "F_dyn"}
+
+
+def shown(name: str, value: float) -> str:
+    return f"{value:.1f} N" if name.endswith("_force") else f"{1e3 * value:.3f} mm"
+
+
+def certified_optimum(fixed: dict, objective: str, speeds=None):
+    from optimize.reduced import reduced_problem, solve_reference
+
+    return solve_reference(reduced_problem(fixed, objective=objective, speeds=speeds), starts=20, seed=0, grid=False)
+
+
+def resultant_of(design) -> tuple[float, float]:
+    total = complex(np.sum(np.asarray(design[:4]) * np.exp(1j * np.radians(design[4:]))))
+    return abs(total), math.degrees(math.atan2(total.imag, total.real)) % 360.0
+
+
+def print_objective_table() -> None:
+    """For side_force_model 0 and 1, gas on and off: every peak output of the unbalanced engine and
+    at the certified optimum of each objective (docs/model.md, "The three objectives")."""
+    from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
+
+    print("\n| side-force model, gas | peak output | unbalanced | at the D optimum | at the D_dyn optimum | "
+          "at the F_dyn optimum |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    resultants = []
+    for model, model_label in ((0, "0 (eq. 7-8 as printed)"), (1, "1 (reaction couple)")):
+        for gas, gas_label in ((1.0, "gas on"), (0.0, "gas off")):
+            fixed = {"side_force_model": model, "gas_pressure_scale": gas}
+            unbalanced = peak_outputs(fixed)
+            optima = {name: certified_optimum(fixed, name) for name in PEAK_OUTPUTS}
+            at = {name: peak_outputs({**fixed, **design_values(ref.design[:4], ref.design[4:])})
+                  for name, ref in optima.items()}
+            for row in PEAK_OUTPUTS:
+                cells = []
+                for column in PEAK_OUTPUTS:
+                    value = at[column][row]
+                    text = f"{shown(row, value)} ({100 * (value / unbalanced[row] - 1):+.0f} %)"
+                    cells.append(f"**{text}**" if row == column else text)
+                print(f"| {model_label}, {gas_label} | {PEAK_SHORT[row]} | {shown(row, unbalanced[row])} | "
+                      + " | ".join(cells) + " |")
+            for name, ref in optima.items():
+                magnitude, angle = resultant_of(ref.design)
+                spread = float(np.abs(ref.local_coefficients - ref.coefficients[1:]).max())
+                resultants.append((model_label, gas_label, PEAK_SHORT[name], ref, magnitude, angle, spread))
+    print("\n| side-force model, gas | optimum of | certified value | dual-bound gap | resultant R [kg] | "
+          "angle of R [deg] | moment Σ m z e^{iΔ} [kg m] | c* spread over 20 solves |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for model_label, gas_label, short, ref, magnitude, angle, spread in resultants:
+        name = next(n for n, s in PEAK_SHORT.items() if s == short)
+        moment = math.hypot(ref.coefficients[3], ref.coefficients[4])
+        print(f"| {model_label}, {gas_label} | {short} | {shown(name, ref.value)} | "
+              f"{ref.certified_gap / ref.value:.1e} | "
+              f"{magnitude:.3f} | {angle:.1f} | {moment:.4f} | {spread:.1e} |")
+
+
+ROBUST_SPEEDS = (100.0, 159.0, 250.0)
+
+
+def figure_robust_speed() -> None:
+    """Dynamic mount displacement against speed for the unbalanced engine, the certified 159 rad/s
+    optimum and the certified robust optimum over ROBUST_SPEEDS, gas on and gas off."""
+    from fmu_src.simulation import peak_outputs
+
+    objective = "peak_dynamic_mount_displacement"
+    speeds = np.linspace(60.0, 450.0, 80)
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.0), sharey=False)
+    for ax, (label, fixed) in zip(axes, (("gas on (defaults)", {}), ("gas off", GAS_OFF))):
+        single = certified_optimum(fixed, objective)
+        robust = certified_optimum(fixed, objective, ROBUST_SPEEDS)
+        designs = {"no balancers": {}, "optimum at 159 rad/s": design_values(single.design[:4], single.design[4:]),
+                   "robust optimum, 100/159/250 rad/s": design_values(robust.design[:4], robust.design[4:])}
+        curves = {}
+        for (name, design), style in zip(designs.items(), ("-", "--", "-")):
+            curves[name] = np.array([peak_outputs({**fixed, **design}, omega=w)[objective] for w in speeds])
+            ax.plot(speeds, 1e3 * curves[name], style, label=name, lw=1.4)
+        for w in ROBUST_SPEEDS:
+            ax.axvline(w, color="0.7", lw=0.8, ls=":")
+        ax.set(xlabel="engine speed ω [rad/s]", ylabel="peak dynamic mount displacement [mm]", title=label,
+               xlim=(speeds[0], speeds[-1]))
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        at = {name: {w: peak_outputs({**fixed, **d}, omega=w)[objective] for w in (*ROBUST_SPEEDS, 60.0, 450.0)}
+              for name, d in designs.items()}
+        r_single, r_robust = resultant_of(single.design), resultant_of(robust.design)
+        print(f"{label}: 159 rad/s optimum {1e3 * single.value:.4f} mm (R = {r_single[0]:.3f} kg at "
+              f"{r_single[1]:.1f} deg); robust optimum worst case {1e3 * robust.value:.4f} mm over "
+              f"{ROBUST_SPEEDS} (R = {r_robust[0]:.3f} kg at {r_robust[1]:.1f} deg)")
+        for name, values in at.items():
+            print(f"  {name}: " + ", ".join(f"{w:g} rad/s {1e3 * v:.4f} mm" for w, v in values.items())
+                  + f"; worst over 60-450 rad/s {1e3 * curves[name].max():.4f} mm at "
+                  f"{speeds[int(np.argmax(curves[name]))]:.0f} rad/s")
+        gives_up = at["robust optimum, 100/159/250 rad/s"][159.0] / single.value - 1.0
+        worst_single = max(at["optimum at 159 rad/s"][w] for w in ROBUST_SPEEDS)
+        print(f"  the robust design gives up {100 * gives_up:.2f} % at 159 rad/s and lowers the worst case over "
+              f"{ROBUST_SPEEDS} from {1e3 * worst_single:.4f} to {1e3 * robust.value:.4f} mm "
+              f"({100 * (robust.value / worst_single - 1):+.2f} %)")
+    fig.suptitle("EngineMount, steady state: the objective of the balancer designs across the speed range "
+                 "(dotted: the robust design's speeds)", fontsize=9)
+    fig.tight_layout()
+    save(fig, "robust_speed.png")
+
+
 def print_parameter_table() -> None:
     print("\n| name | default | unit | description |")
     print("| --- | --- | --- | --- |")
@@ -430,7 +541,13 @@ def main(argv=None) -> int:
     parser.add_argument("--rebuild-fmu", action="store_true", help="rebuild dist/EngineMount.fmu even if it exists")
     parser.add_argument("--tables", action="store_true", help="also print the Markdown parameter table")
     parser.add_argument("--rk4", action="store_true", help="also print the RK4 error study")
+    parser.add_argument("--objectives", action="store_true",
+                        help="only the objectives table and the robust-design figure")
     args = parser.parse_args(argv)
+    if args.objectives:
+        print_objective_table()
+        figure_robust_speed()
+        return 0
     if args.rebuild_fmu or not FMU.exists():
         import build_fmu
 
@@ -444,6 +561,8 @@ def main(argv=None) -> int:
     print_modes()
     optima = balancer_study()
     figure_balancer(optima)
+    print_objective_table()
+    figure_robust_speed()
     if args.tables:
         print_parameter_table()
     if args.rk4:
