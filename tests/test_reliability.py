@@ -263,7 +263,7 @@ def test_omega_and_set_omega_together_are_refused(fmu_path, tmp_path, capsys):
 def test_a_speed_the_fmu_rejects_is_reported_with_the_speed(fmu_path, tmp_path, capsys):
     code, err = cli(capsys, "run", "--fmu", str(fmu_path), "--out", str(tmp_path), "--omega", "100,900",
                     *SHORT[:2], "--no-progress")
-    assert code == 2 and "the FMU rejects these settings: at omega = 900 rad/s:" in err and "omega" in err
+    assert code == 2 and "the FMU rejects these settings: at omega = 900 rad/s: " in err and "solver_step" in err
 
 
 @pytest.mark.parametrize("command", ["run", "study", "compare"])
