@@ -13,6 +13,7 @@ Sections (issue numbers of the project):
                peak to agree within 0.5 %
   d       #5   study throughput with 2 workers against 1 (target >= 1.7x)
   e       #5   cost of one evaluation against horizon (from rest) and against solver_step
+  f       #12  throughput of a 5-speed study (worst case over 5 speeds) with 2 workers against 1
 
 This machine is shared and noisy: every time is the median of several repeats, and each
 section's ratio is taken between numbers measured side by side.
@@ -40,8 +41,8 @@ sys.path.insert(0, str(HERE.parent))
 
 from fmu_src import parameters as P  # noqa: E402
 from fmu_src.reference import model_rhs, textbook_rk4  # noqa: E402
-from fmu_src.simulation import Simulation, cycle_duration  # noqa: E402
-from optimize.fmu_runner import design_values  # noqa: E402
+from fmu_src.simulation import PEAK_OUTPUTS, Simulation, cycle_duration  # noqa: E402
+from optimize.fmu_runner import DEFAULT_OBJECTIVE, design_values  # noqa: E402
 
 OMEGA = P.OMEGA_START
 CYCLE = cycle_duration(OMEGA)
@@ -90,17 +91,18 @@ def textbook_cycle(values: dict) -> float:
     return float(np.sqrt((deflections ** 2).sum(axis=2)).max())
 
 
-def in_process(values: dict, omega: float = OMEGA) -> float:
+def in_process(values: dict, omega: float = OMEGA, objective: str = DEFAULT_OBJECTIVE) -> float:
+    """The objective (a peak output; the optimiser's default unless given) of one steady-state cycle."""
     simulation = Simulation(values, omega=omega)
     simulation.advance(4 * math.pi / omega)
-    return simulation.peak
+    return simulation.peak_value(PEAK_OUTPUTS.index(objective))
 
 
 def section_solver(args, out):
     designs = random_designs(40, seed=1)
     values = [design_values(d) for d in designs]
     textbook = median_seconds(lambda: textbook_cycle(values[0]), repeats=args.repeats_slow)
-    check = abs(textbook_cycle(values[0]) / in_process(values[0]) - 1.0)
+    check = abs(textbook_cycle(values[0]) / in_process(values[0], objective="peak_mount_displacement") - 1.0)
     warm = median_seconds(lambda: [in_process(v) for v in values], repeats=args.repeats) / len(values)
     omegas = iter(OMEGA + 1e-6 * np.arange(1, 10_000))  # a new speed each time: nothing cached
 
@@ -117,7 +119,7 @@ def section_solver(args, out):
 
 
 class FMUEvaluations:
-    """The optimiser's hot path, exactly: optimize.fmu_runner.FMUInstance.evaluate."""
+    """The optimiser's hot path, exactly: optimize.fmu_runner.FMUInstance.evaluate (default objective)."""
 
     def __init__(self, fmu: Path):
         from optimize.fmu_runner import FMUInstance
@@ -269,19 +271,79 @@ def section_e(args, out):
     return {"horizon_exponent": horizon_exponent, "step_exponent": step_exponent}
 
 
+FIVE_SPEEDS = (100.0, 130.0, 159.0, 200.0, 250.0)  # rad/s
+
+
+def section_f(args, out, fmu: Path):
+    """A robust study (the objective's worst case over five speeds), 2 workers against 1: paired
+    repeats as in (d), and the same study at one speed for the cost per speed."""
+    import tempfile
+
+    from optimize.evaluation import EvaluationSettings, LocalEvaluator
+    from optimize.study import Study, StudyConfig, file_sha256, run_study
+
+    grid = tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05))
+    horizons = tuple(cycle_duration(w) for w in FIVE_SPEEDS)
+    config = StudyConfig(file_sha256(fmu), horizons[0], args.study_iterations, 5, 0, grid,
+                         speeds=FIVE_SPEEDS, horizons=horizons)
+    single = StudyConfig(file_sha256(fmu), CYCLE, args.study_iterations, 5, 0, grid, speeds=(OMEGA,),
+                         horizons=(CYCLE,))
+    settings = EvaluationSettings(str(fmu), horizons[0], speeds=FIVE_SPEEDS, horizons=horizons)
+    single_settings = EvaluationSettings(str(fmu), CYCLE, speeds=(OMEGA,), horizons=(CYCLE,))
+    times = {1: [], 2: [], "single": []}
+    evaluations = {}
+    with LocalEvaluator(settings, workers=2) as two, LocalEvaluator(settings, workers=1) as one, \
+            LocalEvaluator(single_settings, workers=1) as one_speed:
+        for evaluator in (one, two, one_speed):
+            evaluator.evaluate(random_designs(8))  # pool up, FMU loaded, every speed's cycle cached
+        for _ in range(args.repeats_study):
+            for key, evaluator, study_config in ((1, one, config), (2, two, config), ("single", one_speed, single)):
+                with tempfile.TemporaryDirectory() as directory:
+                    study = Study(study_config, Path(directory), 0.0)
+                    start = time.perf_counter()
+                    run_study(study, evaluator)
+                    times[key].append(time.perf_counter() - start)
+                    evaluations[key] = sum(r.optimizer.nfev for r in study.runs)
+    assert evaluations[1] == evaluations[2]
+    ratios = [a / b for a, b in zip(times[1], times[2])]
+    per_speed = [a / b for a, b in zip(times[1], times["single"])]
+    t1, t2, ts = (statistics.median(times[k]) for k in (1, 2, "single"))
+    n = evaluations[1] * len(FIVE_SPEEDS)
+    out.append(("f", f"study at 1 speed, 1 worker ({evaluations['single']} evaluations)", fmt(ts),
+                f"{evaluations['single'] / ts:.0f} evaluations/s"))
+    out.append(("f", f"study over 5 speeds, 1 worker ({evaluations[1]} designs x 5 speeds = {n} FMU runs, "
+                     f"{args.study_iterations} iterations x 45 runs)", fmt(t1),
+                f"{n / t1:.0f} FMU runs/s; {statistics.median(per_speed):.2f}x the one-speed study"))
+    out.append(("f", "study over 5 speeds, 2 workers", fmt(t2),
+                f"{n / t2:.0f} FMU runs/s; median of {len(ratios)} paired ratios {statistics.median(ratios):.2f}x "
+                f"(range {min(ratios):.2f}-{max(ratios):.2f})"))
+    # the FMU keeps the cycles of up to eight speeds (fmu_src.model.SEGMENT_CACHE_SIZE); beyond,
+    # every batch recomputes them
+    designs = random_designs(10, seed=7)
+    for count in (1, 8, 9):
+        speeds = tuple(np.linspace(100.0, 300.0, count))
+        cycle_settings = EvaluationSettings(str(fmu), CYCLE, speeds=speeds,
+                                            horizons=tuple(cycle_duration(w) for w in speeds))
+        with LocalEvaluator(cycle_settings, workers=1) as evaluator:
+            evaluator.evaluate(designs)
+            cost = median_seconds(lambda: evaluator.evaluate(designs), args.repeats) / (len(designs) * count)
+        out.append(("f", f"one FMU run in batches of 10 designs at {count} speed(s)", fmt(cost), ""))
+    return {"one": t1, "two": t2, "single": ts, "ratio": statistics.median(ratios)}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats (noisier)")
-    parser.add_argument("--only", nargs="+", choices=["solver", "a", "b", "c", "d", "e"], default=None)
+    parser.add_argument("--only", nargs="+", choices=["solver", "a", "b", "c", "d", "e", "f"], default=None)
     args = parser.parse_args(argv)
     args.repeats = 5 if args.quick else 9
     args.repeats_slow = 3 if args.quick else 5
     args.repeats_study = 3 if args.quick else 7
     args.study_iterations = 10 if args.quick else 20
-    wanted = set(args.only or ["solver", "a", "b", "c", "d", "e"])
+    wanted = set(args.only or ["solver", "a", "b", "c", "d", "e", "f"])
     os.environ.setdefault("ENGINE_MOUNT_FMU_QUIET", "1")
     rows: list[tuple[str, str, str, str]] = []
-    fmu = build_fmu() if wanted & {"a", "b", "d"} else None
+    fmu = build_fmu() if wanted & {"a", "b", "d", "f"} else None
     print(f"machine: {platform.platform()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}", flush=True)
     solver = section_solver(args, rows) if "solver" in wanted else None
@@ -293,6 +355,8 @@ def main(argv=None) -> int:
         section_d(args, rows, fmu)
     if "e" in wanted:
         section_e(args, rows)
+    if "f" in wanted:
+        section_f(args, rows, fmu)
     print("\n| section | measurement | median | ratio |\n|---|---|---|---|")
     for row in rows:
         print("| " + " | ".join(row) + " |")
