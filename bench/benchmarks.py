@@ -212,7 +212,8 @@ def section_d(args, out, fmu: Path):
     import tempfile
 
     from optimize.evaluation import EvaluationSettings, LocalEvaluator
-    from optimize.study import Study, StudyConfig, file_sha256, run_study
+    from optimize.io import file_sha256
+    from optimize.study import Study, StudyConfig, run_study
 
     config = StudyConfig(file_sha256(fmu), CYCLE, args.study_iterations, 5, 0,
                          tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05)))
@@ -282,7 +283,8 @@ def section_f(args, out, fmu: Path):
     import tempfile
 
     from optimize.evaluation import EvaluationSettings, LocalEvaluator
-    from optimize.study import Study, StudyConfig, file_sha256, run_study
+    from optimize.io import file_sha256
+    from optimize.study import Study, StudyConfig, run_study
 
     grid = tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05))
     horizons = tuple(cycle_duration(w) for w in FIVE_SPEEDS)

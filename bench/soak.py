@@ -42,7 +42,8 @@ def main(argv=None) -> int:
     import build_fmu
     from optimize.evaluation import EvaluationSettings, LocalEvaluator
     from optimize.fmu_runner import FMUInstance, cycle_duration
-    from optimize.study import SerialBackend, Study, StudyConfig, file_sha256
+    from optimize.io import file_sha256
+    from optimize.study import SerialBackend, Study, StudyConfig
 
     fmu = build_fmu.build(HERE.parent / "dist" / "EngineMount.fmu")
     horizon = cycle_duration(159.0)

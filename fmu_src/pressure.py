@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .atomic import atomic_write_text
 from .parameters import ParameterError
 
 CYCLE_DEGREES = 720.0
@@ -136,6 +135,10 @@ def load_pressure_trace(path: str | os.PathLike, parameter: str = "pressure_trac
 
 
 def write_pressure_trace(path: str | os.PathLike, angle_deg, pressure_pa) -> None:
-    """Write a trace in the format :func:`load_pressure_trace` reads, atomically."""
+    """Write a trace in the format :func:`load_pressure_trace` reads; written beside and renamed
+    over ``path``, so a reader never sees a half-written trace."""
     rows = "".join(f"{a!r},{p!r}\n" for a, p in zip(np.asarray(angle_deg, float).tolist(), np.asarray(pressure_pa, float).tolist()))
-    atomic_write_text(path, "crank_angle_deg,gauge_pressure_Pa\n" + rows)
+    staged = f"{os.fspath(path)}.{os.getpid()}.tmp"
+    with open(staged, "w", encoding="utf-8") as handle:
+        handle.write("crank_angle_deg,gauge_pressure_Pa\n" + rows)
+    os.replace(staged, path)

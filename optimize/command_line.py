@@ -18,13 +18,13 @@ import sys
 import time
 from pathlib import Path
 
-from fmu_src.atomic import atomic_write_text
+from .io import atomic_write_text, file_sha256
 
 from . import report
 from .evaluation import EvaluationSettings, LocalEvaluator
 from .fmu_runner import DEFAULT_OBJECTIVE, DESIGN_NAMES, SPEED_INPUT, FMUError, ModelInterface, cycle_duration
 from .study import (PAPER_CROSSOVER, PAPER_MUTATION, UNBALANCED, Study, StudyConfig, StudyError,
-                    expected_generations, file_sha256, run_study)
+                    expected_generations, run_study)
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 DEFAULT_FMU = REPOSITORY / "dist" / "EngineMount.fmu"  # where build_fmu.py writes it

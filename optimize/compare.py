@@ -93,12 +93,13 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fmu_src.atomic import atomic_write_bytes, atomic_write_text
+from .io import atomic_write_bytes, atomic_write_text
 
 from . import report
 from .aca import ACAOptions, AntColonyOptimizer
 from .evaluation import EvaluationSettings, LocalEvaluator
-from .study import LOWER, PERIODIC, UNBALANCED, UPPER, design_record, file_sha256
+from .io import file_sha256
+from .study import LOWER, PERIODIC, UNBALANCED, UPPER, design_record
 
 SCHEMA = "engine-mount-aca/comparison/1"
 SIGNIFICANCE_SCHEMA = "engine-mount-aca/significance/1"

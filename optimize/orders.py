@@ -36,7 +36,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from fmu_src.atomic import atomic_write_bytes, atomic_write_text
+from .io import atomic_write_bytes, atomic_write_text
 from fmu_src.simulation import cycle_duration
 
 from .designs import (EVALUATION_SETTINGS, PAPER_TABLE2_RUN1, UNBALANCED, DesignError, check_design,

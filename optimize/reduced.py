@@ -65,6 +65,7 @@ from fmu_src.model import model_for
 from fmu_src.simulation import PEAK_OUTPUTS, cycle_duration, peak_outputs, response_basis
 
 from .fmu_runner import DEFAULT_OBJECTIVE, design_values
+from .io import jsonable
 
 __all__ = ["ReducedProblem", "Reference", "reduced_problem", "solve_reference", "design_values",
            "LOCAL_AGREEMENT_RTOL", "SELF_CHECK_RTOL"]
@@ -496,24 +497,12 @@ class Reference:
                              "spread": spread, "relative_spread": spread / self.value,
                              "agreement_tolerance_relative": LOCAL_AGREEMENT_RTOL,
                              "coefficient_max_abs_deviation": c_spread.tolist()},
-            "grid_search": _jsonable(self.grid),
+            "grid_search": jsonable(self.grid),
             "argument": ("convex: D (the worst over the speeds of the peak output) is a maximum of norms of "
                          "affine functions of the Cartesian balancer coordinates w_j = m_j e^{i Delta_j}, over "
                          "the convex set |w_j| <= 1; every local minimum is global"),
             "seconds": self.seconds,
         }
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    return obj
 
 
 def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, grid: bool = True,

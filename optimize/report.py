@@ -7,7 +7,7 @@ import io
 import math
 from pathlib import Path
 
-from fmu_src.atomic import atomic_write_bytes, atomic_write_text
+from .io import atomic_write_bytes, atomic_write_text
 from fmu_src.simulation import OUTPUTS
 
 # short column labels of the FMU's peak outputs (others are shown by name)

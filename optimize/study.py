@@ -13,7 +13,6 @@ results as an uninterrupted study.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -22,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fmu_src.atomic import atomic_write_text
+from .io import atomic_write_text
 
 from .aca import ACAOptions, AntColonyOptimizer
 from .fmu_runner import DEFAULT_OBJECTIVE
@@ -39,14 +38,6 @@ RESULTS_SCHEMA = "engine-mount-aca/study-results/2"
 
 class StudyError(RuntimeError):
     """A study that cannot start or continue (bad resume directory, mismatched settings)."""
-
-
-def file_sha256(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from typing import Any, Mapping, Sequence
 import fmpy
 import numpy as np
 
-from fmu_src.atomic import atomic_write_bytes, atomic_write_text
+from .io import atomic_write_bytes, atomic_write_text
 from fmu_src.simulation import PEAK_OUTPUTS
 
 from .designs import EVALUATION_SETTINGS, UNBALANCED, DesignError, check_design, design_record, load_best_design

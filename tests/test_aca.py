@@ -633,9 +633,10 @@ def test_ask_tell_protocol_errors():
     with pytest.raises(ValueError, match="length 20"):
         opt.tell(X, np.zeros(19))
     opt.tell(X, X.sum(axis=1))  # still usable after the rejected calls
+    assert opt.stop() == {}  # pycma's convention: the reasons to stop, none yet
     X = opt.ask()
     opt.tell(X, X.sum(axis=1))
-    assert opt.stop()
+    assert opt.stop() == {"iterations": opt.options.iterations}
     with pytest.raises(RuntimeError, match="stopped"):
         opt.ask()
     assert opt.result().message.startswith("maximum number of iterations")

@@ -13,7 +13,8 @@ import pytest
 from optimize.command_line import main
 from optimize.evaluation import EvaluationSettings, LocalEvaluator
 from optimize.fmu_runner import cycle_duration
-from optimize.study import Study, StudyConfig, file_sha256, run_study
+from optimize.io import file_sha256
+from optimize.study import Study, StudyConfig, run_study
 
 SHORT = ["--iterations", "4", "--runs", "2", "--crossover", "0.6", "0.8", "--mutation", "0.03", "--no-progress"]
 HORIZON = cycle_duration(159.0)

@@ -32,7 +32,7 @@ import numpy as np
 REPOSITORY = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPOSITORY))
 
-from fmu_src.atomic import atomic_write_bytes  # noqa: E402
+from optimize.io import atomic_write_bytes  # noqa: E402
 from optimize.designs import UNBALANCED  # noqa: E402
 from optimize.runup import (DYNAMIC_OUTPUTS, RPM_PER_RAD_S, cycle_envelope, held_speeds, mount_norms,  # noqa: E402
                             simulate_runup, speed_profile)
