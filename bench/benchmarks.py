@@ -43,7 +43,8 @@ sys.path.insert(0, str(HERE.parent))
 from fmu_src import parameters as P  # noqa: E402
 from fmu_src.reference import model_rhs, textbook_rk4  # noqa: E402
 from fmu_src.simulation import PEAK_OUTPUTS, Simulation, cycle_duration  # noqa: E402
-from optimize.fmu_runner import DEFAULT_OBJECTIVE, design_values  # noqa: E402
+from optimize.fmu.description import DEFAULT_OBJECTIVE  # noqa: E402
+from optimize.reduced import design_values  # noqa: E402
 
 OMEGA = P.OMEGA_START
 CYCLE = cycle_duration(OMEGA)
@@ -74,7 +75,7 @@ def fmt(seconds: float) -> str:
 
 
 def build_fmu(binary: str = "native") -> Path:
-    import build_fmu
+    from optimize.fmu import build as build_fmu
 
     name = "EngineMount.fmu" if binary == "native" else f"EngineMount_{binary}.fmu"
     return build_fmu.build(HERE.parent / "dist" / name, binary=binary)
@@ -121,24 +122,21 @@ def section_solver(args, out):
 
 
 class FMUEvaluations:
-    """The optimiser's hot path, exactly: optimize.fmu_runner.FMUInstance.evaluate (default objective)."""
+    """The optimiser's hot path, exactly: optimize.fmu.driver.FMUDriver.peak reading the default
+    objective (what DesignEvaluator.evaluate does per design and speed)."""
 
     def __init__(self, fmu: Path):
-        from optimize.fmu_runner import FMUInstance
+        from optimize.fmu.driver import FMUDriver
 
         os.environ["ENGINE_MOUNT_FMU_QUIET"] = "1"
-        self.instance = FMUInstance(fmu)
+        self.driver = FMUDriver(fmu)
+        self.objective = self.driver.references([DEFAULT_OBJECTIVE])
 
     def evaluate(self, design, horizon=CYCLE):
-        return self.instance.evaluate(design, horizon)
+        return self.driver.peak(design, horizon, None, self.objective)[0]
 
     def evaluate_at_speed(self, design, omega):
-        instance = self.instance
-        instance.set_fixed({"omega": omega})
-        try:
-            return instance.evaluate(design, 4 * math.pi / omega)
-        finally:
-            instance.set_fixed({})
+        return self.driver.peak(design, 4 * math.pi / omega, omega, self.objective)[0]
 
 
 def section_a_b(args, out, fmu: Path, solver_times):
@@ -211,11 +209,12 @@ def section_d(args, out, fmu: Path):
     the figure is the median of the per-repeat ratios (the machine's load drifts)."""
     import tempfile
 
-    from optimize.evaluation import EvaluationSettings, LocalEvaluator
+    from optimize.execution.local import EvaluationSettings, LocalEvaluator
+    from optimize.fmu.description import ModelInterface
     from optimize.io import file_sha256
     from optimize.study import Study, StudyConfig, run_study
 
-    config = StudyConfig(file_sha256(fmu), CYCLE, args.study_iterations, 5, 0,
+    config = StudyConfig(file_sha256(fmu), ModelInterface.read(fmu).design, CYCLE, args.study_iterations, 5, 0,
                          tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05)))
     settings = EvaluationSettings(str(fmu), CYCLE)
     times = {1: [], 2: []}
@@ -249,14 +248,14 @@ def section_e(args, out):
     horizons = [0.1, 0.3, 1.0, 3.0, 10.0]
     horizon_times = []
     for horizon in horizons:
-        def once():
+        def once(horizon=horizon):
             simulation = Simulation({**design, "start_in_steady_state": False}, omega=next(speeds))
             simulation.advance(horizon)
         horizon_times.append(median_seconds(once, max(3, args.repeats // 2)))
     steps = [2e-5, 5e-5, 1e-4, 2e-4, 4e-4]
     step_times = []
     for step in steps:
-        def once():
+        def once(step=step):
             omega = next(speeds)
             simulation = Simulation({**design, "solver_step": step}, omega=omega)
             simulation.advance(4 * math.pi / omega)
@@ -282,15 +281,18 @@ def section_f(args, out, fmu: Path):
     repeats as in (d), and the same study at one speed for the cost per speed."""
     import tempfile
 
-    from optimize.evaluation import EvaluationSettings, LocalEvaluator
+    from optimize.execution.local import EvaluationSettings, LocalEvaluator
     from optimize.io import file_sha256
     from optimize.study import Study, StudyConfig, run_study
 
     grid = tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05))
     horizons = tuple(cycle_duration(w) for w in FIVE_SPEEDS)
-    config = StudyConfig(file_sha256(fmu), horizons[0], args.study_iterations, 5, 0, grid,
+    from optimize.fmu.description import ModelInterface
+
+    space = ModelInterface.read(fmu).design
+    config = StudyConfig(file_sha256(fmu), space, horizons[0], args.study_iterations, 5, 0, grid,
                          speeds=FIVE_SPEEDS, horizons=horizons)
-    single = StudyConfig(file_sha256(fmu), CYCLE, args.study_iterations, 5, 0, grid, speeds=(OMEGA,),
+    single = StudyConfig(file_sha256(fmu), space, CYCLE, args.study_iterations, 5, 0, grid, speeds=(OMEGA,),
                          horizons=(CYCLE,))
     settings = EvaluationSettings(str(fmu), horizons[0], speeds=FIVE_SPEEDS, horizons=horizons)
     single_settings = EvaluationSettings(str(fmu), CYCLE, speeds=(OMEGA,), horizons=(CYCLE,))

@@ -33,7 +33,7 @@ REPOSITORY = HERE.parent
 sys.path.insert(0, str(REPOSITORY))
 sys.path.insert(0, str(REPOSITORY / "tests"))
 
-from optimize import native_host  # noqa: E402
+from optimize.fmu import native_host  # noqa: E402
 
 STEP = 0.001        # exactly 1,000,000 ns: libcosim's and ecos's clocks
 STEPS = 40
@@ -206,7 +206,7 @@ def main(argv=None) -> int:
         scratch = Path(scratch)
         fmu = args.fmu
         if fmu is None:
-            import build_fmu
+            from optimize.fmu import build as build_fmu
 
             fmu = build_fmu.build(scratch / "EngineMount.fmu")
         fmu = Path(fmu).resolve()
@@ -227,7 +227,7 @@ def main(argv=None) -> int:
             reference_names, reference = references[points]
             worst = difference(rows, row_names, reference_names, reference)
             signals = sorted({-r.returncode for r in crashes if r.returncode < 0})
-            table.append((host if not version else version, how, f"{worst:.3g}" + (" (same points)" if points ==
+            table.append((version or host, how, f"{worst:.3g}" + (" (same points)" if points ==
                                                                                    "libcosim" else ""),
                           f"{len(rows)} steps x {len(row_names)} outputs",
                           f"{len(crashes)} of {len(results)}" + (f" (signals {signals})" if signals else "")))

@@ -32,7 +32,7 @@ sys.path.insert(0, str(HERE.parent))
 import fmpy  # noqa: E402
 from fmpy.fmi2 import FMU2Slave  # noqa: E402
 
-from optimize.fmu_runner import make_callbacks  # noqa: E402
+from optimize.fmu.driver import make_callbacks  # noqa: E402
 
 DEFAULT_FMU = HERE.parent / "dist" / "EngineMount.fmu"
 STEP = 0.001
@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the figures as JSON")
     args = parser.parse_args(argv)
     if not args.fmu.is_file():
-        import build_fmu
+        from optimize.fmu import build as build_fmu
 
         print(f"{args.fmu} does not exist: building it with build_fmu.build()", flush=True)
         build_fmu.build(args.fmu)

@@ -39,17 +39,20 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     os.environ["ENGINE_MOUNT_FMU_QUIET"] = "1"
 
-    import build_fmu
-    from optimize.evaluation import EvaluationSettings, LocalEvaluator
-    from optimize.fmu_runner import FMUInstance, cycle_duration
+    from optimize.execution.backend import SerialBackend
+    from optimize.execution.local import EvaluationSettings, LocalEvaluator
+    from optimize.fmu.build import build
+    from optimize.fmu.description import DEFAULT_OBJECTIVE, ModelInterface, cycle_duration
+    from optimize.fmu.driver import FMUDriver
     from optimize.io import file_sha256
-    from optimize.study import SerialBackend, Study, StudyConfig
+    from optimize.study import Study, StudyConfig
 
-    fmu = build_fmu.build(HERE.parent / "dist" / "EngineMount.fmu")
+    fmu = build(HERE.parent / "dist" / "EngineMount.fmu")
+    space = ModelInterface.read(fmu).design
     horizon = cycle_duration(159.0)
     grid = tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05))
     iterations = max(1, round(args.evaluations / (45 * 15)))  # ~15 evaluations per run and iteration
-    config = StudyConfig(file_sha256(fmu), horizon, iterations, 5, 0, grid)
+    config = StudyConfig(file_sha256(fmu), space, horizon, iterations, 5, 0, grid)
     samples = []
     asked = []
     with LocalEvaluator(EvaluationSettings(str(fmu), horizon), workers=1) as evaluator:
@@ -68,7 +71,8 @@ def main(argv=None) -> int:
         seed = 0
         with tempfile.TemporaryDirectory() as directory:
             while evaluated < args.evaluations:  # studies one after the other (new seeds) until the count
-                study = Study(StudyConfig(config.fmu_sha256, horizon, iterations, 5, seed, grid), Path(directory), 0.0)
+                study = Study(StudyConfig(config.fmu_sha256, space, horizon, iterations, 5, seed, grid),
+                              Path(directory), 0.0)
                 while not study.done and evaluated < args.evaluations:
                     evaluated += study.step(backend)
                     if evaluated >= next_sample:
@@ -79,8 +83,9 @@ def main(argv=None) -> int:
         end_rss = rss_mib()
         candidates = np.array(asked)
         again = evaluator.evaluate(candidates).values  # the same instance, after the whole study
-    with FMUInstance(fmu) as fresh:
-        reference = np.array([fresh.evaluate(x, horizon) for x in candidates])
+    with FMUDriver(fmu) as fresh:
+        objective = fresh.references([DEFAULT_OBJECTIVE])
+        reference = np.array([fresh.peak(x, horizon, None, objective)[0] for x in candidates])
     with LocalEvaluator(EvaluationSettings(str(fmu), horizon), workers=1) as evaluator:
         batch = evaluator.evaluate(candidates).values
     differences = max(float(np.max(np.abs(again - reference))), float(np.max(np.abs(batch - reference))))

@@ -82,7 +82,9 @@ def cycle_basis(values):
     engine = cycle_deflections(values)
 
     def response(disc, angle):
-        return cycle_deflections({**values, f"balancer_mass_{disc}": 1.0, f"balancer_lead_angle_{disc}": angle}) - engine
+        return (
+            cycle_deflections({**values, f"balancer_mass_{disc}": 1.0, f"balancer_lead_angle_{disc}": angle}) - engine
+        )
 
     # response(disc j, 0 deg) = B_a0 + z_j B_a1; response(disc j, 90 deg) = B_b0 + z_j B_b1
     real_1, real_2, imag_1, imag_2 = response(1, 0.0), response(2, 0.0), response(1, 90.0), response(2, 90.0)
@@ -172,7 +174,7 @@ def mean_and_dynamic(values):
     for u in cycle_deflections(values):
         mean = u.mean(axis=1)
         dynamic = u - mean[:, None]
-        rows.append((mean, float(np.sqrt((dynamic ** 2).sum(axis=0)).max()), float(np.sqrt((u ** 2).sum(axis=0)).max())))
+        rows.append((mean, float(np.sqrt((dynamic**2).sum(axis=0)).max()), float(np.sqrt((u**2).sum(axis=0)).max())))
     return rows
 
 
@@ -207,7 +209,7 @@ def figure_pressure() -> None:
         ax.grid(alpha=0.3)
     full.set(xlim=(0, 720), xticks=range(0, 721, 90), xlabel="cycle angle ψ after firing TDC [deg]",
              ylabel="gauge pressure [MPa]", title="one four-stroke cycle")
-    for edge, label in ((180, "BDC"), (360, "TDC"), (540, "BDC")):
+    for edge, _label in ((180, "BDC"), (360, "TDC"), (540, "BDC")):
         full.axvline(edge, color="0.6", lw=0.8)
     zoom.axvline(fired.exhaust_valve_opening, color="0.6", lw=0.8)
     zoom.text(fired.exhaust_valve_opening + 2, 5.5, "exhaust valve\nopens", fontsize=8)
@@ -239,8 +241,13 @@ def figure_balancer(optima: dict) -> None:
             circle = plt.Circle((0, 0), norms.max(), fill=False, ls=style, color="0.5", lw=0.8)
             ax.add_patch(circle)
         ax.plot([0], [0], "k.")
-        ax.set(aspect="equal", xlabel="deflection x [mm]", ylabel="deflection y [mm]",
-               title=f"{label}\npeak {peaks['no balancers']:.2f} mm (solid) → {peaks['optimal balancers']:.2f} mm (dashed)")
+        ax.set(
+            aspect="equal",
+            xlabel="deflection x [mm]",
+            ylabel="deflection y [mm]",
+            title=f"{label}\npeak {peaks['no balancers']:.2f} mm (solid) → "
+            f"{peaks['optimal balancers']:.2f} mm (dashed)",
+        )
         ax.title.set_fontsize(9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, loc="lower right")
@@ -334,11 +341,13 @@ def print_first_order() -> None:
 def print_peaks() -> None:
     simulation = Simulation({})
     model = simulation.model
-    print(f"\nsteady-state grid step {simulation.step:.10g} s ({round(cycle_duration(OMEGA) / simulation.step)} "
-          f"steps per cycle of {cycle_duration(OMEGA):.6g} s); max solver_step at 159 rad/s "
-          f"{model.max_solver_step(OMEGA):.4g} s; max omega for that grid {model.max_omega(simulation.step):.2f} rad/s; "
-          f"m_rot {model.excitation.rotating_mass:.4g} kg, m_rec {model.excitation.reciprocating_mass:.4g} kg, "
-          f"A2 {model.excitation.a2:.6f}, A4 {model.excitation.a4:.6f}, piston area {model.excitation.piston_area:.6g} m2")
+    print(
+        f"\nsteady-state grid step {simulation.step:.10g} s ({round(cycle_duration(OMEGA) / simulation.step)} "
+        f"steps per cycle of {cycle_duration(OMEGA):.6g} s); max solver_step at 159 rad/s "
+        f"{model.max_solver_step(OMEGA):.4g} s; max omega for that grid {model.max_omega(simulation.step):.2f} rad/s; "
+        f"m_rot {model.excitation.rotating_mass:.4g} kg, m_rec {model.excitation.reciprocating_mass:.4g} kg, "
+        f"A2 {model.excitation.a2:.6f}, A4 {model.excitation.a4:.6f}, piston area {model.excitation.piston_area:.6g} m2"
+    )
     print(f"\npeak_mount_displacement({{}}) = {peak_mount_displacement({}):.6e} m")
     print(f"peak_mount_displacement(gas off) = {peak_mount_displacement(GAS_OFF):.6e} m")
     print(f"peak_mount_displacement(README design) = {peak_mount_displacement(README_DESIGN):.6e} m")
@@ -393,13 +402,17 @@ def balancer_study() -> dict:
     excitation = model_for({}).excitation
     co = 4.0 * (excitation.rotating_mass + excitation.reciprocating_mass / 2.0) * excitation.crank_radius
     counter = 4.0 * excitation.reciprocating_mass / 2.0 * excitation.crank_radius
-    print(f"paper formulation: co-rotating primary 4 (m_rot + m_rec/2) r = {co:.4f} kg m "
-          f"(= {co / excitation.balancer_radius:.3f} kg at r_d, {co / excitation.balancer_radius / 4:.3f} kg per disc); "
-          f"counter-rotating 4 (m_rec/2) r = {counter:.4f} kg m")
+    print(
+        f"paper formulation: co-rotating primary 4 (m_rot + m_rec/2) r = {co:.4f} kg m "
+        f"(= {co / excitation.balancer_radius:.3f} kg at r_d, {co / excitation.balancer_radius / 4:.3f} kg per disc); "
+        f"counter-rotating 4 (m_rec/2) r = {counter:.4f} kg m"
+    )
     naive = design_values([co / excitation.balancer_radius / 4] * 4, [180.0] * 4)
     table2 = design_values([0.48, 0.40, 0.43, 0.42], [179.0, 166.0, 174.0, 172.0])
-    for label, design in (("co-rotating primary cancelled (4 x %.3f kg at 180 deg)" % (co / excitation.balancer_radius / 4), naive),
-                          ("paper's Table 2 run 5", table2)):
+    for label, design in (
+        ("co-rotating primary cancelled (4 x %.3f kg at 180 deg)" % (co / excitation.balancer_radius / 4), naive),
+        ("paper's Table 2 run 5", table2),
+    ):
         print(f"  {label}: peak {peak_mount_displacement(design) * 1e3:.3f} mm (gas on), "
               f"{peak_mount_displacement({**design, **GAS_OFF}) * 1e3:.3f} mm (gas off)")
     return optima
@@ -549,7 +562,7 @@ def main(argv=None) -> int:
         figure_robust_speed()
         return 0
     if args.rebuild_fmu or not FMU.exists():
-        import build_fmu
+        from optimize.fmu import build as build_fmu
 
         print(f"building {build_fmu.build(FMU)}")
     figure_pressure()

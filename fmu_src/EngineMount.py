@@ -73,7 +73,7 @@ def _registry() -> OrderedDict:
     (per-instance registration would make every fmi2Reset, which re-creates the Python object,
     cost a millisecond)."""
     registry = OrderedDict()
-    for vr, (name, kind, causality, variability, initial, default, description) in enumerate(_ROWS):
+    for vr, (name, kind, causality, variability, initial, _default, description) in enumerate(_ROWS):
         options = dict(causality=causality, variability=variability, description=description)
         if initial is not None:
             options["initial"] = initial
@@ -114,7 +114,7 @@ class EngineMount(Fmi2Slave):
         # uuid1(), ~15 us on every fmi2Reset (pythonfmu re-creates the object). These are the
         # attributes it sets; the GUID in modelDescription.xml is written by build_fmu.py.
         self.instance_name = kwargs["instance_name"]
-        self.resources = kwargs.get("resources", None)
+        self.resources = kwargs.get("resources")
         _forget_repeated_path(self.resources)
         self.visible = kwargs.get("visible", False)
         # True under the FMU's own binary, which maps returned statuses (module docstring)

@@ -12,8 +12,8 @@ import math
 import operator
 import os
 from collections import OrderedDict
-from dataclasses import dataclass
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -33,6 +33,13 @@ SEGMENT_CACHE_MAX_STEPS = 20_000  # longer segments are not kept (memory)
 MODEL_CACHE_SIZE = 16
 
 NON_DESIGN_PARAMETERS: tuple[str, ...] = tuple(s.name for s in P.PARAMETERS if not s.design)
+
+
+def steady_grid_step(omega: float, solver_step: float) -> float:
+    """The grid step on the periodic orbit at ``omega`` > 0: the largest step not above
+    ``solver_step`` that divides one 720 deg cycle exactly."""
+    period = CYCLE_ANGLE / omega
+    return period / math.ceil(period / solver_step * (1.0 - 1e-12))
 
 
 def _group(values: Mapping[str, Any], pattern: str, count: int) -> list:
@@ -73,7 +80,7 @@ class Trajectory:
 
     keeps_bases = False  # whether the derived bases are kept once computed
 
-    def __init__(self, model: "EngineMountModel", omega: float, modal: np.ndarray, mount_displacement: np.ndarray):
+    def __init__(self, model: EngineMountModel, omega: float, modal: np.ndarray, mount_displacement: np.ndarray):
         self.model, self.omega = model, omega
         self.modal = modal                            # (modes, 5, n + 1)
         self.mount_displacement = mount_displacement  # (5, 3, 3, n + 1): column, mount, axis, point
@@ -206,13 +213,12 @@ class EngineMountModel:
         return float(omega)
 
     def grid_step(self, omega: float, steady_start: bool) -> float:
-        """The internal step: solver_step, or in steady-state mode the largest step not above it
-        that divides one 720 deg cycle at the start speed exactly (a stopped engine has no cycle)."""
+        """The internal step: solver_step, or in steady-state mode :func:`steady_grid_step`
+        (a stopped engine has no cycle)."""
         step = self.values["solver_step"]
         if not steady_start or omega == 0.0:
             return step
-        period = CYCLE_ANGLE / omega
-        return period / math.ceil(period / step * (1.0 - 1e-12))
+        return steady_grid_step(omega, step)
 
     # -- cached responses --------------------------------------------------------------------
     def half_step_forcing(self, theta0: float, omega: float, h: float, n: int) -> np.ndarray:

@@ -34,7 +34,7 @@ class MountSystem:
     mount_damping: np.ndarray      # (3 mounts, 3 axes)
 
     @classmethod
-    def build(cls, engine_mass, inertia, positions, stiffness, damping) -> "MountSystem":
+    def build(cls, engine_mass, inertia, positions, stiffness, damping) -> MountSystem:
         positions = np.asarray(positions, dtype=float)
         stiffness = np.asarray(stiffness, dtype=float)
         damping = np.asarray(damping, dtype=float)

@@ -10,8 +10,9 @@ Nothing here knows about FMI.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 
 class ParameterError(ValueError):
@@ -53,6 +54,7 @@ class ParameterSpec:
     tunable: bool = False  # may change between communication steps of a running simulation
     choices: tuple = ()    # for an Integer parameter: its allowed values, with their meaning below
     choice_text: str = ""
+    period: float | None = None  # a periodic design variable: its values modulo ``period`` are the same design
 
     def allowed_text(self) -> str:
         if self.kind is bool:
@@ -99,12 +101,14 @@ class ParameterSpec:
         value = float(value)
         if not math.isfinite(value):
             raise ParameterError(self.name, value, self.allowed_text(), self.unit)
-        if self.minimum is not None:
-            if value < self.minimum or (self.exclusive_minimum and value == self.minimum):
-                raise ParameterError(self.name, value, self.allowed_text(), self.unit)
-        if self.maximum is not None:
-            if value > self.maximum or (self.exclusive_maximum and value == self.maximum):
-                raise ParameterError(self.name, value, self.allowed_text(), self.unit)
+        below = self.minimum is not None and (
+            value < self.minimum or (self.exclusive_minimum and value == self.minimum)
+        )
+        above = self.maximum is not None and (
+            value > self.maximum or (self.exclusive_maximum and value == self.maximum)
+        )
+        if below or above:
+            raise ParameterError(self.name, value, self.allowed_text(), self.unit)
         return value
 
 
@@ -154,7 +158,7 @@ def _build_table() -> tuple[ParameterSpec, ...]:
             f"balancer_lead_angle_{j}", 180.0, "deg",
             f"Lead angle of balancer disc {j} from cylinder 1's crank throw, in the direction of "
             "rotation (design variable, periodic over 360 deg; 180 = opposite the throw)",
-            design=True, tunable=True))
+            design=True, tunable=True, period=360.0))
     specs += [
         _positive("crank_mass", 3.5, "kg", "Crank mass per cylinder, taken at the crank radius (Table 1 m1)"),
         _positive("rod_mass", 1.02, "kg", "Connecting-rod mass per cylinder (Table 1 m2)"),

@@ -67,8 +67,12 @@ class BuiltinPressureCycle:
     def absolute(self, psi_deg) -> np.ndarray:
         centred = _centred(psi_deg)
         closed = np.abs(centred) <= 180.0  # both valves shut: compression and expansion strokes
-        motored = self.intake_pressure * (self.compression_ratio / self.volume_ratio(centred)) ** self.polytropic_exponent
-        combustion = 1.0 + (self.combustion_pressure_ratio - 1.0) * self.burnt_fraction(centred) * self.blowdown_factor(centred)
+        motored = (
+            self.intake_pressure * (self.compression_ratio / self.volume_ratio(centred)) ** self.polytropic_exponent
+        )
+        combustion = 1.0 + (self.combustion_pressure_ratio - 1.0) * self.burnt_fraction(centred) * self.blowdown_factor(
+            centred
+        )
         return np.where(closed, motored * combustion, self.intake_pressure)
 
     def gauge(self, psi_deg) -> np.ndarray:
@@ -109,7 +113,9 @@ def load_pressure_trace(path: str | os.PathLike, parameter: str = "pressure_trac
         except ValueError:
             if line_number == 1 and not angles:
                 continue  # header
-            raise ParameterError(parameter, path, f"two numeric columns (crank deg, Pa); line {line_number} is {row!r}") from None
+            raise ParameterError(
+                parameter, path, f"two numeric columns (crank deg, Pa); line {line_number} is {row!r}"
+            ) from None
         angles.append(angle)
         pressures.append(pressure)
     angle_arr = np.array(angles, dtype=float)
@@ -123,7 +129,9 @@ def load_pressure_trace(path: str | os.PathLike, parameter: str = "pressure_trac
         problem = f"crank angles from 0 to at most 720 deg; found {angle_arr[0]:g} to {angle_arr[-1]:g}"
     elif np.any(np.diff(angle_arr) <= 0.0):
         problem = "strictly increasing crank angles"
-    elif angle_arr[-1] == CYCLE_DEGREES and not math.isclose(pressure_arr[-1], pressure_arr[0], rel_tol=1e-9, abs_tol=1e-6):
+    elif angle_arr[-1] == CYCLE_DEGREES and not math.isclose(
+        pressure_arr[-1], pressure_arr[0], rel_tol=1e-9, abs_tol=1e-6
+    ):
         problem = "the row at 720 deg repeating the pressure at 0 deg (the cycle is periodic)"
     if problem:
         raise ParameterError(parameter, path, f"a pressure trace with {problem}")
@@ -137,7 +145,8 @@ def load_pressure_trace(path: str | os.PathLike, parameter: str = "pressure_trac
 def write_pressure_trace(path: str | os.PathLike, angle_deg, pressure_pa) -> None:
     """Write a trace in the format :func:`load_pressure_trace` reads; written beside and renamed
     over ``path``, so a reader never sees a half-written trace."""
-    rows = "".join(f"{a!r},{p!r}\n" for a, p in zip(np.asarray(angle_deg, float).tolist(), np.asarray(pressure_pa, float).tolist()))
+    angles, pressures = np.asarray(angle_deg, float).tolist(), np.asarray(pressure_pa, float).tolist()
+    rows = "".join(f"{a!r},{p!r}\n" for a, p in zip(angles, pressures))
     staged = f"{os.fspath(path)}.{os.getpid()}.tmp"
     with open(staged, "w", encoding="utf-8") as handle:
         handle.write("crank_angle_deg,gauge_pressure_Pa\n" + rows)

@@ -13,7 +13,8 @@ see :mod:`fmu_src.forces`); the physical state is the basis times ``(1, a0, b0, 
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -332,7 +333,9 @@ class Simulation:
         peaks = self.peaks()
         y = self.physical_state()
         deflection = self.model.mount_output @ y[:6]
-        force = self.model.mount_stiffness_flat * deflection + self.model.mount_damping_flat * (self.model.mount_output @ y[6:])
+        force = self.model.mount_stiffness_flat * deflection + self.model.mount_damping_flat * (
+            self.model.mount_output @ y[6:]
+        )
         dynamic = deflection - self.static_deflection().ravel()
         return [peaks[0], *deflection.tolist(), *force.tolist(), *y[:6].tolist(), self._output_theta,
                 peaks[1], peaks[2], *dynamic.tolist()]
@@ -354,7 +357,7 @@ class Simulation:
         }
 
     @classmethod
-    def restore(cls, snapshot: Mapping[str, Any]) -> "Simulation":
+    def restore(cls, snapshot: Mapping[str, Any]) -> Simulation:
         simulation = cls.__new__(cls)
         simulation.model, simulation.masses, simulation.lead_angles, simulation.coefficients = \
             _configure(snapshot["values"])

@@ -1,4 +1,4 @@
-"""``python -m optimize``: see :mod:`optimize.command_line`."""
-from .command_line import entry
+"""``python -m optimize``: see :mod:`optimize.cli`."""
+from .cli import entry
 
 entry()

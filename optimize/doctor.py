@@ -1,13 +1,12 @@
-"""``doctor``: can this machine run EngineMount.fmu in a tool without Python? Print what it needs.
-
-    python -m optimize.doctor [--fmu dist/EngineMount.fmu]
+"""The doctor: can this machine run EngineMount.fmu in a tool without Python? It says what such
+a tool needs and proves it (``engine-mount doctor [--fmu PATH]``, :mod:`optimize.cli.doctor`).
 
 With the FMU's own Linux binary (the normal build) a host process without Python (OMSimulator,
 Simulink, Dymola, cosim) needs nothing: the binary starts the Python recorded in the FMU's
 resources/python-environment.txt. The doctor shows that Python (and any ENGINE_MOUNT_PYTHON_*
 override in effect), then proves it: numpy and scipy import there; the FMU steps through fmpy
 in this process; and, when a C compiler is available, through the C host of
-optimize/c_host/host.c run with PATH as its only environment variable, whose outputs must equal
+optimize/fmu/c_host/host.c run with PATH as its only environment variable, whose outputs must equal
 fmpy's to 1e-12.
 
 With pythonfmu's stock binary (a build without a C compiler) it prints the environment such a
@@ -18,7 +17,6 @@ PASS/FAIL per check; the exit status is 1 if any check failed. See docs/fmi-tool
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -27,8 +25,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from . import native_host
-from .command_line import DEFAULT_FMU, REPOSITORY
+from .fmu import native_host
+from .fmu.description import ModelInterface
+
 STEPS = 40                    # communication steps of the proof runs
 RELATIVE_TOLERANCE = 1e-12    # C host against fmpy
 PROOF_VALUES = {"balancer_mass_1": 0.35, "balancer_lead_angle_1": 170.0, "start_in_steady_state": False}
@@ -51,24 +50,6 @@ class Report:
             self.line(f"        {extra}")
 
 
-def _build_fmu_module():
-    """build_fmu.py lives at the repository root, outside the installed packages."""
-    if not (REPOSITORY / "build_fmu.py").is_file():
-        return None
-    if str(REPOSITORY) not in sys.path:
-        sys.path.insert(0, str(REPOSITORY))
-    import build_fmu
-
-    return build_fmu
-
-
-def _expected_guid(build_fmu) -> str | None:
-    try:
-        return build_fmu.guid_for(build_fmu.source_digest())
-    except Exception:
-        return None
-
-
 def fmpy_run(fmu: Path, values: dict, step: float, steps: int) -> tuple[list[dict[str, float]], list[str]]:
     """Outputs at the start and after each step through fmpy, and the FMU's messages. In a child
     process that leaves with os._exit: this process never loads the FMU's binary, whose stock
@@ -89,40 +70,12 @@ def fmpy_run(fmu: Path, values: dict, step: float, steps: int) -> tuple[list[dic
 
 def fmpy_rows(fmu: str, values: dict, step: float, steps: int) -> tuple[list[dict[str, float]], list[str]]:
     """Outputs at the start and after each step, through fmpy in this process; and the FMU's messages."""
-    import fmpy
-    from fmpy.fmi2 import FMU2Slave
+    from .fmu.driver import FMUDriver
 
-    from .fmu_runner import make_callbacks
-
-    description = fmpy.read_model_description(str(fmu))
-    variables = {v.name: v for v in description.modelVariables}
-    outputs = [v.name for v in description.modelVariables if v.causality == "output"]
-    messages: list = []
-    callbacks = make_callbacks(messages)
-    with tempfile.TemporaryDirectory(prefix="engine_mount_doctor_fmpy_") as directory:
-        fmpy.extract(str(fmu), directory)
-        slave = FMU2Slave(guid=description.guid, unzipDirectory=directory,
-                          modelIdentifier=description.coSimulation.modelIdentifier, instanceName="doctor")
-        slave.instantiate(callbacks=callbacks, loggingOn=True)
-        try:
-            for name, value in values.items():
-                variable = variables[name]
-                setter = {"Real": slave.setReal, "Boolean": slave.setBoolean, "String": slave.setString}[variable.type]
-                setter([variable.valueReference], [value])
-            slave.setupExperiment(startTime=0.0)
-            slave.enterInitializationMode()
-            slave.exitInitializationMode()
-            vrs = [variables[n].valueReference for n in outputs]
-            rows, time = [], 0.0
-            for k in range(steps + 1):
-                if k:
-                    slave.doStep(time, step)
-                    time += step
-                rows.append({"time": time, **dict(zip(outputs, slave.getReal(vrs), strict=True))})
-            slave.terminate()
-        finally:
-            slave.freeInstance()
-    return rows, [f"[{status}] {text}" for status, _, text in messages]
+    with FMUDriver(fmu, instance_name="doctor") as driver:
+        rows = driver.run(step, steps, values=values)
+        messages = [f"[{status}] {text}" for status, _, text in driver.messages]
+    return rows, messages
 
 
 OVERRIDES = {"ENGINE_MOUNT_PYTHON_LIBRARY": "library", "ENGINE_MOUNT_PYTHON_HOME": "home",
@@ -278,57 +231,28 @@ def _stock_binary(report: Report, fmu: Path, step: float) -> None:
                   ("--exit-immediately",))
 
 
-def main(argv=None, out=None) -> int:
-    out = out or sys.stdout
-    parser = argparse.ArgumentParser(prog="doctor", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--fmu", type=Path, default=DEFAULT_FMU,
-                        help=f"the FMU to check (default {DEFAULT_FMU}; built with build_fmu.build() if missing)")
-    args = parser.parse_args(argv)
-    report = Report(out)
+def diagnose(fmu: Path, out=None, expected_guid: str | None = None) -> int:
+    """Print what a host without Python needs for ``fmu`` and prove it; 0 if every check passed.
+    ``expected_guid``: the GUID the installed sources would give (a mismatch is noted)."""
+    report = Report(out or sys.stdout)
     report.line("EngineMount FMU doctor: what a host process without Python needs on this machine")
     report.line("")
-
-    # -- the FMU --------------------------------------------------------------------------------
-    fmu = args.fmu.resolve()
-    build_fmu = _build_fmu_module()
-    if not fmu.is_file():
-        if build_fmu is None:
-            report.line(f"FMU {fmu} does not exist and build_fmu.py is not available to build it.")
-            return 1
-        report.line(f"FMU {fmu} does not exist: building it with build_fmu.build() ...")
-        try:
-            build_fmu.build(fmu)
-        except Exception as error:
-            report.line(f"  building failed: {error!r}")
-            return 1
-        report.line(f"built {fmu}")
-    else:
-        report.line(f"FMU: {fmu}")
+    report.line(f"FMU: {fmu}")
     try:
-        import fmpy
-
-        description = fmpy.read_model_description(str(fmu))
+        interface = ModelInterface.read(fmu)
         own_binary = native_host.has_own_binary(fmu)
     except Exception as error:
         report.line(f"  {fmu} is not a readable FMU: {error}")
         return 1
-    if build_fmu is not None:
-        expected = _expected_guid(build_fmu)
-        if expected and expected != description.guid:
-            report.line(f"  note: this FMU (guid {description.guid}) was built from other sources than the "
-                        f"working tree (guid {expected}); rebuild with `python build_fmu.py`")
-    experiment = description.defaultExperiment
-    step = float(experiment.stepSize) if experiment and experiment.stepSize else 1e-3
+    if expected_guid and expected_guid != interface.guid:
+        report.line(f"  note: this FMU (guid {interface.guid}) was built from other sources than this installation's "
+                    f"(guid {expected_guid}); rebuild it with `engine-mount build-fmu`")
+    step = interface.step_size or 1e-3
     report.line("")
     (_own_binary if own_binary else _stock_binary)(report, fmu, step)
-
     report.line("")
     if report.failed:
         report.line(f"{report.failed} check(s) FAILED (see docs/fmi-tools.md)")
         return 1
     report.line("All checks passed.")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -2,8 +2,8 @@
 transmitted force over the steady-state cycle, for a few labelled designs (issue #11 item 4).
 
 For each design, :func:`order_analysis` simulates one steady-state 720 deg cycle through the FMU
-(one instance, reset per design) with a communication point at **every point of the FMU's
-internal solver grid** on that cycle (:func:`optimize.steady.grid_step`; 791 points at the
+(one driver, reset per design) with a communication point at **every point of the FMU's
+internal solver grid** on that cycle (:func:`fmu_src.model.steady_grid_step`; 791 points at the
 default 159 rad/s and solver step). Why the grid:
 
 - the samples are the solver's own values, not shortened off-grid RK4 steps;
@@ -27,22 +27,19 @@ docs/orders.md).
 """
 from __future__ import annotations
 
-import hashlib
 import io
-import json
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
-from .io import atomic_write_bytes, atomic_write_text
-from fmu_src.simulation import cycle_duration
+from fmu_src.model import steady_grid_step
 
-from .designs import (EVALUATION_SETTINGS, PAPER_TABLE2_RUN1, UNBALANCED, DesignError, check_design,
-                      design_record, load_best_design)
-from .fmu_runner import EvaluationError, FMUInstance
-from .steady import captured_fmu_messages, grid_step, solver_step_of, start_cycle, steps_per_cycle
+from .designs import EVALUATION_SETTINGS, check_design
+from .fmu.description import CYCLE_ANGLE, SPEED_INPUT
+from .fmu.driver import EvaluationError, FMUDriver
 
 SCHEMA = "engine-mount-aca/order-analysis/1"
 HALF_ORDERS = 16                                    # orders 0.5, 1, ..., 8
@@ -56,7 +53,7 @@ LAYOUT = """\
  "omega_rad_s": float, "speed_rpm": float, "fixed_parameters": {name: value},
  "samples_per_cycle": int, "sample_step_s": float, "highest_resolved_order": float,
  "orders": [0.5, 1.0, ..., 8.0],
- "designs": {label: {"balancer_mass_kg": [4 floats], "balancer_lead_angle_deg": [4 floats],
+ "designs": {label: {"balancer_mass": [4 floats, kg], "balancer_lead_angle": [4 floats, deg],
                      "mounts": [{"mount": 1 | 2 | 3,
                                  "dynamic_displacement_amplitude_m": [one per order],
                                  "transmitted_force_amplitude_N": [one per order],
@@ -72,19 +69,21 @@ class OrderAnalysisError(RuntimeError):
         self.label, self.message = label, message
 
 
-def cycle_samples(instance: FMUInstance, fixed: Mapping[str, Any], omega: float,
+def solver_step_of(driver: FMUDriver, fixed: Mapping[str, Any]) -> float:
+    """The solver step these fixed parameters give (their value, else the FMU's start value)."""
+    return float(fixed.get("solver_step", driver.interface.start_value("solver_step")))
+
+
+def cycle_samples(driver: FMUDriver, fixed: Mapping[str, Any], omega: float,
                   design: Sequence[float]) -> tuple[np.ndarray, np.ndarray, float]:
     """Dynamic displacement and transmitted force (N, 3 mounts, 3 axes) at the N grid points
     t = 0, h, ..., (N - 1) h of one steady-state cycle at ``omega``, and h [s]."""
-    n = steps_per_cycle(omega, solver_step_of(instance, fixed))
-    step = cycle_duration(omega) / n  # = grid_step(omega, solver_step): the points are grid points
+    step = steady_grid_step(omega, solver_step_of(driver, fixed))
+    n = round(CYCLE_ANGLE / omega / step)
     names = DISPLACEMENT_OUTPUTS + FORCE_OUTPUTS
-    samples = np.empty((n, len(names)))
-    start_cycle(instance, fixed, omega, design)
-    samples[0] = instance.get(names)
-    for k in range(1, n):
-        instance.step((k - 1) * step, step)
-        samples[k] = instance.get(names)
+    values = {**fixed, SPEED_INPUT: omega, "start_in_steady_state": True, **driver.interface.design.values(design)}
+    rows = driver.run(step, n - 1, names, values)
+    samples = np.array([[row[name] for name in names] for row in rows])
     if not np.isfinite(samples).all():
         raise EvaluationError(f"non-finite outputs over the cycle at omega = {omega:g} rad/s")
     return samples[:, :9].reshape(n, 3, 3), samples[:, 9:].reshape(n, 3, 3), step
@@ -133,19 +132,20 @@ def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
         raise ValueError(f"the fixed parameters set omega = {study_omega!r} rad/s, the analysis is at {omega!r} rad/s")
     for name in EVALUATION_SETTINGS:  # a study's way of evaluating; the analysis is of the steady cycle
         fixed.pop(name, None)
-    checked = {label: check_design(design, label) for label, design in designs.items()}
     result = {"schema": SCHEMA, "omega_rad_s": omega, "speed_rpm": omega * 30.0 / math.pi,
               "fixed_parameters": fixed, "orders": list(ORDERS), "designs": {}}
-    with captured_fmu_messages(), FMUInstance(fmu, fixed, instance_name="orders") as instance:
-        h = grid_step(omega, solver_step_of(instance, fixed))
-        n = steps_per_cycle(omega, solver_step_of(instance, fixed))
+    with FMUDriver(fmu, instance_name="orders") as driver:
+        space = driver.interface.design
+        checked = {label: check_design(design, space, label) for label, design in designs.items()}
+        h = steady_grid_step(omega, solver_step_of(driver, fixed))
+        n = round(CYCLE_ANGLE / omega / h)
         result.update(samples_per_cycle=n, sample_step_s=h, highest_resolved_order=(n - 1) // 2 / 2)
         for label, design in checked.items():
             try:
-                displacement, force, _ = cycle_samples(instance, fixed, omega, design)
+                displacement, force, _ = cycle_samples(driver, fixed, omega, design)
             except EvaluationError as error:
                 raise OrderAnalysisError(label, error.message) from None
-            result["designs"][label] = {**design_record(design), "mounts": _mount_records(displacement, force)}
+            result["designs"][label] = {**space.record(design), "mounts": _mount_records(displacement, force)}
     return result
 
 
@@ -199,89 +199,6 @@ def orders_figure(analysis: Mapping[str, Any], title: str | None = None) -> byte
     figure.savefig(buffer, format="png", dpi=110)
     plt.close(figure)
     return buffer.getvalue()
-
-
-# -- command line ----------------------------------------------------------------------------------
-def register(subparsers) -> None:
-    """Add the ``orders`` subcommand to the CLI's subparsers."""
-    from .command_line import DEFAULT_FMU, _assignment
-
-    parser = subparsers.add_parser(
-        "orders", help="amplitude of each engine order (0.5 .. 8) per mount: unbalanced, the paper's Table 2 "
-                       "run 1 and a study's best design")
-    parser.add_argument("--design", type=Path, default=None, metavar="RESULTS_DIR",
-                        help="also analyse the best design of this study or run (its results.json, label "
-                             "'optimum'); its fixed parameters and speed apply too, --set and --omega override them")
-    parser.add_argument("--omega", type=float, default=None, metavar="RAD_S",
-                        help="engine speed [rad/s] (default: the study's, else the FMU's start value, 159)")
-    parser.add_argument("--fmu", type=Path, default=DEFAULT_FMU,
-                        help=f"the FMU (default {DEFAULT_FMU}; built with build_fmu.py if missing)")
-    parser.add_argument("--set", dest="fixed", action="append", type=_assignment, default=[], metavar="NAME=VALUE",
-                        help="set an FMU parameter; repeatable (not omega, start_in_steady_state or settle_time)")
-    parser.add_argument("--out", type=Path, required=True, help="output directory (orders.json, orders.png)")
-    parser.set_defaults(func=main)
-
-
-def main(args) -> int:
-    from .command_line import report_errors
-
-    return report_errors("orders", _orders, args, "nothing was written")
-
-
-def _orders(args) -> int:
-    from .command_line import UsageError, fixed_parameters, resolve_fmu, writable_directory
-    from .fmu_runner import FMUError, ModelInterface
-
-    study = None
-    fixed: dict[str, Any] = {}
-    omega = None
-    if args.design is not None:
-        try:
-            study = load_best_design(args.design)
-        except DesignError as error:
-            raise UsageError(f"--design {error}") from None
-        if "omega" in study.fixed_parameters:
-            omega = float(study.fixed_parameters["omega"])
-    if args.omega is not None:
-        if not (math.isfinite(args.omega) and args.omega > 0.0):
-            raise UsageError(f"--omega {args.omega:g}: must be a finite speed > 0 rad/s (a stopped engine has no "
-                             "steady cycle)")
-        omega = args.omega
-    out = writable_directory(args.out, refuse="orders.json", why="an order analysis (orders.json); choose another "
-                             "directory")
-    fmu = resolve_fmu(args.fmu)
-    try:
-        interface = ModelInterface.read(fmu)
-    except FMUError as error:
-        raise UsageError(str(error)) from None
-    if study is not None:
-        try:
-            fixed.update(study.engine_parameters(interface.convert))
-        except DesignError as error:
-            raise UsageError(f"--design {str(args.design)!r}: {error}") from None
-    for name, value in args.fixed:
-        if name in EVALUATION_SETTINGS:
-            hint = " (use --omega)" if name == "omega" else ""
-            raise UsageError(f"--set {name}={value}: the order analysis sets {name} itself{hint}")
-    fixed.update(fixed_parameters(interface, args.fixed))
-    if omega is None:
-        start = interface.variables["omega"].start
-        omega = float(start) if start is not None else 159.0
-    designs = {"unbalanced": UNBALANCED, PAPER_LABEL: PAPER_TABLE2_RUN1}
-    if study is not None:
-        designs["optimum"] = study.design
-    try:
-        analysis = order_analysis(fmu, fixed, omega, designs)
-    except OrderAnalysisError as error:
-        raise UsageError(f"the FMU rejects these settings at omega = {omega:g} rad/s: {error.message}") from None
-    analysis["fmu"] = str(fmu)
-    analysis["fmu_sha256"] = hashlib.sha256(Path(fmu).read_bytes()).hexdigest()
-    analysis["study_design"] = study.record() if study is not None else None
-    atomic_write_bytes(out / "orders.png", orders_figure(analysis))
-    atomic_write_text(out / "orders.json", json.dumps(analysis, indent=1, allow_nan=False) + "\n")
-    print(orders_table(analysis, mount=2))
-    print(f"\nResults in {out}/: orders.json, orders.png")
-    return 0
 
 
 def orders_table(analysis: Mapping[str, Any], mount: int = 2) -> str:

@@ -53,8 +53,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
@@ -64,11 +65,16 @@ from fmu_src.forces import balancer_coefficients
 from fmu_src.model import model_for
 from fmu_src.simulation import PEAK_OUTPUTS, cycle_duration, peak_outputs, response_basis
 
-from .fmu_runner import DEFAULT_OBJECTIVE, design_values
+from .fmu.description import DEFAULT_OBJECTIVE
 from .io import jsonable
 
 __all__ = ["ReducedProblem", "Reference", "reduced_problem", "solve_reference", "design_values",
            "LOCAL_AGREEMENT_RTOL", "SELF_CHECK_RTOL"]
+
+def design_values(design) -> dict[str, float]:
+    """A design vector (the physics' design parameters in their table order) as parameter values."""
+    return dict(zip(P.DESIGN_PARAMETERS, (float(v) for v in design), strict=True))
+
 
 LOCAL_AGREEMENT_RTOL = 1e-9   # the local solves' optimal values must agree to this (relative)
 SELF_CHECK_RTOL = 1e-10       # reduced model vs the full simulation on random designs

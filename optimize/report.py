@@ -1,14 +1,18 @@
-"""Study outputs beside results.json: Table 2 (Markdown and CSV), convergence figures, summary."""
+"""Study outputs beside results.json: Table 2 (Markdown and CSV), convergence figures, summary.
+
+Everything here reads the results dictionary only (its settings carry the FMU's units), so the
+outputs can be made again from a results.json.
+"""
 from __future__ import annotations
 
 import cmath
 import csv
 import io
 import math
+from collections.abc import Mapping
 from pathlib import Path
 
 from .io import atomic_write_bytes, atomic_write_text
-from fmu_src.simulation import OUTPUTS
 
 # short column labels of the FMU's peak outputs (others are shown by name)
 PEAK_LABELS = {"peak_mount_displacement": "D", "peak_dynamic_mount_displacement": "D_dyn",
@@ -19,24 +23,28 @@ PEAK_MEANINGS = {"peak_mount_displacement": "peak mount displacement |u| (the pa
 DISPLAY = {"m": (1e3, "mm", 4), "N": (1.0, "N", 2)}  # SI unit -> (factor, shown unit, decimals)
 
 
-def unit_of(name: str) -> str:
-    return OUTPUTS.get(name, ("",))[0]
+def scaled(unit: str, value: float) -> tuple[float, str, int]:
+    """(value in the shown unit, that unit, decimals) of a value given in the SI ``unit``."""
+    factor, shown, decimals = DISPLAY.get(unit, (1.0, unit, 6))
+    return value * factor, shown, decimals
 
 
-def scaled(name: str, value: float) -> tuple[float, str, int]:
-    """(value in the shown unit, that unit, decimals) of a peak output given in SI."""
-    factor, unit, decimals = DISPLAY.get(unit_of(name), (1.0, unit_of(name), 6))
-    return value * factor, unit, decimals
-
-
-def quantity(name: str, value: float) -> str:
-    """'0.6581 mm', '38.68 N'."""
-    number, unit, decimals = scaled(name, value)
+def quantity(name: str, value: float, units: Mapping[str, str]) -> str:
+    """'0.6581 mm', '38.68 N': output ``name`` (SI unit in ``units``) as shown."""
+    number, unit, decimals = scaled(units.get(name, ""), value)
     return f"{number:.{decimals}f} {unit}".rstrip()
 
 
-def label(name: str) -> str:
-    return f"{PEAK_LABELS.get(name, name)} [{scaled(name, 0.0)[1]}]"
+def shown_unit(name: str, units: Mapping[str, str]) -> str:
+    return scaled(units.get(name, ""), 0.0)[1]
+
+
+def label(name: str, units: Mapping[str, str]) -> str:
+    return f"{PEAK_LABELS.get(name, name)} [{shown_unit(name, units)}]"
+
+
+def units_of(results: dict) -> dict[str, str]:
+    return results["settings"]["units"]
 
 
 def peak_names(results: dict) -> list[str]:
@@ -92,10 +100,10 @@ def table2_rows(results: dict) -> list[list]:
     return rows
 
 
-def _cell(name: str, value: float | None) -> str:
+def _cell(name: str, value: float | None, units: Mapping[str, str]) -> str:
     if value is None:
         return "–"
-    number, _, decimals = scaled(name, value)
+    number, _, decimals = scaled(units.get(name, ""), value)
     return f"{number:.{decimals}f}"
 
 
@@ -104,8 +112,9 @@ def table2_markdown(results: dict) -> str:
     objective = results["settings"]["objective"]
     names = peak_names(results)
     speeds = results["settings"]["speeds_rad_s"]
+    units = units_of(results)
     columns = ["Run", "m1", "m2", "m3", "m4", "Δ1", "Δ2", "Δ3", "Δ4", "R [kg]", "∠R [deg]",
-               *(f"**{label(n)}**" if n == objective else label(n) for n in names)]
+               *(f"**{label(n, units)}**" if n == objective else label(n, units) for n in names)]
     lines = [f"Table 2 — convergence of variables and objective function, best combination "
              f"(crossover {best['crossover']:g}, mutation {best['mutation']:g}).", "",
              f"{settings_text(results)}. m in kg, Δ in degrees; R e^{{i∠R}} = Σ m_j e^{{iΔ_j}}, the discs' resultant; "
@@ -115,19 +124,23 @@ def table2_markdown(results: dict) -> str:
              "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for row in table2_rows(results):
         cells = ([str(row[0])] + [f"{m:.3f}" for m in row[1:5]] + [f"{a:.1f}" for a in row[5:9]]
-                 + [f"{row[9]:.3f}", f"{row[10]:.1f}"] + [_cell(n, v) for n, v in zip(names, row[11:])])
+                 + [f"{row[9]:.3f}", f"{row[10]:.1f}"] + [_cell(n, v, units) for n, v in zip(names, row[11:])])
         lines.append("| " + " | ".join(cells) + " |")
     unbalanced = results["unbalanced"]
     lines += ["", "Unbalanced engine (all masses 0): " + ", ".join(
-        f"{PEAK_LABELS.get(n, n)} = {quantity(n, v)}" for n in names
+        f"{PEAK_LABELS.get(n, n)} = {quantity(n, v, units)}" for n in names
         if (v := _value(unbalanced, n, objective)) is not None) + "."]
+    reference = results.get("certified_optimum") or {}
+    if reference.get("value") is not None:
+        lines += ["", f"Certified global optimum of the objective: {PEAK_LABELS.get(objective, objective)}* = "
+                      f"{quantity(objective, reference['value'], units)} (optimize.reduced)."]
     if len(speeds) > 1:
-        lines += ["", f"{PEAK_LABELS.get(objective, objective)} [{scaled(objective, 0.0)[1]}] at each speed:", "",
+        lines += ["", f"{PEAK_LABELS.get(objective, objective)} [{shown_unit(objective, units)}] at each speed:", "",
                   "| Run | " + " | ".join(f"{w:g} rad/s" for w in speeds) + " |", "|" + "---|" * (1 + len(speeds))]
         for r in [*best_runs(results), None]:
             record = unbalanced if r is None else r["best"]
             per_speed = record.get(f"{objective}_per_speed")
-            cells = ["–"] * len(speeds) if per_speed is None else [_cell(objective, v) for v in per_speed]
+            cells = ["–"] * len(speeds) if per_speed is None else [_cell(objective, v, units) for v in per_speed]
             lines.append(f"| {'unbalanced' if r is None else r['run']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -137,7 +150,8 @@ def table2_csv(results: dict) -> str:
     names = peak_names(results)
     objective = results["settings"]["objective"]
     speeds = results["settings"]["speeds_rad_s"]
-    units = {n: scaled(n, 0.0)[1] for n in names}
+    si = units_of(results)
+    units = {n: shown_unit(n, si) for n in names}
     per_speed_columns = [(n, k) for n in names for k in range(len(speeds))] if len(speeds) > 1 else []
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
@@ -151,8 +165,8 @@ def table2_csv(results: dict) -> str:
     overrides = ";".join(f"{k}={v}" for k, v in fixed.items())
     for r, row in zip(best_runs(results), table2_rows(results)):
         peaks = r["best"].get("peak_outputs") or {}
-        per_speed = [scaled(n, peaks[n]["per_speed"][k])[0] if n in peaks else "" for n, k in per_speed_columns]
-        writer.writerow([*row[:11], *(scaled(n, v)[0] if v is not None else "" for n, v in zip(names, row[11:])),
+        per_speed = [scaled(si[n], peaks[n]["per_speed"][k])[0] if n in peaks else "" for n, k in per_speed_columns]
+        writer.writerow([*row[:11], *(scaled(si[n], v)[0] if v is not None else "" for n, v in zip(names, row[11:])),
                          *per_speed, objective, ";".join(f"{w:g}" for w in speeds), overrides,
                          best["crossover"], best["mutation"]])
     return buffer.getvalue()
@@ -163,7 +177,10 @@ def combination_label(crossover: float, mutation: float) -> str:
 
 
 def convergence_figures(results: dict, out: Path) -> list[Path]:
-    """One figure per combination (every run's best-so-far) and one overlay of the run means."""
+    """One figure per combination (every run's best-so-far) and an overlay of the run means with
+    the unbalanced engine's value and the certified optimum D*; its right panel shows each mean's
+    gap to D* on a log axis (or, without D*, a zoom on the last half of the iterations), where
+    the nine lines that merge on the left can be told apart."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -171,10 +188,14 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
     import numpy as np
 
     objective = results["settings"]["objective"]
-    factor = scaled(objective, 1.0)[0]
-    axis_label = f"best {PEAK_LABELS.get(objective, objective)} [{scaled(objective, 0.0)[1]}]"
+    units = units_of(results)
+    factor = scaled(units.get(objective, ""), 1.0)[0]
+    axis_label = f"best {label(objective, units)}"
+    unbalanced = results["unbalanced"][objective]
+    optimum = (results.get("certified_optimum") or {}).get("value")
     written = []
-    overlay, axis_overlay = plt.subplots(figsize=(7, 4.5))
+    overlay, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
+    means = []
     for combo in results["combinations"]:
         members = [r for r in results["runs"] if r["crossover"] == combo["crossover"]
                    and r["mutation"] == combo["mutation"] and r["history"]]
@@ -183,6 +204,8 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
         figure, axis = plt.subplots(figsize=(6, 4))
         for r in members:
             axis.plot(np.arange(len(r["history"])), factor * np.array(r["history"]), label=f"run {r['run']}")
+        if optimum is not None:
+            axis.axhline(factor * optimum, color="k", ls="--", lw=1, label="certified optimum")
         axis.set(xlabel="iteration", ylabel=axis_label,
                  title=f"ACA convergence, crossover {combo['crossover']:g}, mutation {combo['mutation']:g}")
         axis.grid(alpha=0.3)
@@ -193,11 +216,29 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
         written.append(path)
         length = min(len(r["history"]) for r in members)
         mean = np.mean([r["history"][:length] for r in members], axis=0)
-        axis_overlay.plot(np.arange(length), factor * mean, label=f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}")
-    axis_overlay.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}",
-                     title="ACA convergence, all crossover x mutation combinations")
-    axis_overlay.grid(alpha=0.3)
-    axis_overlay.legend(fontsize=8, ncol=3)
+        means.append((f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}", mean))
+    for name, mean in means:
+        left.plot(np.arange(len(mean)), factor * mean, label=name)
+    left.axhline(factor * unbalanced, color="tab:red", ls=":", lw=1.2, label="unbalanced engine")
+    if optimum is not None:
+        left.axhline(factor * optimum, color="k", ls="--", lw=1.2, label="certified optimum")
+    left.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}", title="all combinations")
+    left.set_ylim(bottom=0.0)
+    left.grid(alpha=0.3)
+    left.legend(fontsize=7, ncol=2)
+    if optimum is not None and optimum > 0:
+        for name, mean in means:
+            right.semilogy(np.arange(len(mean)), 100.0 * np.maximum(mean / optimum - 1.0, 1e-6), label=name)
+        right.set(xlabel="iteration", ylabel="gap of the mean to the certified optimum [% of it]",
+                  title="gap to the certified optimum (log)")
+    else:
+        start = max(len(m) for _, m in means) // 2 if means else 0
+        for name, mean in means:
+            right.plot(np.arange(start, len(mean)), factor * mean[start:], label=name)
+        right.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}", title="zoom: the last half")
+    right.grid(alpha=0.3, which="both")
+    right.legend(fontsize=7, ncol=2)
+    overlay.suptitle(f"ACA convergence, {objective}")
     path = out / "convergence_overlay.png"
     _save(overlay, path)
     plt.close(overlay)
@@ -216,7 +257,7 @@ def _change(value: float, reference: float) -> str:
     return f"{100 * (value / reference - 1):+.1f} %" if reference else "n/a"
 
 
-def raised_peaks(design: dict, unbalanced: dict, speeds: list[float]) -> list[str]:
+def raised_peaks(design: dict, unbalanced: dict, speeds: list[float], units: Mapping[str, str]) -> list[str]:
     """Every peak output the design raises above the unbalanced engine's, at any speed."""
     raised = []
     for name, peaks in (design.get("peak_outputs") or {}).items():
@@ -226,7 +267,7 @@ def raised_peaks(design: dict, unbalanced: dict, speeds: list[float]) -> list[st
         for k, (value, base) in enumerate(zip(peaks["per_speed"], reference["per_speed"])):
             if value > base:
                 where = f" at {speeds[k]:g} rad/s" if speeds else ""
-                raised.append(f"{name}{where}: {quantity(name, value)} against {quantity(name, base)} "
+                raised.append(f"{name}{where}: {quantity(name, value, units)} against {quantity(name, base, units)} "
                               f"unbalanced ({_change(value, base)})")
     return raised
 
@@ -236,12 +277,13 @@ def summary(results: dict, wall_time: float | None = None) -> str:
     objective = settings["objective"]
     names = peak_names(results)
     unbalanced = results["unbalanced"]
+    units = units_of(results)
     d0 = unbalanced[objective]
-    unit = scaled(objective, 0.0)[1]
-    factor = scaled(objective, 1.0)[0]
+    unit = shown_unit(objective, units)
+    factor = scaled(units.get(objective, ""), 1.0)[0]
     lines = [f"Optimised: {settings_text(results)}",
              "Unbalanced engine (all balancer masses 0): " + ", ".join(
-                 f"{n} {quantity(n, v)}" for n in names if (v := _value(unbalanced, n, objective)) is not None),
+                 f"{n} {quantity(n, v, units)}" for n in names if (v := _value(unbalanced, n, objective)) is not None),
              "", f"crossover  mutation  best [{unit}]  mean [{unit}]  std [{unit}]  evaluations"]
     for c in results["combinations"]:
         if c["mean"] is None:
@@ -252,15 +294,26 @@ def summary(results: dict, wall_time: float | None = None) -> str:
     if best is not None:
         combo = next(c for c in results["combinations"]
                      if c["crossover"] == best["crossover"] and c["mutation"] == best["mutation"])
-        lines += ["", f"Best combination: crossover {best['crossover']:g}, mutation {best['mutation']:g}: "
-                      f"mean {objective} = {quantity(objective, combo['mean'])} ({_change(combo['mean'], d0)} against "
-                      f"the unbalanced engine), best = {quantity(objective, combo['best'])}"]
+        lines += [
+            "",
+            f"Best combination: crossover {best['crossover']:g}, mutation {best['mutation']:g}: "
+            f"mean {objective} = {quantity(objective, combo['mean'], units)} ({_change(combo['mean'], d0)} against "
+            f"the unbalanced engine), best = {quantity(objective, combo['best'], units)}",
+        ]
         run = chosen_run(results)
         design = run["best"]
-        parts = [f"{n} {quantity(n, v)} ({_change(v, u)})" for n in names
+        parts = [f"{n} {quantity(n, v, units)} ({_change(v, u)})" for n in names
                  if (v := _value(design, n, objective)) is not None and (u := _value(unbalanced, n, objective))]
         lines.append(f"Its best design (run {run['run']}), against the unbalanced engine: " + ", ".join(parts))
-        for text in raised_peaks(design, unbalanced, settings["speeds_rad_s"]):
+        reference = results.get("certified_optimum") or {}
+        if reference.get("value") is not None:
+            optimum = reference["value"]
+            lines.append(f"Certified global optimum {quantity(objective, optimum, units)}: the best design is "
+                         f"{_change(design[objective], optimum)} above it, the combination's mean "
+                         f"{_change(combo['mean'], optimum)}")
+        elif reference.get("note"):
+            lines.append(f"Certified optimum: {reference['note']}")
+        for text in raised_peaks(design, unbalanced, settings["speeds_rad_s"], units):
             lines.append(f"WARNING: this design raises {text}")
     failed = sum(len(r["failed_evaluations"]) for r in results["runs"])
     if failed:

@@ -12,12 +12,11 @@ communication step (docs/runup.md).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
-
-from fmu_src.simulation import OUTPUT_NAMES
 
 DYNAMIC_OUTPUTS = tuple(f"mount_{i}_dynamic_displacement_{a}" for i in (1, 2, 3) for a in "xyz")
 FORCE_OUTPUTS = tuple(f"mount_{i}_force_{a}" for i in (1, 2, 3) for a in "xyz")
@@ -54,17 +53,20 @@ def held_speeds(profile: np.ndarray, times: np.ndarray) -> np.ndarray:
 
 
 def simulate_runup(fmu: str | Path, profile: np.ndarray, step: float, stop_time: float,
-                   fixed: Mapping[str, Any] | None = None, outputs: Sequence[str] = OUTPUT_NAMES) -> np.ndarray:
-    """Run the FMU through fmpy with ``omega`` from ``profile``, one communication step ``step``
-    [s] up to ``stop_time`` [s], the FMU parameters ``fixed``; fmpy's result array (``time`` and
-    ``outputs``; row 0 is t = 0 after initialisation, row n + 1 the end of step n)."""
+                   fixed: Mapping[str, Any] | None = None, outputs: Sequence[str] | None = None) -> np.ndarray:
+    """Run the FMU through fmpy's own ``simulate_fmu`` (the API a user of the FMU calls: this
+    is the documented example, so it does not go through the tool's driver) with ``omega`` from
+    ``profile``, one communication step ``step`` [s] up to ``stop_time`` [s], the FMU parameters
+    ``fixed``; fmpy's result array (``time`` and ``outputs``, default every output; row 0 is t = 0
+    after initialisation, row n + 1 the end of step n)."""
     import fmpy
 
     communication_points(stop_time, step)  # checks the step divides the run
     if fixed and "omega" in fixed:
         raise ValueError("omega is the input of a run-up: give it in the profile, not as a fixed parameter")
     return fmpy.simulate_fmu(str(fmu), start_time=0.0, stop_time=stop_time, output_interval=step,
-                             start_values=dict(fixed or {}), input=profile, output=list(outputs))
+                             start_values=dict(fixed or {}), input=profile,
+                             output=list(outputs) if outputs is not None else None)
 
 
 def mount_norms(result, names: Sequence[str] = DYNAMIC_OUTPUTS) -> np.ndarray:

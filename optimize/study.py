@@ -15,23 +15,20 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable
 
 import numpy as np
 
-from .io import atomic_write_text
-
 from .aca import ACAOptions, AntColonyOptimizer
-from .fmu_runner import DEFAULT_OBJECTIVE
+from .execution.backend import Backend
+from .execution.generation import Advanced, split_evenly
+from .fmu.description import DEFAULT_OBJECTIVE, DesignSpace
+from .io import atomic_write_text, dumps
 
-LOWER = np.array([0.0] * 4 + [0.0] * 4)
-UPPER = np.array([1.0] * 4 + [360.0] * 4)
-PERIODIC = np.array([False] * 4 + [True] * 4)
 PAPER_CROSSOVER = (0.6, 0.7, 0.8)
 PAPER_MUTATION = (0.03, 0.04, 0.05)
-UNBALANCED = np.array([0.0] * 4 + [180.0] * 4)
 CHECKPOINT_SCHEMA = "engine-mount-aca/checkpoint/2"
 RESULTS_SCHEMA = "engine-mount-aca/study-results/2"
 
@@ -45,6 +42,7 @@ class StudyConfig:
     """What determines a study's results (and nothing that does not, like the worker count)."""
 
     fmu_sha256: str
+    design: DesignSpace            # the design variables, as the FMU's model description declares them
     horizon: float                 # simulated time per evaluation [s] (at each speed unless horizons)
     iterations: int
     runs: int
@@ -55,16 +53,19 @@ class StudyConfig:
     objective: str = DEFAULT_OBJECTIVE       # the peak output minimised, worst case over the speeds
     speeds: tuple[float, ...] = ()           # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()         # simulated time at each speed [s]; () = horizon at each
+    units: dict = field(default_factory=dict)  # SI unit of each peak output, from the model description
 
     def to_dict(self) -> dict:
         data = asdict(self)
+        data["design"] = self.design.to_dict()
         data["grid"] = [list(pair) for pair in self.grid]
         data["speeds"], data["horizons"] = list(self.speeds), list(self.horizons)
         return data
 
     @classmethod
-    def from_dict(cls, data: dict) -> "StudyConfig":
+    def from_dict(cls, data: dict) -> StudyConfig:
         data = dict(data)
+        data["design"] = DesignSpace.from_dict(data["design"])
         data["grid"] = tuple((float(a), float(b)) for a, b in data["grid"])
         data["speeds"] = tuple(float(w) for w in data.get("speeds", ()))
         data["horizons"] = tuple(float(h) for h in data.get("horizons", ()))
@@ -93,7 +94,7 @@ class Run:
 
     @property
     def done(self) -> bool:
-        return self.optimizer.stop()
+        return bool(self.optimizer.stop())
 
 
 def run_seed(base_seed: int, run_index: int) -> int:
@@ -110,12 +111,14 @@ class Study:
         self.out = Path(out)
         self.unbalanced = unbalanced
         self.unbalanced_peaks = unbalanced_peaks
+        self.reference: dict | None = None  # the certified optimum, once known (optimize.reduced)
         self.runs: list[Run] = []
         for crossover, mutation in config.grid:
             for r in range(1, config.runs + 1):
                 seed = run_seed(config.seed, r - 1)
-                optimizer = AntColonyOptimizer(LOWER, UPPER, PERIODIC, options=config.options(crossover, mutation),
-                                               seed=seed)
+                space = config.design
+                optimizer = AntColonyOptimizer(space.lower, space.upper, space.periodic,
+                                               options=config.options(crossover, mutation), seed=seed)
                 self.runs.append(Run(crossover, mutation, r, seed, optimizer))
 
     # -- persistence -------------------------------------------------------------------------
@@ -129,7 +132,7 @@ class Study:
         serial step is mostly string assembly."""
         head = json.dumps({"schema": CHECKPOINT_SCHEMA, "config": self.config.to_dict(),
                            "generation": self.generation, "unbalanced": self.unbalanced,
-                           "unbalanced_peaks": self.unbalanced_peaks})
+                           "unbalanced_peaks": self.unbalanced_peaks, "reference": self.reference})
         runs = []
         for r in self.runs:
             if r.state_json is None:
@@ -138,10 +141,10 @@ class Study:
                                    "generation": r.generation, "failures": r.failures, "best_peaks": r.best_peaks})
             runs.append(f'{identity[:-1]}, "optimizer": {r.state_json}}}')
         atomic_write_text(self.checkpoint_path, f'{head[:-1]}, "runs": [{", ".join(runs)}]}}')
-        atomic_write_text(self.out / "results.json", json.dumps(self.results(), indent=1) + "\n")
+        atomic_write_text(self.out / "results.json", dumps(self.results()) + "\n")
 
     @classmethod
-    def load(cls, out: Path) -> "Study":
+    def load(cls, out: Path) -> Study:
         path = Path(out) / "checkpoint.json"
         try:
             checkpoint = json.loads(path.read_text(encoding="utf-8"))
@@ -157,6 +160,7 @@ class Study:
         study.out = Path(out)
         study.unbalanced = checkpoint["unbalanced"]
         study.unbalanced_peaks = checkpoint["unbalanced_peaks"]
+        study.reference = checkpoint.get("reference")
         study.runs = [Run(r["crossover"], r["mutation"], r["run"], r["seed"],
                           AntColonyOptimizer.from_state_dict(r["optimizer"]), r["failures"],
                           generation=r["generation"], best_peaks=r["best_peaks"])
@@ -168,7 +172,7 @@ class Study:
     def done(self) -> bool:
         return all(r.done for r in self.runs)
 
-    def step(self, backend) -> int:
+    def step(self, backend: Backend) -> int:
         """One generation of every unfinished run; returns the number of evaluations.
 
         ``backend.advance(optimizers)`` runs ask, evaluation and tell of each optimiser once and
@@ -181,16 +185,17 @@ class Study:
     def active_runs(self) -> list[Run]:
         return [r for r in self.runs if not r.done]
 
-    def apply(self, active: list[Run], advanced: list) -> int:
+    def apply(self, active: list[Run], advanced: list[Advanced]) -> int:
         """Take in one generation of the ``active`` runs (what ``backend.advance`` returned)."""
         evaluations = 0
-        for run, (optimizer, failures, count, state_json, best_peaks) in zip(active, advanced):
-            run.optimizer, run.state_json = optimizer, state_json
-            run.failures.extend(failures)
+        for run, generation in zip(active, advanced, strict=True):
+            run.optimizer, run.state_json = generation.optimizer, generation.state_json
+            run.failures.extend({"design": self.config.design.record(f["design"]), "message": f["message"]}
+                                for f in generation.failures)
             run.generation += 1
-            evaluations += count
-            if best_peaks is not None:
-                run.best_peaks = best_peaks
+            evaluations += generation.evaluations
+            if generation.best_peaks is not None:
+                run.best_peaks = generation.best_peaks
         return evaluations
 
     @property
@@ -201,6 +206,10 @@ class Study:
     def completed_round(self) -> int:
         """The generation every unfinished run has reached (the study's generation once done)."""
         return min((r.generation for r in self.runs if not r.done), default=self.generation)
+
+    def evaluations(self) -> int:
+        """FMU evaluations of every run so far (each speed of a design counts once per design)."""
+        return sum(r.optimizer.nfev for r in self.runs)
 
     def best_value(self) -> float:
         values = [r.optimizer.result().fun for r in self.runs if r.optimizer.initialized]
@@ -216,7 +225,7 @@ class Study:
                       "failed_evaluations": r.failures}
             if r.optimizer.initialized:
                 res = r.optimizer.result()
-                record["best"] = {**design_record(res.x), objective: float(res.fun),
+                record["best"] = {**self.config.design.record(res.x), objective: float(res.fun),
                                   **peak_summary(r.best_peaks, objective, speeds)}
                 record["history"] = [float(v) for v in res.history]
             runs.append(record)
@@ -227,61 +236,28 @@ class Study:
             "schema": RESULTS_SCHEMA,
             "status": "complete" if self.done else "running",
             "generation": self.generation,
-            "settings": {"objective": objective, "speeds_rad_s": speeds, "horizons_s": self.config.horizons_s,
-                         "iterations": self.config.iterations, "runs": self.config.runs, "seed": self.config.seed,
-                         "grid": [list(p) for p in self.config.grid],
-                         "fixed_parameters": self.config.fixed, "aca_options": self.config.aca,
-                         "fmu_sha256": self.config.fmu_sha256},
+            "settings": {
+                "objective": objective,
+                "speeds_rad_s": speeds,
+                "horizons_s": self.config.horizons_s,
+                "iterations": self.config.iterations,
+                "runs": self.config.runs,
+                "seed": self.config.seed,
+                "grid": [list(p) for p in self.config.grid],
+                "fixed_parameters": self.config.fixed,
+                "aca_options": self.config.aca,
+                "design_space": self.config.design.to_dict(),
+                "units": self.config.units,
+                "fmu_sha256": self.config.fmu_sha256,
+            },
             "unbalanced": {objective: self.unbalanced, **peak_summary(self.unbalanced_peaks, objective, speeds)},
-            "best_combination": None if best is None else {"crossover": best["crossover"], "mutation": best["mutation"]},
+            "certified_optimum": self.reference,
+            "best_combination": None
+            if best is None
+            else {"crossover": best["crossover"], "mutation": best["mutation"]},
             "combinations": combinations,
             "runs": runs,
         }
-
-
-def advance_runs(optimizers, evaluate, describe=None) -> list[tuple[AntColonyOptimizer, list, int, str, Any]]:
-    """One ask -> evaluate -> tell of each optimiser; ``evaluate(designs)`` returns
-    ``(values, errors)`` with NaN and the FMU's message for a failed candidate. Also returns
-    each optimiser's new state as JSON, so that checkpointing costs the parent little, and, for
-    an optimiser that finished with this generation, every peak output of its best design
-    (``describe(designs)``, see :meth:`optimize.objective.DesignEvaluator.describe`; one more
-    evaluation per speed, not counted in the run's evaluations) or None."""
-    out = []
-    for optimizer in optimizers:
-        designs = optimizer.ask()
-        values, errors = evaluate(designs)
-        optimizer.tell(designs, values)
-        failures = [{"design": design_record(designs[i]), "message": message}
-                    for i, message in enumerate(errors) if message is not None]
-        best_peaks = None
-        if describe is not None and optimizer.stop():
-            peaks, message = describe(optimizer.result().x[None, :])[0]
-            best_peaks = peaks if message is None else {"error": message}
-        out.append((optimizer, failures, len(designs), json.dumps(optimizer.state_dict()), best_peaks))
-    return out
-
-
-class SerialBackend:
-    """Advance runs in this process with any batch evaluator (``evaluate(designs) -> BatchResult``);
-    ``describe``, if given, gives the final best designs' peak outputs (see advance_runs)."""
-
-    def __init__(self, evaluate: Callable[[np.ndarray], Any], describe: Callable | None = None):
-        self.evaluate = evaluate
-        self.describe = describe
-
-    def advance(self, optimizers):
-        def evaluate(designs):
-            result = self.evaluate(designs)
-            return result.values, result.errors
-
-        return advance_runs(optimizers, evaluate, self.describe)
-
-
-def design_record(x) -> dict:
-    """An 8-vector [m1..m4 kg, Delta1..Delta4 deg] as results.json records a design."""
-    x = np.asarray(x, dtype=float)
-    return {"balancer_mass": [float(v) for v in x[:4]],
-            "balancer_lead_angle": [float(v) % 360.0 for v in x[4:]]}
 
 
 def peak_summary(peaks: dict | None, objective: str, speeds: list[float]) -> dict:
@@ -307,41 +283,43 @@ def summarise(runs: list[dict], grid, objective: str = DEFAULT_OBJECTIVE) -> lis
         members = [r for r in runs if r["crossover"] == crossover and r["mutation"] == mutation]
         values = [r["best"][objective] for r in members if r["best"] is not None]
         complete = len(values) == len(members) and bool(values)
-        out.append({"crossover": crossover, "mutation": mutation, "runs": len(members),
-                    "best": min(values) if complete else None,
-                    "mean": float(np.mean(values)) if complete else None,
-                    "median": float(np.median(values)) if complete else None,
-                    "std": float(np.std(values, ddof=1)) if complete and len(values) > 1 else (0.0 if complete else None),
-                    "evaluations": int(sum(r["evaluations"] for r in members))})
+        out.append(
+            {
+                "crossover": crossover,
+                "mutation": mutation,
+                "runs": len(members),
+                "best": min(values) if complete else None,
+                "mean": float(np.mean(values)) if complete else None,
+                "median": float(np.median(values)) if complete else None,
+                "std": float(np.std(values, ddof=1)) if complete and len(values) > 1 else (0.0 if complete else None),
+                "evaluations": int(sum(r["evaluations"] for r in members)),
+            }
+        )
     return out
 
 
-def run_study(study: Study, backend, progress: Callable[[Study, int], None] | None = None) -> Study:
-    """Advance ``study`` to completion, saving it after every generation.
+def run_study(study: Study, backend: Backend, progress: Callable[[Study, int], None] | None = None) -> Study:
+    """Advance ``study`` to completion on ``backend``, saving it after every generation.
 
-    ``backend`` is anything with ``advance(optimizers)`` (LocalEvaluator, DaskEvaluator), or a
-    plain batch-evaluation function, which is then run in this process. Runs are independent, so
-    a backend with worker processes (``stream_groups``) gets the runs in groups, each group
-    resubmitted the moment it returns: no worker waits for the slowest group of a generation
-    (unless there are fewer runs than workers: then the runs advance together).
-    The study is saved each time every unfinished run has done one more generation.
+    Runs are independent, so a backend with worker processes (``stream_groups``) gets the runs
+    in groups, each group resubmitted the moment it returns: no worker waits for the slowest
+    group of a generation (unless there are fewer runs than workers: then the runs advance
+    together and the backend splits their evaluations instead). The study is saved each time
+    every unfinished run has done one more generation; ``progress(study, evaluations)`` is told
+    then.
     """
-    if not hasattr(backend, "advance"):
-        backend = SerialBackend(backend)
     study.out.mkdir(parents=True, exist_ok=True)
-    # with fewer runs than workers, whole runs cannot keep every worker busy: advance them
-    # together and let the backend split their evaluations instead
-    if getattr(backend, "stream_groups", 0) and len(study.active_runs()) >= getattr(backend, "workers", 1):
+    if backend.stream_groups and len(study.active_runs()) >= backend.workers:
         _run_streaming(study, backend, progress)
     else:
         _run_in_generations(study, backend, progress)
     return study
 
 
-def _run_in_generations(study: Study, backend, progress) -> None:
+def _run_in_generations(study: Study, backend: Backend, progress) -> None:
     """All unfinished runs advance together. A backend whose work runs elsewhere (``overlaps``:
     a cluster) is handed the next generation before this one's checkpoint is written."""
-    overlaps = bool(getattr(backend, "overlaps", False))
+    overlaps = backend.overlaps
     pending, active = None, []
     while not study.done:
         if pending is None:
@@ -359,7 +337,7 @@ def _run_in_generations(study: Study, backend, progress) -> None:
             progress(study, evaluations)
 
 
-def _run_streaming(study: Study, backend, progress) -> None:
+def _run_streaming(study: Study, backend: Backend, progress) -> None:
     runs = study.runs
     in_flight: dict = {}
 
@@ -383,18 +361,6 @@ def _run_streaming(study: Study, backend, progress) -> None:
             if progress is not None:
                 progress(study, evaluations)
             evaluations = 0
-
-
-def split_evenly(items: list, parts: int) -> list[list]:
-    """``parts`` contiguous, nearly equal slices of ``items`` (empty ones dropped)."""
-    size, extra = divmod(len(items), max(1, parts))
-    out, start = [], 0
-    for k in range(max(1, parts)):
-        stop = start + size + (1 if k < extra else 0)
-        if stop > start:
-            out.append(items[start:stop])
-        start = stop
-    return out
 
 
 def expected_generations(config: StudyConfig) -> int:

@@ -7,17 +7,25 @@ import pytest
 
 @pytest.fixture(scope="session")
 def fmu_path(tmp_path_factory):
-    import build_fmu
+    from optimize.fmu.build import build
 
-    return build_fmu.build(tmp_path_factory.mktemp("fmu") / "EngineMount.fmu", binary="native")
+    return build(tmp_path_factory.mktemp("fmu") / "EngineMount.fmu", binary="native")
+
+
+@pytest.fixture(scope="session")
+def design_space(fmu_path):
+    """The design variables as the FMU's model description declares them."""
+    from optimize.fmu.description import ModelInterface
+
+    return ModelInterface.read(fmu_path).design
 
 
 @pytest.fixture(scope="session")
 def host(tmp_path_factory):
-    """optimize/c_host/host.c, compiled: a host process without Python."""
+    """optimize/fmu/c_host/host.c, compiled: a host process without Python."""
     import sys
 
-    from optimize import native_host
+    from optimize.fmu import native_host
 
     if not sys.platform.startswith("linux"):
         pytest.skip("the C host is built on Linux only")
@@ -28,6 +36,6 @@ def host(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def extracted(fmu_path, tmp_path_factory):
-    from optimize import native_host
+    from optimize.fmu import native_host
 
     return native_host.extract(fmu_path, tmp_path_factory.mktemp("c_host_fmu"))

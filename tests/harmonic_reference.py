@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from physics_reference import force_without_gas, matrices, transform
 
 SAMPLES_PER_REVOLUTION = 64  # far above twice the highest forcing order (4): the FFT is exact

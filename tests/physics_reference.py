@@ -31,8 +31,8 @@ def force_without_gas(v, theta, omega):
     """Generalised force (6, T) of inertia, slap or couple (gas off) and balancers, per the spec's
     formulas (side_force_model 0: eq. 7-8 as printed; 1: the reaction couple about the crank axis)."""
     theta = np.asarray(theta, dtype=float)
-    r, l = v["crank_radius"], v["rod_length"]
-    lam = r / l
+    r, rod = v["crank_radius"], v["rod_length"]
+    lam = r / rod
     a2 = lam + lam ** 3 / 4 + 15 * lam ** 5 / 128
     a4 = lam ** 3 / 4 + 3 * lam ** 5 / 16
     f = v["rod_rotating_fraction"]
@@ -42,7 +42,9 @@ def force_without_gas(v, theta, omega):
     for i in (1, 2, 3, 4):
         th = theta + math.radians(v[f"crank_phase_{i}"])
         z = v[f"cylinder_{i}_z"]
-        fx = (m_rot + m_rec) * r * omega ** 2 * np.cos(th) + m_rec * r * omega ** 2 * (a2 * np.cos(2 * th) - a4 * np.cos(4 * th))
+        fx = (m_rot + m_rec) * r * omega**2 * np.cos(th) + m_rec * r * omega**2 * (
+            a2 * np.cos(2 * th) - a4 * np.cos(4 * th)
+        )
         fy = m_rot * r * omega ** 2 * np.sin(th)
         torque = 0 * fx
         if v.get("side_force_model", 0) == 0:

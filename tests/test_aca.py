@@ -5,7 +5,8 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from optimize.aca import (
     ACAOptions,
@@ -104,7 +105,7 @@ def test_initial_population_documented_draw():
     X = initial_population(np.random.default_rng(3), lo, up, 20)
     u = np.random.default_rng(3).random((20, 3))
     np.testing.assert_array_equal(X, lo + u * (up - lo))
-    assert np.all(X >= lo) and np.all(X <= up)
+    assert np.all(lo <= X) and np.all(up >= X)
 
 
 def test_first_ask_is_the_initial_population_and_tell_sorts():
@@ -543,7 +544,7 @@ def test_nan_values_never_accepted_and_counted():
         return v
 
     opt = AntColonyOptimizer([-5.0] * D, [5.0] * D, options=ACAOptions(iterations=40), seed=0)
-    first = True
+    first, n_pending = True, 20
     while not opt.stop():
         X = opt.ask()
         if first:
@@ -711,8 +712,8 @@ def test_operators_stay_in_the_box(box, T, age):
     pop = wrap_periodic(pop, lo, up, per)  # a periodic upper end is the lower end
 
     def inside(X):
-        ok_np = (X >= lo) & (X <= up)
-        ok_p = (X >= lo) & (X < up)
+        ok_np = (lo <= X) & (up >= X)
+        ok_p = (lo <= X) & (up > X)
         return bool(np.all(np.where(per, ok_p, ok_np)))
 
     walk, _ = crossover_replace(rng, pop[12:18], pop[:12], 0.6)

@@ -16,12 +16,19 @@ import pytest
 
 from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
 from optimize import compare
-from optimize.command_line import main
-from optimize.reduced import (design_values, dual_lower_bound, feasible_exact, grid_search,
-                              reduced_problem, solve_reference)
-from optimize.study import LOWER, UPPER
+from optimize.cli import main
+from optimize.reduced import (
+    design_values,
+    dual_lower_bound,
+    feasible_exact,
+    grid_search,
+    reduced_problem,
+    solve_reference,
+)
 
 BELOW_TOLERANCE = 1e-12   # relative: no value may be below D* by more than this
+# the design box as the spec states it (masses [0, 1] kg, lead angles over one turn), for CMA-ES
+SPEC_LOWER, SPEC_UPPER = np.zeros(8), np.array([1.0] * 4 + [360.0] * 4)
 OBJECTIVE = "peak_dynamic_mount_displacement"  # the default objective
 
 
@@ -103,12 +110,14 @@ def test_reduced_model_over_speeds_is_the_worst_speed_of_the_simulation():
 
 def test_reduced_model_is_the_fmu(fmu_path):
     """The FMU through fmpy (an independent host of the same physics) on a few designs, each objective."""
-    from optimize.fmu_runner import FMUInstance, cycle_duration
+    from optimize.fmu.description import cycle_duration
+    from optimize.fmu.driver import FMUDriver
 
     designs = random_designs(3, 9)
-    with FMUInstance(fmu_path, {"gas_pressure_scale": 0.3}) as instance:
-        fmu = [instance.evaluate_peaks(d, cycle_duration(200.0), omega=200.0) for d in designs]
-    for k, objective in enumerate(instance.peak_names):
+    with FMUDriver(fmu_path, {"gas_pressure_scale": 0.3}) as driver:
+        names = driver.interface.peak_outputs()
+        fmu = [driver.peak(d, cycle_duration(200.0), 200.0, driver.references(names)) for d in designs]
+    for k, objective in enumerate(names):
         problem = reduced_problem({"gas_pressure_scale": 0.3}, objective=objective, speeds=[200.0], check_designs=0)
         for design, values in zip(designs, fmu):
             assert problem.peak_of_design(design) == pytest.approx(values[k], rel=1e-12)
@@ -167,7 +176,7 @@ def test_d_star_agrees_with_cma_es_on_the_eight_design_variables(default_referen
                                        "maxfevals": 20000, "tolfun": 1e-16, "tolx": 1e-16, "tolflatfitness": 100})
         while not es.stop():
             unit = es.ask()
-            values = [simulated(design_values(LOWER + np.asarray(u) * (UPPER - LOWER))) for u in unit]
+            values = [simulated(design_values(SPEC_LOWER + np.asarray(u) * (SPEC_UPPER - SPEC_LOWER))) for u in unit]
             lowest_seen = min(lowest_seen, min(values))
             es.tell(unit, values)
         best = min(best, es.result.fbest)

@@ -24,17 +24,17 @@ import numpy as np
 import pytest
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
+from libcosimpy._internal import get_last_error_message, libcosimc
 from libcosimpy.CosimEnums import CosimVariableType
 from libcosimpy.CosimExecution import CosimExecution
 from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
 from libcosimpy.CosimManipulator import CosimManipulator
 from libcosimpy.CosimObserver import CosimObserver
 from libcosimpy.CosimSlave import CosimLocalSlave
-from libcosimpy._internal import get_last_error_message, libcosimc
 
 from fmu_src.simulation import OUTPUT_NAMES, cycle_duration, simulate
-from optimize import native_host
-from optimize.fmu_runner import make_callbacks
+from optimize.fmu import native_host
+from optimize.fmu.driver import make_callbacks
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 DOCS = REPOSITORY / "docs" / "fmi-tools.md"
@@ -659,13 +659,15 @@ def test_reference_results_command_line_matches_fmpy_and_the_in_process_model(tm
 # --- doctor --------------------------------------------------------------------------------------
 @pytest.mark.skipif(not LINUX, reason="the FMU's own binary is built on Linux")
 def test_doctor_builds_a_missing_fmu_and_proves_a_host_without_python_needs_no_environment(tmp_path, unzipped):
-    fmu = tmp_path / "dist" / "EngineMount.fmu"
-    result = subprocess.run([sys.executable, "-m", "optimize.doctor", "--fmu", str(fmu)], capture_output=True,
-                            text=True, timeout=300, cwd=REPOSITORY)
+    # an empty per-user cache: the doctor builds the installation's FMU there first
+    environment = {**os.environ, "ENGINE_MOUNT_CACHE_DIR": str(tmp_path / "cache")}
+    result = subprocess.run([sys.executable, "-m", "optimize", "doctor"], capture_output=True, text=True,
+                            timeout=300, cwd=tmp_path, env=environment)
     print(result.stdout + result.stderr)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert f"FMU {fmu} does not exist: building it with build_fmu.build()" in result.stdout
-    assert fmu.is_file()
+    assert "building EngineMount.fmu into the cache" in result.stderr
+    (fmu,) = (tmp_path / "cache").glob("*/EngineMount.fmu")
+    assert f"FMU: {fmu}" in result.stdout
     assert "A host without Python needs no environment variables" in result.stdout
     assert "export " not in result.stdout
     assert f"home:      {sys.base_prefix}" in result.stdout
@@ -687,8 +689,8 @@ def test_doctor_builds_a_missing_fmu_and_proves_a_host_without_python_needs_no_e
 
 def test_an_fmu_built_by_a_python_without_libpython_runs_in_python_hosts_and_says_why_not_elsewhere(
         tmp_path, monkeypatch, host, capsys):
-    import build_fmu
     from optimize import doctor
+    from optimize.fmu import build as build_fmu
 
     real = sysconfig.get_config_var
     monkeypatch.setattr(sysconfig, "get_config_var", lambda name: 0 if name == "Py_ENABLE_SHARED" else real(name))
@@ -697,7 +699,7 @@ def test_an_fmu_built_by_a_python_without_libpython_runs_in_python_hosts_and_say
                                                      r"themselves Python"):
         build_fmu.build(fmu)
     assert native_host.recorded_python(fmu).library is None
-    assert doctor.main(["--fmu", str(fmu)]) == 1
+    assert doctor.diagnose(fmu) == 1
     out = capsys.readouterr().out
     assert "libpython: (none: a static build)" in out
     assert re.search(r"^  FAIL  libpython", out, re.M)

@@ -19,7 +19,7 @@ from fmpy.fmi2 import FMU2Slave
 
 from fmu_src import parameters as P
 from fmu_src.simulation import OUTPUT_NAMES, Simulation, cycle_duration, simulate
-from optimize.fmu_runner import make_callbacks
+from optimize.fmu.driver import make_callbacks
 
 FMPY = [sys.executable, "-m", "fmpy"]
 FMUTOOL = str(Path(sys.executable).with_name("fmutool"))
@@ -116,7 +116,9 @@ def test_every_real_has_a_unit_and_every_variable_a_description(fmu_path):
         real = variable.find("Real")
         if real is not None:
             assert real.get("unit") in defined, variable.get("name")
-    units = {v.get("name"): v.find("Real").get("unit") for v in root.find("ModelVariables") if v.find("Real") is not None}
+    units = {
+        v.get("name"): v.find("Real").get("unit") for v in root.find("ModelVariables") if v.find("Real") is not None
+    }
     assert units["balancer_mass_1"] == "kg" and units["balancer_lead_angle_3"] == "deg"
     assert units["mount_2_ky"] == "N/m" and units["mount_1_cz"] == "N.s/m" and units["omega"] == "rad/s"
     assert units["engine_Jyy"] == "kg.m2" and units["mount_3_force_z"] == "N" and units["crank_angle"] == "rad"
@@ -296,7 +298,9 @@ def test_speed_changes_are_followed(fmu_path):
         t += 0.0013
         simulation.advance(t, omega)
     assert_close(instance.outputs(), simulation.outputs())
-    assert instance.outputs()["crank_angle"] == pytest.approx(sum(0.0013 * (159.0 + 3 * k) for k in range(30)), rel=1e-12)
+    assert instance.outputs()["crank_angle"] == pytest.approx(
+        sum(0.0013 * (159.0 + 3 * k) for k in range(30)), rel=1e-12
+    )
 
 
 # --- saved states --------------------------------------------------------------------------------

@@ -26,12 +26,12 @@ import fmpy
 import pytest
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
-
-import build_fmu
-from fmu_src.simulation import OUTPUT_NAMES, Simulation
-from optimize import native_host
-from optimize.fmu_runner import make_callbacks
 from test_fmu import Instance, assert_close
+
+from fmu_src.simulation import OUTPUT_NAMES, Simulation
+from optimize.fmu import build as build_fmu
+from optimize.fmu import native_host
+from optimize.fmu.driver import make_callbacks
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 STEP = 0.001
@@ -74,7 +74,7 @@ def test_a_c_host_returning_from_main_never_crashes_at_exit(host, extracted, fmu
 
 
 STUDY = ["--iterations", "200", "--runs", "2", "--no-progress"]  # the paper's 3 x 3 grid: far from done
-INTERRUPTED = "engine-mount study: interrupted; continue with --resume"
+INTERRUPTED = "engine-mount study: interrupted; continue with: engine-mount study --resume {out}"
 
 
 def interrupt_study(fmu_path, out: Path, workers: int, delay: float) -> tuple[int, str]:
@@ -102,12 +102,13 @@ def test_ctrl_c_stops_a_running_study_with_status_130_and_one_line(fmu_path, tmp
 
     def once(index_case):
         index, (workers, delay) = index_case
-        return workers, delay, *interrupt_study(fmu_path, tmp_path / f"study{index}", workers, delay)
+        out = tmp_path / f"study{index}"
+        return workers, delay, out, *interrupt_study(fmu_path, out, workers, delay)
 
     with concurrent.futures.ThreadPoolExecutor(3) as pool:
         outcomes = list(pool.map(once, enumerate(cases)))
-    wrong = [(w, round(d, 3), code, err[-1500:]) for w, d, code, err in outcomes
-             if code != 130 or err.strip().splitlines() != [INTERRUPTED]]
+    wrong = [(w, round(d, 3), code, err[-1500:]) for w, d, out, code, err in outcomes
+             if code != 130 or err.strip().splitlines() != [INTERRUPTED.format(out=out)]]
     assert not wrong, f"{len(wrong)} of {len(cases)} interrupted studies went wrong: {wrong[:3]}"
     print(f"{len(cases)} Ctrl-C (10 with 1 worker, 10 with 2): 0 crashes, all exit status 130")
 
@@ -153,11 +154,22 @@ def test_an_invalid_parameter_fails_initialisation_in_a_c_host_with_the_name_and
     assert "host: fmi2ExitInitializationMode returned fmi2Error" in result.stderr
 
 
-@pytest.mark.parametrize("name, value, message", [
-    ("omega", -10.0, "omega = -10 rad/s is not allowed: a finite engine speed >= 0 rad/s (0 = engine stopped); the step was not taken"),
-    ("balancer_mass_1", 2.0, "balancer_mass_1 = 2 kg is not allowed: a finite number in [0, 1] kg; the step was "
-                             "not taken"),
-])
+@pytest.mark.parametrize(
+    "name, value, message",
+    [
+        (
+            "omega",
+            -10.0,
+            "omega = -10 rad/s is not allowed: a finite engine speed >= 0 rad/s (0 = engine stopped); "
+            "the step was not taken",
+        ),
+        (
+            "balancer_mass_1",
+            2.0,
+            "balancer_mass_1 = 2 kg is not allowed: a finite number in [0, 1] kg; the step was not taken",
+        ),
+    ],
+)
 def test_a_bad_input_or_tunable_parameter_fails_the_step_and_reset_gives_a_fresh_instances_numbers(
         host, extracted, fmu_path, name, value, message):
     steps, bad_step = 8, 4
@@ -291,12 +303,14 @@ def test_without_a_compiler_the_build_warns_and_ships_pythonfmus_binary_which_st
                        ).read_bytes()
     # fmpy runs it and gets the numbers of the FMU's own binary. In a child process that skips the
     # exit handlers: pythonfmu's binary can corrupt the heap in them (docs/fmi-tools.md)
-    script = (f"import fmpy, json, os\n"
-              f"options = dict(stop_time=0.02, output_interval=0.001, start_values={{'balancer_mass_1': 0.4}})\n"
-              f"own = fmpy.simulate_fmu({str(fmu_path)!r}, **options)\n"
-              f"fallback = fmpy.simulate_fmu({str(stock)!r}, **options)\n"
-              f"print(json.dumps([[list(map(float, r[n])) for n in {list(OUTPUT_NAMES)!r}] for r in (own, fallback)]))\n"
-              f"os._exit(0)\n")
+    script = (
+        f"import fmpy, json, os\n"
+        f"options = dict(stop_time=0.02, output_interval=0.001, start_values={{'balancer_mass_1': 0.4}})\n"
+        f"own = fmpy.simulate_fmu({str(fmu_path)!r}, **options)\n"
+        f"fallback = fmpy.simulate_fmu({str(stock)!r}, **options)\n"
+        f"print(json.dumps([[list(map(float, r[n])) for n in {list(OUTPUT_NAMES)!r}] for r in (own, fallback)]))\n"
+        f"os._exit(0)\n"
+    )
     compared = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert compared.returncode == 0, compared.stderr
     own, fallback = json.loads(compared.stdout)
@@ -310,13 +324,19 @@ def test_without_a_compiler_the_build_warns_and_ships_pythonfmus_binary_which_st
         assert_close(got, expected)
     # the command line says it in one line
     monkeypatch.setenv("PATH", "/nonexistent")
-    command = subprocess.run([sys.executable, str(REPOSITORY / "build_fmu.py"), "--output", str(tmp_path / "cli.fmu")],
-                             capture_output=True, text=True, timeout=300)
+    command = subprocess.run(
+        [sys.executable, str(REPOSITORY / "build_fmu.py"), "--output", str(tmp_path / "cli.fmu")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert command.returncode == 0, command.stderr
-    assert command.stderr.startswith(f"build_fmu: warning: CC={str(tmp_path / 'no-such-cc')!r} is not a program")
+    assert command.stderr.startswith(
+        f"engine-mount build-fmu: warning: CC={str(tmp_path / 'no-such-cc')!r} is not a program"
+    )
     # the doctor explains the fallback: the environment lines, proven by the C host
     monkeypatch.delenv("CC")
-    doctor = subprocess.run([sys.executable, "-m", "optimize.doctor", "--fmu", str(stock)], capture_output=True,
+    doctor = subprocess.run([sys.executable, "-m", "optimize", "doctor", "--fmu", str(stock)], capture_output=True,
                             text=True, timeout=300, cwd=REPOSITORY, env={**os.environ, "PATH": native_host.BARE_PATH})
     assert doctor.returncode == 0, doctor.stdout + doctor.stderr
     assert "Binary: pythonfmu's stock one" in doctor.stdout

@@ -15,14 +15,16 @@ import numpy as np
 import pytest
 
 from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
-from optimize.command_line import main
-from optimize.fmu_runner import FMUInstance, cycle_duration
+from optimize.cli import main
+from optimize.fmu.description import cycle_duration
+from optimize.fmu.driver import FMUDriver
 from optimize.reduced import design_values, reduced_problem, solve_reference
 
 DYNAMIC = "peak_dynamic_mount_displacement"
 GAS_OFF = {"gas_pressure_scale": 0.0}
 SPEEDS = (100.0, 159.0, 250.0)
 BELOW_TOLERANCE = 1e-12  # relative: a value below D* by more than this would contradict the certificate
+UNITS = {"peak_mount_displacement": "m", "peak_dynamic_mount_displacement": "m", "peak_dynamic_mount_force": "N"}
 
 
 def run_cli(arguments) -> str:
@@ -77,12 +79,13 @@ def test_gas_off_run_of_50_iterations_ends_within_1_percent_of_d_star(gas_off_ru
 def aca_run(fmu_path, iterations, speeds):
     """The run the CLI makes (seed 0, Pc 0.6, Pm 0.05), driven directly: no checkpoint per generation."""
     from optimize.aca import ACAOptions, AntColonyOptimizer
-    from optimize.evaluation import EvaluationSettings, LocalEvaluator
-    from optimize.study import LOWER, PERIODIC, UPPER
+    from optimize.execution.local import EvaluationSettings, LocalEvaluator
+    from optimize.fmu.description import ModelInterface
 
+    space = ModelInterface.read(fmu_path).design
     horizons = tuple(cycle_duration(w) for w in speeds)
     settings = EvaluationSettings(str(fmu_path), horizons[0], GAS_OFF, speeds=tuple(speeds), horizons=horizons)
-    optimizer = AntColonyOptimizer(LOWER, UPPER, PERIODIC, ACAOptions(iterations=iterations), seed=0)
+    optimizer = AntColonyOptimizer(space.lower, space.upper, space.periodic, ACAOptions(iterations=iterations), seed=0)
     with LocalEvaluator(settings) as evaluator:
         while not optimizer.stop():
             designs = optimizer.ask()
@@ -118,8 +121,8 @@ def test_worst_case_is_the_largest_of_separate_single_speed_fmu_evaluations(fmu_
         design = design_of(record) if "balancer_mass" in record else np.array([0.0] * 4 + [180.0] * 4)
         separate = []
         for omega in SPEEDS:  # a fresh instance per speed, the speed as a plain --set start value
-            with FMUInstance(fmu_path, {**GAS_OFF, "omega": omega}) as single:
-                separate.append(single.evaluate_peaks(design, cycle_duration(omega)))
+            with FMUDriver(fmu_path, {**GAS_OFF, "omega": omega}) as single:
+                separate.append(single.peak(design, cycle_duration(omega), None, single.references(PEAK_OUTPUTS)))
         separate = np.array(separate)
         dynamic = separate[:, PEAK_OUTPUTS.index(DYNAMIC)]
         assert record[DYNAMIC] == dynamic.max()  # bit for bit
@@ -160,7 +163,10 @@ def test_robust_table2_lists_speeds_overrides_and_per_speed_values(robust_run):
     row = dict(zip(rows[0].split(","), rows[1].split(",")))
     assert row["speeds_rad_s"] == "100;159;250" and row["set_overrides"] == "gas_pressure_scale=0.0"
     for k, omega in enumerate(SPEEDS):
-        assert float(row[f"F_dyn_N_at_{omega:g}_rad_s"]) == best["peak_outputs"]["peak_dynamic_mount_force"]["per_speed"][k]
+        assert (
+            float(row[f"F_dyn_N_at_{omega:g}_rad_s"])
+            == best["peak_outputs"]["peak_dynamic_mount_force"]["per_speed"][k]
+        )
 
 
 def test_a_saved_three_speed_study_loads_to_the_same_results(robust_run):
@@ -192,16 +198,24 @@ def test_literal_objective_run_warns_about_every_peak_it_raises(fmu_path, tmp_pa
     # the certified optimum of the literal objective in the same results: it doubles the dynamic force
     reference = solve_reference(reduced_problem(objective="peak_mount_displacement"), starts=8, seed=3, grid=False)
     optimum = peak_outputs(design_values(reference.design))
-    best.update(balancer_mass=reference.design[:4].tolist(), balancer_lead_angle=reference.design[4:].tolist(),
-                peak_mount_displacement=optimum["peak_mount_displacement"],
-                peak_outputs={n: {"per_speed": [v], "max_over_speeds": v, "at_worst_speed": v} for n, v in optimum.items()})
+    best.update(
+        balancer_mass=reference.design[:4].tolist(),
+        balancer_lead_angle=reference.design[4:].tolist(),
+        peak_mount_displacement=optimum["peak_mount_displacement"],
+        peak_outputs={n: {"per_speed": [v], "max_over_speeds": v, "at_worst_speed": v} for n, v in optimum.items()},
+    )
     warnings = warnings_of(report.summary(results))
     assert optimum["peak_dynamic_mount_force"] > 1.9 * unbalanced["peak_dynamic_mount_force"]
-    assert optimum[DYNAMIC] > unbalanced[DYNAMIC] and optimum["peak_mount_displacement"] < unbalanced["peak_mount_displacement"]
+    assert (
+        optimum[DYNAMIC] > unbalanced[DYNAMIC]
+        and optimum["peak_mount_displacement"] < unbalanced["peak_mount_displacement"]
+    )
     assert warnings == [
-        f"WARNING: this design raises {name} at 159 rad/s: {report.quantity(name, optimum[name])} against "
-        f"{report.quantity(name, unbalanced[name])} unbalanced ({100 * (optimum[name] / unbalanced[name] - 1):+.1f} %)"
-        for name in (DYNAMIC, "peak_dynamic_mount_force")]
+        f"WARNING: this design raises {name} at 159 rad/s: {report.quantity(name, optimum[name], UNITS)} against "
+        f"{report.quantity(name, unbalanced[name], UNITS)} unbalanced "
+        f"({100 * (optimum[name] / unbalanced[name] - 1):+.1f} %)"
+        for name in (DYNAMIC, "peak_dynamic_mount_force")
+    ]
 
 
 def test_every_peak_objective_can_be_chosen(fmu_path, tmp_path):

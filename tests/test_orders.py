@@ -8,18 +8,18 @@ import math
 
 import numpy as np
 import pytest
+from harmonic_reference import HarmonicResponse
 
 from fmu_src import parameters as P
 from fmu_src.model import model_for
+from fmu_src.parameters import DESIGN_PARAMETERS as DESIGN_NAMES
 from fmu_src.simulation import simulate
-from optimize.command_line import main
-from optimize.designs import PAPER_TABLE2_RUN1, UNBALANCED
-from optimize.fmu_runner import DESIGN_NAMES
+from optimize.cli import main
+from optimize.designs import PAPER_TABLE2_RUN1
 from optimize.orders import ORDERS, order_analysis, orders_figure
 
-from harmonic_reference import HarmonicResponse
-
 BALANCED = (0.45, 0.3, 0.8, 0.1, 171.0, 95.0, 200.0, 310.0)
+UNBALANCED = (0.0, 0.0, 0.0, 0.0, 180.0, 180.0, 180.0, 180.0)  # all balancer masses 0
 DESIGNS = {"unbalanced": UNBALANCED, "paper_table2_run1": PAPER_TABLE2_RUN1, "balanced": BALANCED}
 QUANTITIES = (("dynamic_displacement", "displacement", "m"), ("transmitted_force", "force", "N"))
 
@@ -115,7 +115,7 @@ def test_layout_and_figure(gas_on):
     json.dumps(gas_on, allow_nan=False)
     for label, design in DESIGNS.items():
         record = gas_on["designs"][label]
-        assert record["balancer_mass_kg"] == list(design[:4]) and record["balancer_lead_angle_deg"] == list(design[4:])
+        assert record["balancer_mass"] == list(design[:4]) and record["balancer_lead_angle"] == list(design[4:])
         assert [m["mount"] for m in record["mounts"]] == [1, 2, 3]
         for mount in record["mounts"]:
             for key in ("dynamic_displacement_amplitude_m", "transmitted_force_amplitude_N"):
@@ -148,7 +148,7 @@ def test_command_line_with_a_study_design(fmu_path, tmp_path, capsys, gas_on):
     # the same directory again is refused; nothing is overwritten
     before = (out / "orders.json").read_bytes()
     assert main(["orders", "--fmu", str(fmu_path), "--out", str(out)]) == 2
-    assert "already holds an order analysis" in capsys.readouterr().err
+    assert "already holds orders.json" in capsys.readouterr().err
     assert (out / "orders.json").read_bytes() == before
 
 

@@ -10,9 +10,10 @@ import time
 import numpy as np
 import pytest
 
-from optimize.command_line import main
-from optimize.evaluation import EvaluationSettings, LocalEvaluator
-from optimize.fmu_runner import cycle_duration
+from optimize.cli import main
+from optimize.cli.optimise import certified_optimum
+from optimize.execution.local import EvaluationSettings, LocalEvaluator
+from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
 from optimize.study import Study, StudyConfig, run_study
 
@@ -84,7 +85,9 @@ def test_design_speed_evaluations_split_over_workers_give_the_values_of_one(fmu_
         a, b = one.evaluate(designs), two.evaluate(designs)
         described = two.describe(designs[:2])
         assert described == one.describe(designs[:2])
-    assert np.array_equal(a.values, b.values, equal_nan=True) and np.array_equal(a.per_speed, b.per_speed, equal_nan=True)
+    assert np.array_equal(a.values, b.values, equal_nan=True) and np.array_equal(
+        a.per_speed, b.per_speed, equal_nan=True
+    )
     assert a.errors == b.errors and a.failed == [3]
     assert b.errors[3].startswith("at omega = 100 rad/s: ") and "balancer_mass_1 = 1.5 kg is not allowed" in b.errors[3]
     assert np.array_equal(b.values, np.max(b.per_speed, axis=1), equal_nan=True)
@@ -121,13 +124,13 @@ def test_one_run_on_dask_spreads_its_design_speed_evaluations(fmu_path, one_run_
 def test_design_speed_evaluations_on_dask_give_the_values_of_one_process(fmu_path, cluster):
     from distributed import Client
 
-    from optimize.dask_backend import DaskEvaluator
+    from optimize.execution.dask import DaskEvaluator
 
     designs = random_designs(9, seed=6)
     settings = EvaluationSettings(str(fmu_path), HORIZON, **SPEED_SETTINGS)
-    with Client(cluster.scheduler_address) as client:
-        with DaskEvaluator(settings, cluster.scheduler_address, client=client) as ev:
-            result, described = ev.evaluate(designs), ev.describe(designs[:1])
+    with Client(cluster.scheduler_address) as client, \
+            DaskEvaluator(settings, cluster.scheduler_address, client=client) as ev:
+        result, described = ev.evaluate(designs), ev.describe(designs[:1])
     with LocalEvaluator(settings, workers=1) as single:
         expected, expected_description = single.evaluate(designs), single.describe(designs[:1])
     assert np.array_equal(result.values, expected.values) and np.array_equal(result.per_speed, expected.per_speed)
@@ -161,25 +164,29 @@ def test_a_worker_killed_mid_batch_is_replaced_and_its_candidates_evaluated_agai
     assert not result.failed
 
 
-def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, reference_results, tmp_path):
+def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_space, reference_results, tmp_path):
     results = json.loads(reference_results)
     config = results["settings"]
     speeds, horizons = tuple(config["speeds_rad_s"]), tuple(config["horizons_s"])
-    study_config = StudyConfig(file_sha256(fmu_path), horizons[0], config["iterations"], config["runs"],
+    study_config = StudyConfig(file_sha256(fmu_path), design_space, horizons[0], config["iterations"], config["runs"],
                                config["seed"], tuple(tuple(p) for p in config["grid"]),
-                               objective=config["objective"], speeds=speeds, horizons=horizons)
+                               objective=config["objective"], speeds=speeds, horizons=horizons,
+                               units=config["units"])
     settings = EvaluationSettings(str(fmu_path), HORIZON, objective=config["objective"], speeds=speeds,
                                   horizons=horizons)
     with LocalEvaluator(settings, workers=2) as evaluator:
         class KillingBackend:
             """The evaluator as the study drives it (groups of runs streamed to the workers),
             with one worker killed while the sixth group is in flight."""
-            stream_groups = evaluator.stream_groups
+            workers, overlaps, stream_groups = evaluator.workers, evaluator.overlaps, evaluator.stream_groups
             next_completed = staticmethod(evaluator.next_completed)
             submitted = 0
 
             def advance(self, optimizers):
                 return evaluator.advance(optimizers)
+
+            def submit(self, optimizers):
+                return evaluator.submit(optimizers)
 
             def submit_group(self, optimizers):
                 self.submitted += 1
@@ -192,6 +199,8 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, referen
         peaks = {name: peak["per_speed"] for name, peak in unbalanced["peak_outputs"].items()}
         study = run_study(Study(study_config, tmp_path, unbalanced[config["objective"]], peaks), KillingBackend())
         assert evaluator.pool_rebuilds >= 1
+        study.reference = certified_optimum(study, evaluator)  # what the command line adds at the end
+        study.save()
     assert (tmp_path / "results.json").read_bytes() == reference_results
     assert study.done
 
@@ -199,20 +208,21 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, referen
 def test_a_dask_worker_killed_mid_batch_is_retried_by_dask(fmu_path, cluster):
     from distributed import Client
 
-    from optimize.dask_backend import DaskEvaluator
+    from optimize.execution.dask import DaskEvaluator
 
     designs = random_designs(30_000, seed=3)
-    with Client(cluster.scheduler_address) as client:
-        with DaskEvaluator(EvaluationSettings(str(fmu_path), HORIZON), cluster.scheduler_address, client=client) as ev:
-            ev.evaluate(designs[:50])  # plugin set up on both workers
-            victim = sorted(client.run(os.getpid).values())[0]
-            killer = _kill_soon(victim, 0.4)
-            result = ev.evaluate(designs)
-            finished = time.monotonic()
-            killer.join()
-            assert killer.killed_at < finished  # the worker died while the batch was in flight
-            client.wait_for_workers(2, timeout=60)  # the nanny replaced it
-            assert victim not in client.run(os.getpid).values()
+    settings = EvaluationSettings(str(fmu_path), HORIZON)
+    with Client(cluster.scheduler_address) as client, \
+            DaskEvaluator(settings, cluster.scheduler_address, client=client) as ev:
+        ev.evaluate(designs[:50])  # plugin set up on both workers
+        victim = sorted(client.run(os.getpid).values())[0]
+        killer = _kill_soon(victim, 0.4)
+        result = ev.evaluate(designs)
+        finished = time.monotonic()
+        killer.join()
+        assert killer.killed_at < finished  # the worker died while the batch was in flight
+        client.wait_for_workers(2, timeout=60)  # the nanny replaced it
+        assert victim not in client.run(os.getpid).values()
     with LocalEvaluator(EvaluationSettings(str(fmu_path), HORIZON), workers=1) as single:
         expected = single.evaluate(designs[::89])
     assert np.array_equal(result.values[::89], expected.values)

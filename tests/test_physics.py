@@ -5,18 +5,17 @@ import math
 
 import numpy as np
 import pytest
+from physics_reference import mount_deflections as ref_mounts
+from physics_reference import peak as ref_peak
+from physics_reference import steady_state_frequency_domain
 from scipy.integrate import solve_ivp
 
 from fmu_src import parameters as P
 from fmu_src.forces import balancer_coefficients
-from fmu_src.model import CYCLE_ANGLE, EngineMountModel, model_for
-from fmu_src.reference import mount_deflections, model_rhs, peak_norm, textbook_rk4
-from fmu_src.rk4 import DenseRK4, ModalRK4
+from fmu_src.model import CYCLE_ANGLE, model_for
+from fmu_src.reference import model_rhs, mount_deflections, peak_norm, textbook_rk4
+from fmu_src.rk4 import DenseRK4
 from fmu_src.simulation import Simulation, cycle_duration, peak_mount_displacement, simulate
-
-from physics_reference import mount_deflections as ref_mounts
-from physics_reference import peak as ref_peak
-from physics_reference import steady_state_frequency_domain
 
 OMEGA = P.OMEGA_START
 INLINE_FOUR = {**{f"crank_phase_{i}": p for i, p in enumerate(P.INLINE_FOUR_CRANK_PHASES, 1)},

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize_scalar
 
-from fmu_src import parameters as P
 from fmu_src.model import model_for
 from fmu_src.parameters import ParameterError
 from fmu_src.pressure import BuiltinPressureCycle, load_pressure_trace, write_pressure_trace
@@ -42,9 +41,9 @@ def test_motored_cycle_is_the_polytrope():
         assert cycle.gauge(bdc) == pytest.approx(0.0, abs=1e-6)
     # gas exchange strokes sit at intake pressure
     assert np.allclose(cycle.gauge(np.linspace(181.0, 539.0, 50)), 0.0, atol=1e-9)
-    # hand-computed slider-crank volume at 90 deg: travel r + l - sqrt(l^2 - r^2)
-    r, l = 0.03, 0.12
-    travel = r + l - math.sqrt(l * l - r * r)
+    # hand-computed slider-crank volume at 90 deg: travel r + rod - sqrt(rod^2 - r^2)
+    r, rod = 0.03, 0.12
+    travel = r + rod - math.sqrt(rod * rod - r * r)
     ratio = 1 + (cr - 1) * travel / (2 * r)
     assert cycle.gauge(90.0) == pytest.approx(p_ivc * (cr / ratio) ** n - p_cc, rel=1e-12)
 

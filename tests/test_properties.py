@@ -7,11 +7,11 @@ import math
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from test_fmu import Instance
 
 from fmu_src import parameters as P
 from fmu_src.parameters import ParameterError
 from fmu_src.simulation import OUTPUT_NAMES, Simulation
-from test_fmu import Instance
 
 finite = dict(allow_nan=False, allow_infinity=False)
 

@@ -13,11 +13,11 @@ from pathlib import Path
 
 import fmpy
 import pytest
+from test_fmu import Instance, assert_close
 
 from fmu_src import parameters as P
-from fmu_src.simulation import OUTPUT_NAMES, Simulation
-from optimize.command_line import main
-from test_fmu import Instance, assert_close
+from fmu_src.simulation import Simulation
+from optimize.cli import main
 
 REALS = [s.name for s in P.PARAMETERS if s.kind is float]
 POSITIVE = [s.name for s in P.PARAMETERS if s.kind is float and s.exclusive_minimum and s.minimum == 0.0]
@@ -167,7 +167,7 @@ def test_existing_study_is_never_overwritten(fmu_path, tmp_path, capsys):
     assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT]) == 0
     before = digest(tmp_path)
     code, err = cli(capsys, "study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT, "--seed", "3")
-    assert code == 2 and "already holds a study" in err and "--resume" in err
+    assert code == 2 and "already holds checkpoint.json" in err and "it is a study: continue it with --resume" in err
     assert digest(tmp_path) == before
 
 

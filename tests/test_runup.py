@@ -8,10 +8,18 @@ import pytest
 
 from fmu_src.model import model_for
 from fmu_src.simulation import OUTPUT_NAMES, PEAK_OUTPUTS, Simulation
-from optimize.designs import UNBALANCED
-from optimize.runup import (DYNAMIC_OUTPUTS, communication_points, cycle_envelope, held_speeds, mount_norms,
-                            simulate_runup, speed_profile)
+from optimize.runup import (
+    DYNAMIC_OUTPUTS,
+    communication_points,
+    cycle_envelope,
+    held_speeds,
+    mount_norms,
+    simulate_runup,
+    speed_profile,
+)
 from optimize.sweep import run_sweep
+
+UNBALANCED = (0.0, 0.0, 0.0, 0.0, 180.0, 180.0, 180.0, 180.0)  # all balancer masses 0
 
 
 def in_process(profile, step, stop_time, fixed=None) -> dict[str, np.ndarray]:

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
-from optimize.command_line import main
-from optimize.evaluation import EvaluationSettings, LocalEvaluator
-from optimize.fmu_runner import cycle_duration
+from optimize.cli import main
+from optimize.execution.backend import SerialBackend
+from optimize.execution.local import EvaluationSettings, LocalEvaluator
+from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
 from optimize.study import Study, StudyConfig, run_study
 
@@ -168,7 +169,10 @@ def test_run_command_and_summary(fmu_path, tmp_path, capsys):
     best = results["runs"][0]["best"][OBJECTIVE]
     assert f"{OBJECTIVE} {1e3 * d0:.4f} mm" in printed and "Best combination: crossover 0.7, mutation 0.04" in printed
     # the dynamic result and its reduction against the unbalanced engine
-    assert f"best = {1e3 * best:.4f} mm" in printed and f"{OBJECTIVE} {1e3 * best:.4f} mm ({100 * (best / d0 - 1):+.1f} %)" in printed
+    assert (
+        f"best = {1e3 * best:.4f} mm" in printed
+        and f"{OBJECTIVE} {1e3 * best:.4f} mm ({100 * (best / d0 - 1):+.1f} %)" in printed
+    )
 
 
 def test_evaluator_returns_the_fmu_message_for_a_failed_candidate(fmu_path):
@@ -181,17 +185,17 @@ def test_evaluator_returns_the_fmu_message_for_a_failed_candidate(fmu_path):
     assert result.errors[0] is None and result.failed == [1]
 
 
-def test_failed_candidates_are_recorded_not_scored(fmu_path, tmp_path):
+def test_failed_candidates_are_recorded_not_scored(fmu_path, design_space, tmp_path):
     """Some candidates are made invalid on their way to the FMU: the FMU rejects them, the study
     records the FMU's message, the optimiser never sees a made-up score, and the runs complete."""
-    config = StudyConfig(file_sha256(fmu_path), cycle_duration(159.0), 3, 1, 0, ((0.6, 0.05),))
+    config = StudyConfig(file_sha256(fmu_path), design_space, cycle_duration(159.0), 3, 1, 0, ((0.6, 0.05),))
     with LocalEvaluator(EvaluationSettings(str(fmu_path), config.horizon)) as evaluator:
         def sabotaged(batch):
             batch = batch.copy()
             batch[batch[:, 4] < 40.0, 0] = 2.0  # lead angle 1 below 40 deg: an impossible balancer mass
             return evaluator.evaluate(batch)
 
-        study = run_study(Study(config, tmp_path, 0.018), sabotaged)
+        study = run_study(Study(config, tmp_path, 0.018), SerialBackend(sabotaged))
     run = study.results()["runs"][0]
     assert run["complete"] and run["failed_evaluations"]
     assert all("balancer_mass_1 = 2 kg is not allowed" in f["message"] for f in run["failed_evaluations"])

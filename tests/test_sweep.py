@@ -7,18 +7,18 @@ import math
 
 import numpy as np
 import pytest
-
-from fmu_src import parameters as P
-from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
-from optimize.command_line import main
-from optimize.designs import PAPER_TABLE2_RUN1, DesignError, best_design, load_best_design
-from optimize.fmu_runner import DESIGN_NAMES
-from optimize.steady import grid_step
-from optimize.sweep import csv_columns, read_sweep_csv
-
 from harmonic_reference import HarmonicResponse, peak_norm
 
+from fmu_src import parameters as P
+from fmu_src.model import steady_grid_step as grid_step
+from fmu_src.parameters import DESIGN_PARAMETERS as DESIGN_NAMES
+from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
+from optimize.cli import main
+from optimize.designs import PAPER_TABLE2_RUN1, DesignError, best_design, load_best_design
+from optimize.sweep import csv_columns, read_sweep_csv
+
 BALANCED = (0.45, 0.3, 0.8, 0.1, 171.0, 95.0, 200.0, 310.0)
+UNITS = {"peak_mount_displacement": "m", "peak_dynamic_mount_displacement": "m", "peak_dynamic_mount_force": "N"}
 
 
 def study_results(best_design_of_best_run, other=PAPER_TABLE2_RUN1, fixed=None) -> dict:
@@ -32,8 +32,9 @@ def study_results(best_design_of_best_run, other=PAPER_TABLE2_RUN1, fixed=None) 
                 "history": [value], "evaluations": 20, "failed_evaluations": []}
 
     return {
-        "schema": "engine-mount-aca/study-results/1", "status": "complete", "generation": 1,
-        "settings": {"fixed_parameters": dict(fixed or {}), "horizon_s": 0.079, "grid": [[0.6, 0.05], [0.8, 0.05]]},
+        "schema": "engine-mount-aca/study-results/2", "status": "complete", "generation": 1,
+        "settings": {"objective": "peak_mount_displacement", "fixed_parameters": dict(fixed or {}),
+                     "horizons_s": [0.079], "grid": [[0.6, 0.05], [0.8, 0.05]]},
         "future_key": {"anything": [1, 2, 3]},
         "best_combination": {"crossover": 0.6, "mutation": 0.05},
         "runs": [run(0.6, 0.05, 1, other, 0.0152), run(0.6, 0.05, 2, best_design_of_best_run, 0.0151),
@@ -62,7 +63,7 @@ def test_sweep_matches_the_exact_periodic_solution_at_every_speed(fmu_path, desi
     exact periodic response of the continuous model; it is evaluated at the FMU's grid times."""
     table = sweep(fmu_path, tmp_path, "--omega", "60:780:7", "--set", "gas_pressure_scale=0",
                   "--design", str(design_dir))
-    assert list(table) == csv_columns(["unbalanced", "design"])
+    assert list(table) == csv_columns(["unbalanced", "design"], UNITS)
     assert np.array_equal(table["omega_rad_s"], np.linspace(60.0, 780.0, 7))
     assert np.allclose(table["speed_rpm"], table["omega_rad_s"] * 30.0 / math.pi, rtol=1e-15)
     h_solver = P.DEFAULTS["solver_step"]
@@ -103,8 +104,8 @@ def test_sweep_with_gas_equals_the_in_process_model(gas_sweep):
                 got = table[f"{label}_{name}_{'N' if name.endswith('force') else 'm'}"][k]
                 assert got == pytest.approx(expected[name], rel=1e-12), (label, omega, name)
     metadata = json.loads((out / "sweep.json").read_text())
-    assert metadata["designs"]["design"] == {"balancer_mass_kg": list(BALANCED[:4]),
-                                             "balancer_lead_angle_deg": list(BALANCED[4:])}
+    assert metadata["designs"]["design"] == {"balancer_mass": list(BALANCED[:4]),
+                                             "balancer_lead_angle": list(BALANCED[4:])}
     assert metadata["study_design"]["run"] == 2 and metadata["study_design"]["crossover"] == 0.6
     from fmu_src.model import model_for
 
@@ -122,7 +123,7 @@ def test_two_workers_write_the_same_sweep(fmu_path, design_dir, gas_sweep, tmp_p
 
 def test_without_a_design_the_sweep_is_the_unbalanced_engine_and_study_parameters_apply(fmu_path, tmp_path):
     table = sweep(fmu_path, tmp_path / "plain", "--omega", "100:200:2")
-    assert list(table) == csv_columns(["unbalanced"])
+    assert list(table) == csv_columns(["unbalanced"], UNITS)
     # a study run with gas off: its fixed parameters (not its speed) apply to the sweep
     study = tmp_path / "study"
     study.mkdir()
@@ -135,25 +136,25 @@ def test_without_a_design_the_sweep_is_the_unbalanced_engine_and_study_parameter
             expected["peak_dynamic_mount_force"], rel=1e-12)
 
 
-def test_the_reader_takes_the_best_run_of_the_best_combination():
-    chosen = best_design(study_results(BALANCED))
+def test_the_reader_takes_the_best_run_of_the_best_combination(design_space):
+    chosen = best_design(study_results(BALANCED), design_space)
     assert chosen.design == BALANCED and chosen.run == 2 and chosen.value == 0.0151
     assert (chosen.crossover, chosen.mutation) == (0.6, 0.05)
     # a schema that names its objective ranks by that key of the best records
     results = study_results(BALANCED)
-    results["objective"] = "peak_dynamic_mount_displacement"
+    results["settings"]["objective"] = "peak_dynamic_mount_displacement"
     for run, value in zip(results["runs"], (0.001, 0.002, 0.0)):
         run["best"]["peak_dynamic_mount_displacement"] = value
-    chosen = best_design(results)
+    chosen = best_design(results, design_space)
     assert chosen.design == PAPER_TABLE2_RUN1 and chosen.objective == "peak_dynamic_mount_displacement"
     unfinished = {**study_results(BALANCED), "best_combination": None}
     with pytest.raises(DesignError, match="no best combination"):
-        best_design(unfinished)
+        best_design(unfinished, design_space)
 
 
-def test_a_results_directory_without_results_json_is_refused(tmp_path):
+def test_a_results_directory_without_results_json_is_refused(tmp_path, design_space):
     with pytest.raises(DesignError, match="no readable results.json"):
-        load_best_design(tmp_path)
+        load_best_design(tmp_path, design_space)
 
 
 @pytest.mark.parametrize("options, fragment", [
@@ -163,7 +164,7 @@ def test_a_results_directory_without_results_json_is_refused(tmp_path):
     (["--omega", "100:200"], "is not LOW:HIGH:N"),
     (["--omega", "100:200:2.5"], "N must be an integer >= 2"),
     (["--omega", "slow:200:3"], "LOW and HIGH must be numbers"),
-    (["--omega", "100:900:3"], "--omega 100:900:3: the FMU rejects omega = 900 rad/s"),
+    (["--omega", "100:900:3"], "the FMU rejects these settings: at omega = 900 rad/s: "),
     (["--omega", "100:200:2", "--set", "omega=150"], "--set omega=150: the sweep sets omega itself"),
     (["--omega", "100:200:2", "--set", "start_in_steady_state=false"], "the sweep sets start_in_steady_state"),
     (["--omega", "100:200:2", "--set", "settle_time=0.01"], "the sweep sets settle_time"),
@@ -182,7 +183,7 @@ def test_bad_input_is_one_line_and_exit_status_2(fmu_path, tmp_path, capsys, opt
 def test_an_out_directory_holding_a_sweep_is_refused(fmu_path, tmp_path, capsys):
     (tmp_path / "sweep.csv").write_text("earlier result\n")
     assert main(["sweep", "--fmu", str(fmu_path), "--out", str(tmp_path), "--omega", "100:200:2"]) == 2
-    assert "already holds a sweep (sweep.csv)" in capsys.readouterr().err
+    assert "already holds sweep.csv" in capsys.readouterr().err
     assert (tmp_path / "sweep.csv").read_text() == "earlier result\n"
 
 

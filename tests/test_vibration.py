@@ -8,14 +8,13 @@ import math
 
 import numpy as np
 import pytest
+from physics_reference import mount_deflections, mount_forces, peak, steady_state_frequency_domain
 from scipy.integrate import quad, solve_ivp
 
 from fmu_src import parameters as P
 from fmu_src.model import CYCLE_ANGLE, model_for
 from fmu_src.reference import model_rhs
 from fmu_src.simulation import PEAK_OUTPUTS, Simulation, peak_outputs, response_basis
-
-from physics_reference import mount_deflections, mount_forces, peak, steady_state_frequency_domain
 
 OMEGA = P.OMEGA_START
 INLINE_FOUR = {**{f"crank_phase_{i}": p for i, p in enumerate(P.INLINE_FOUR_CRANK_PHASES, 1)},
@@ -85,11 +84,11 @@ def _indicated_torque(values) -> float:
     """Mean indicated torque of the four cylinders [N m]: the indicated work of one cylinder
     over the 720 deg cycle (the integral of p dV, from the slider-crank's piston travel) times
     four, over the 4 pi rad of crank rotation."""
-    r, l, area = values["crank_radius"], values["rod_length"], math.pi * values["bore"] ** 2 / 4.0
-    lam = r / l
+    r, rod, area = values["crank_radius"], values["rod_length"], math.pi * values["bore"] ** 2 / 4.0
+    lam = r / rod
     pressure = model_for(values).excitation.pressure  # the cycle is an input of the mechanics
 
-    def travel_rate(theta):  # dx/dtheta of x = r (1 - cos) + l (1 - sqrt(1 - lam^2 sin^2))
+    def travel_rate(theta):  # dx/dtheta of x = r (1 - cos) + rod (1 - sqrt(1 - lam^2 sin^2))
         return r * math.sin(theta) * (1.0 + lam * math.cos(theta) / math.sqrt(1.0 - (lam * math.sin(theta)) ** 2))
 
     def integrand(psi_deg):
@@ -227,7 +226,9 @@ def test_run_up_from_a_stopped_engine(steady):
         got.append(_mount_outputs(outputs, "displacement").ravel())
         if omega == 0.0:
             assert np.abs(got[-1]).max() == 0.0 and simulation.peaks() == [0.0, 0.0, 0.0]
-            assert np.array_equal(_mount_outputs(outputs, "dynamic_displacement"), _mount_outputs(outputs, "displacement"))
+            assert np.array_equal(
+                _mount_outputs(outputs, "dynamic_displacement"), _mount_outputs(outputs, "displacement")
+            )
     expected = _held_speed_reference(P.complete(values), profile)
     # RK4 at 1e-4 s against DOP853 at rtol 1e-12: measured 1.1e-9
     assert np.abs(np.array(got) - expected).max() <= 1e-8 * np.abs(expected).max()

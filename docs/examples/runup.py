@@ -32,10 +32,17 @@ import numpy as np
 REPOSITORY = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPOSITORY))
 
-from optimize.io import atomic_write_bytes  # noqa: E402
 from optimize.designs import UNBALANCED  # noqa: E402
-from optimize.runup import (DYNAMIC_OUTPUTS, RPM_PER_RAD_S, cycle_envelope, held_speeds, mount_norms,  # noqa: E402
-                            simulate_runup, speed_profile)
+from optimize.io import atomic_write_bytes  # noqa: E402
+from optimize.runup import (  # noqa: E402
+    DYNAMIC_OUTPUTS,
+    RPM_PER_RAD_S,
+    cycle_envelope,
+    held_speeds,
+    mount_norms,
+    simulate_runup,
+    speed_profile,
+)
 from optimize.sweep import run_sweep, speeds  # noqa: E402
 
 IDLE, RATED = 80.0, 420.0          # rad/s
@@ -82,7 +89,9 @@ def main() -> None:
         k = np.flatnonzero(ramp)[np.argmin(np.abs(omega[ramp] * RPM_PER_RAD_S - rpm))]
         print(f"  ramp, {rpm} rpm (t = {times[k]:.2f} s): envelope {1e3 * envelope[k]:.3f} mm, steady state "
               f"{1e3 * np.interp(omega[k], sweep.omega, steady):.3f} mm: {100 * excess[k]:+.1f} %")
-    print(f"  ramp: envelope - steady state between {100 * excess[ramp].min():+.1f} and {100 * excess[ramp].max():+.1f} %")
+    print(
+        f"  ramp: envelope - steady state between {100 * excess[ramp].min():+.1f} and {100 * excess[ramp].max():+.1f} %"
+    )
 
     atomic_write_bytes(args.figure, figure(times, omega, worst, envelope, per_mount, ramp, sweep, steady, excess))
     print(f"wrote {args.figure}")

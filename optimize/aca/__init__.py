@@ -39,9 +39,17 @@ are importable from ``optimize.aca`` itself.
 """
 from __future__ import annotations
 
-from .operators import (crossover_replace, initial_population, local_search_moves, nonuniform_mutation,
-                        periodic_difference, relative_improvement, trail_diffusion, update_age_pheromone,
-                        wrap_periodic)
+from .operators import (
+                        crossover_replace,
+                        initial_population,
+                        local_search_moves,
+                        nonuniform_mutation,
+                        periodic_difference,
+                        relative_improvement,
+                        trail_diffusion,
+                        update_age_pheromone,
+                        wrap_periodic,
+)
 from .optimizer import AntColonyOptimizer
 from .options import ACAOptions
 from .state import STATE_VERSION

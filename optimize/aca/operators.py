@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+
 def wrap_periodic(X: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                   periodic: np.ndarray) -> np.ndarray:
     """Map the periodic columns of X into [lower, upper); other columns unchanged."""
@@ -18,7 +19,7 @@ def wrap_periodic(X: np.ndarray, lower: np.ndarray, upper: np.ndarray,
     # np.mod of a tiny negative number can round to exactly the period.
     w = np.where(w >= upper, lower, w)
     # values already inside are returned bit for bit (no round-off from the shift)
-    return np.where(periodic & ~((X >= lower) & (X < upper)), w, X)
+    return np.where(periodic & ~((lower <= X) & (upper > X)), w, X)
 
 
 def periodic_difference(a: np.ndarray, b: np.ndarray, period: np.ndarray) -> np.ndarray:

@@ -2,15 +2,22 @@
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.optimize import OptimizeResult
 
-from .operators import (crossover_replace, initial_population, local_search_moves, nonuniform_mutation,
-                        trail_diffusion, update_age_pheromone)
+from .operators import (
+    crossover_replace,
+    initial_population,
+    local_search_moves,
+    nonuniform_mutation,
+    trail_diffusion,
+    update_age_pheromone,
+)
 from .options import ACAOptions, _is_int
 from .state import from_state_dict, state_dict
+
 
 def _as_bounds(lower: Sequence[float], upper: Sequence[float],
                periodic: Sequence[bool] | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -241,6 +248,6 @@ class AntColonyOptimizer:
         return state_dict(self)
 
     @classmethod
-    def from_state_dict(cls, state: dict) -> "AntColonyOptimizer":
+    def from_state_dict(cls, state: dict) -> AntColonyOptimizer:
         """Rebuild an optimizer from :meth:`state_dict` (also after a JSON round trip)."""
         return from_state_dict(state, cls)

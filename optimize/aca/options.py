@@ -8,7 +8,6 @@ from dataclasses import dataclass
 from typing import Any
 
 
-
 def _is_int(value: Any) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
@@ -138,7 +137,7 @@ class ACAOptions:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "ACAOptions":
+    def from_dict(cls, d: dict) -> ACAOptions:
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - names
         if unknown:

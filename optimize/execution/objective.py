@@ -3,7 +3,7 @@
 A design is evaluated at each operating point (start speed, horizon): one steady-state run of
 the FMU from the start value of its input ``omega``, ``fmi2Reset`` between points. Its value is
 the largest of the chosen peak output over the points (a robust design minimises the worst
-speed). One FMU instance evaluates every point; a batch goes speed by speed, so the FMU's cached
+speed). One FMU driver evaluates every point; a batch goes speed by speed, so the FMU's cached
 cycle at one speed serves every design of the batch before the next speed is set.
 
 The (design, point) pairs of a batch are independent, so an execution backend may spread them
@@ -11,12 +11,12 @@ over processes (:func:`pairs`, :func:`combine`) and get exactly the values of on
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
-from .fmu_runner import EvaluationError, FMUInstance
+from ..fmu.driver import EvaluationError, FMUDriver
 
 
 @dataclass
@@ -65,32 +65,56 @@ def combine(values: np.ndarray, errors: list, design_index: np.ndarray, point_in
     return BatchResult(worst, first_error, per_point)
 
 
-class DesignEvaluator:
-    """Evaluates designs at every operating point on one FMU instance (not thread-safe)."""
+def combine_descriptions(values: np.ndarray, errors: list, design_index: np.ndarray, point_index: np.ndarray,
+                         designs: int, points: int, names: Sequence[str]) -> list[tuple[dict | None, str | None]]:
+    """Per-pair peak outputs (pairs, outputs) -> per design ``({name: [value per point]}, None)``,
+    or ``(None, message)`` with the first failure in point order."""
+    per_point = np.full((designs, points, len(names)), np.nan)
+    per_point[design_index, point_index] = values
+    first_error: list[str | None] = [None] * designs
+    for k in np.argsort(point_index, kind="stable"):
+        if errors[k] is not None and first_error[design_index[k]] is None:
+            first_error[design_index[k]] = errors[k]
+    return [(None, first_error[d]) if first_error[d] is not None else
+            ({name: per_point[d, :, j].tolist() for j, name in enumerate(names)}, None) for d in range(designs)]
 
-    def __init__(self, instance: FMUInstance, points: Sequence[OperatingPoint]):
+
+class DesignEvaluator:
+    """Evaluates designs at every operating point on one FMU driver (not thread-safe)."""
+
+    def __init__(self, driver: FMUDriver, points: Sequence[OperatingPoint], objective: str):
         if not points:
             raise ValueError("at least one operating point is needed")
-        self.instance = instance
+        self.driver = driver
         self.points = tuple(points)
-        self.peak_names = instance.peak_names
+        self.objective = driver.interface.check_objective(objective)
+        self.peak_names = driver.interface.peak_outputs()
+        self._objective_reference = driver.references([self.objective])  # resolved once: the hot path
+        self._peak_references = driver.references(self.peak_names)
 
     def _label(self, point: OperatingPoint) -> str:
         return f"at omega = {point.omega:g} rad/s: " if len(self.points) > 1 and point.omega is not None else ""
 
-    def evaluate_pairs(self, designs: np.ndarray, point_index: np.ndarray) -> tuple[np.ndarray, list]:
-        """The objective of ``designs[k]`` at point ``point_index[k]``, NaN and the FMU's message
-        where it failed."""
-        instance, points = self.instance, self.points
-        values = np.full(len(designs), np.nan)
+    def _pairs(self, designs: np.ndarray, point_index: np.ndarray, references: list[int]) -> tuple[np.ndarray, list]:
+        values = np.full((len(designs), len(references)), np.nan)
         errors: list[str | None] = [None] * len(designs)
         for k, (design, p) in enumerate(zip(designs, point_index)):
-            point = points[p]
+            point = self.points[p]
             try:
-                values[k] = instance.evaluate(design, point.horizon, point.omega)
+                values[k] = self.driver.peak(design, point.horizon, point.omega, references)
             except EvaluationError as error:
                 errors[k] = self._label(point) + error.message
         return values, errors
+
+    def evaluate_pairs(self, designs: np.ndarray, point_index: np.ndarray) -> tuple[np.ndarray, list]:
+        """The objective of ``designs[k]`` at point ``point_index[k]``, NaN and the FMU's message
+        where it failed."""
+        values, errors = self._pairs(designs, point_index, self._objective_reference)
+        return values[:, 0], errors
+
+    def describe_pairs(self, designs: np.ndarray, point_index: np.ndarray) -> tuple[np.ndarray, list]:
+        """Every peak output (pairs, len(peak_names)) of ``designs[k]`` at point ``point_index[k]``."""
+        return self._pairs(designs, point_index, self._peak_references)
 
     def evaluate(self, designs: np.ndarray) -> BatchResult:
         """The worst case over the points, the value at each point and the errors of designs (k, 8)."""
@@ -101,18 +125,13 @@ class DesignEvaluator:
 
     def describe(self, designs: np.ndarray) -> list[tuple[dict | None, str | None]]:
         """Every peak output at every point of each design: ``({name: [value per point]}, None)``,
-        or ``(None, message)`` if the FMU rejected the design at some point."""
-        out = []
-        for design in np.atleast_2d(np.asarray(designs, dtype=float)):
-            peaks = np.empty((len(self.points), len(self.peak_names)))
-            try:
-                for p, point in enumerate(self.points):
-                    try:
-                        peaks[p] = self.instance.evaluate_peaks(design, point.horizon, point.omega)
-                    except EvaluationError as error:
-                        raise EvaluationError(self._label(point) + error.message) from None
-            except EvaluationError as error:
-                out.append((None, error.message))
-                continue
-            out.append(({name: peaks[:, k].tolist() for k, name in enumerate(self.peak_names)}, None))
-        return out
+        or ``(None, message)`` if the FMU rejected the design at some point. Reading every peak
+        costs more than reading the objective alone (each peak is computed when read)."""
+        designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        design_index, point_index = pairs(len(designs), len(self.points))
+        values, errors = self.describe_pairs(designs[design_index], point_index)
+        return combine_descriptions(values, errors, design_index, point_index, len(designs), len(self.points),
+                                    self.peak_names)
+
+    def close(self) -> None:
+        self.driver.close()

@@ -1,6 +1,6 @@
-"""Evaluating designs on the FMU, in this process or in worker processes.
+"""Evaluating designs on the FMU, in this process or in worker processes (a Backend).
 
-Each worker process holds one :class:`FMUInstance` for its life (created by the pool's
+Each worker process holds one :class:`~optimize.fmu.driver.FMUDriver` for its life (created by the pool's
 initialiser from an FMU extracted once by the parent), which evaluates a design at every speed
 of the settings (:class:`optimize.objective.DesignEvaluator`). ``evaluate`` splits the
 (design, speed) evaluations of a batch into one contiguous chunk per worker; ``submit``/
@@ -18,23 +18,34 @@ import concurrent.futures
 import dataclasses
 import multiprocessing.context
 import os
-import threading
 import shutil
 import signal
 import tempfile
+import threading
 import time
+from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import fmpy
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .fmu_runner import DEFAULT_OBJECTIVE, FMUInstance
-from .objective import BatchResult, DesignEvaluator, OperatingPoint, combine, operating_points, pairs
-from .study import advance_runs, split_evenly
+from ..fmu.description import DEFAULT_OBJECTIVE, ModelInterface
+from ..fmu.driver import FMUDriver
+from .backend import Deferred, Done
+from .generation import advance_runs, split_evenly
+from .objective import (
+    BatchResult,
+    DesignEvaluator,
+    OperatingPoint,
+    combine,
+    combine_descriptions,
+    operating_points,
+    pairs,
+)
 
 # Worker processes must not fight over the cores with BLAS threads, and single-threaded BLAS
 # keeps results bit-identical between one process and several (this process is limited with
@@ -62,10 +73,10 @@ class EvaluationSettings:
 
 
 def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
-    """One FMU instance, set up once, for every design and speed of these settings."""
-    instance = FMUInstance(settings.fmu, settings.fixed, instance_name=instance_name,
-                           unzip_directory=settings.unzip_directory, objective=settings.objective)
-    return DesignEvaluator(instance, settings.points)
+    """One FMU driver, set up once, for every design and speed of these settings."""
+    driver = FMUDriver(settings.fmu, settings.fixed, instance_name=instance_name,
+                       unzip_directory=settings.unzip_directory)
+    return DesignEvaluator(driver, settings.points, settings.objective)
 
 
 def evaluate_batch(evaluator: DesignEvaluator, designs: np.ndarray) -> tuple[np.ndarray, list]:
@@ -90,8 +101,9 @@ def _worker_evaluate_pairs(task: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndar
     return _WORKER["evaluator"].evaluate_pairs(designs, point_index)
 
 
-def _worker_describe(designs: np.ndarray) -> list:
-    return _WORKER["evaluator"].describe(designs)
+def _worker_describe_pairs(task: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, list]:
+    designs, point_index = task
+    return _WORKER["evaluator"].describe_pairs(designs, point_index)
 
 
 def _worker_advance(optimizers: list) -> list:
@@ -125,6 +137,49 @@ class _WorkerContext(multiprocessing.context.SpawnContext):
     Process = _WorkerProcess
 
 
+class WorkerPool:
+    """The worker processes of a LocalEvaluator: started on first use (all at once, not
+    mid-study), replaced when one dies. Several Pending may share it: the first to see the broken
+    executor replaces it, the others resubmit to the new one."""
+
+    def __init__(self, workers: int, settings: EvaluationSettings):
+        self.workers, self.settings = workers, settings
+        self._executor: ProcessPoolExecutor | None = None
+        self.rebuilds = 0
+
+    def executor(self) -> ProcessPoolExecutor:
+        if self._executor is None:
+            saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+            os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers before numpy loads
+            try:
+                # kept before the workers start, so that shutdown() stops them after a Ctrl-C
+                self._executor = ProcessPoolExecutor(self.workers, mp_context=_WorkerContext(),
+                                                     initializer=_worker_start, initargs=(self.settings,))
+                list(self._executor.map(_worker_pid, [0.2] * self.workers))
+            finally:
+                for key, value in saved.items():
+                    if value is None:
+                        os.environ.pop(key, None)
+                    else:
+                        os.environ[key] = value
+        return self._executor
+
+    def replace(self, broken: ProcessPoolExecutor) -> None:
+        """Drop ``broken`` (if it is still the current executor); the next use starts new workers."""
+        if self._executor is broken:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = None
+            self.rebuilds += 1
+
+    def pids(self) -> list[int]:
+        return [p.pid for p in self.executor()._processes.values()]  # noqa: SLF001 - no public accessor
+
+    def shutdown(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+
 class LocalEvaluator:
     """Evaluates batches on this machine with ``workers`` processes (1 = in this process)."""
 
@@ -135,9 +190,9 @@ class LocalEvaluator:
         self._directory = tempfile.mkdtemp(prefix="engine_mount_fmu_")
         fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
         self.settings = dataclasses.replace(settings, fixed=dict(settings.fixed), unzip_directory=self._directory)
+        self.peak_names = ModelInterface.read(settings.fmu).peak_outputs()
         self._evaluator: DesignEvaluator | None = None
-        self._pool: ProcessPoolExecutor | None = None
-        self.pool_rebuilds = 0
+        self._pool = WorkerPool(workers, self.settings) if workers > 1 else None
         self._quiet_before = os.environ.get("ENGINE_MOUNT_FMU_QUIET")
         self._blas_limit = None
         if workers == 1:
@@ -146,30 +201,25 @@ class LocalEvaluator:
             # one BLAS thread, as in the workers: one worker is one core, and the arithmetic is
             # the same whatever the number of workers (until close)
             self._blas_limit = threadpool_limits(limits=1, user_api="blas")
-            self._evaluator = design_evaluator(self.settings)
+            try:
+                self._evaluator = design_evaluator(self.settings)
+            except BaseException:
+                self.close()
+                raise
 
-    def _start_pool(self) -> ProcessPoolExecutor:
-        """Start the workers (all of them now, not mid-study) and keep the pool in ``_pool``."""
-        saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-        os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers before numpy loads
-        try:
-            # in _pool before the workers start, so that close() shuts them down after a Ctrl-C
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=_WorkerContext(),
-                                             initializer=_worker_start, initargs=(self.settings,))
-            list(self._pool.map(_worker_pid, [0.2] * self.workers))
-        finally:
-            for key, value in saved.items():
-                if value is None:
-                    os.environ.pop(key, None)
-                else:
-                    os.environ[key] = value
-        return self._pool
+    @property
+    def pool_rebuilds(self) -> int:
+        return 0 if self._pool is None else self._pool.rebuilds
 
     def worker_pids(self) -> list[int]:
         """Process ids of the live workers (for tests that kill one)."""
-        if self._pool is None:
-            self._pool = self._start_pool()
-        return [p.pid for p in self._pool._processes.values()]  # noqa: SLF001 - no public accessor
+        return [] if self._pool is None else self._pool.pids()
+
+    def _split_pairs(self, designs: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
+        design_index, point_index = pairs(len(designs), len(self.settings.points))
+        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, self.workers),
+                                                  np.array_split(point_index, self.workers)) if len(d)]
+        return design_index, point_index, chunks
 
     def evaluate(self, designs) -> BatchResult:
         """The objective of each design (k, 8), worst case over the speeds; the (design, speed)
@@ -180,10 +230,8 @@ class LocalEvaluator:
             return BatchResult(np.zeros(0), [], np.zeros((0, points)))
         if self._evaluator is not None:
             return self._evaluator.evaluate(designs)
-        design_index, point_index = pairs(len(designs), points)
-        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, self.workers),
-                                                  np.array_split(point_index, self.workers)) if len(d)]
-        results = self._map(_worker_evaluate_pairs, chunks)
+        design_index, point_index, chunks = self._split_pairs(designs)
+        results = Pending(self._pool, _worker_evaluate_pairs, chunks).result()
         values = np.concatenate([r[0] for r in results])
         errors = [e for r in results for e in r[1]]
         return combine(values, errors, design_index, point_index, len(designs), points)
@@ -193,11 +241,17 @@ class LocalEvaluator:
         return result.values, result.errors
 
     def describe(self, designs) -> list:
-        """Every peak output at every speed of each design (see DesignEvaluator.describe)."""
+        """Every peak output at every speed of each design (see DesignEvaluator.describe); the
+        (design, speed) evaluations are split over the workers."""
         designs = np.atleast_2d(np.asarray(designs, dtype=float))
         if self._evaluator is not None:
             return self._evaluator.describe(designs)
-        return self._map(_worker_describe, [designs])[0]
+        design_index, point_index, chunks = self._split_pairs(designs)
+        results = Pending(self._pool, _worker_describe_pairs, chunks).result()
+        values = np.concatenate([r[0] for r in results])
+        errors = [e for r in results for e in r[1]]
+        return combine_descriptions(values, errors, design_index, point_index, len(designs),
+                                    len(self.settings.points), self.peak_names)
 
     @property
     def overlaps(self) -> bool:
@@ -213,7 +267,7 @@ class LocalEvaluator:
 
     def submit_group(self, optimizers: list) -> Pending:
         """One generation of these optimisers as a single task."""
-        return Pending(self, _worker_advance, [list(optimizers)], flatten=True)
+        return Pending(self._pool, _worker_advance, [list(optimizers)], flatten=True)
 
     @staticmethod
     def next_completed(in_flight: dict) -> Pending:
@@ -226,7 +280,7 @@ class LocalEvaluator:
         """One generation (ask, evaluate, tell) of each optimiser; see :meth:`submit`."""
         return self.submit(optimizers).result()
 
-    def submit(self, optimizers: list) -> "Pending":
+    def submit(self, optimizers: list):
         """Start one generation of each optimiser, the optimisers split over the workers (so that
         the ACA's own bookkeeping runs in parallel too); ``.result()`` waits for it. In between,
         the caller can do its own work (the study writes its checkpoint) while the workers compute."""
@@ -238,23 +292,15 @@ class LocalEvaluator:
             # evaluations over the workers instead, so that every worker has work
             return Deferred(lambda: advance_runs(optimizers, self._values_and_errors, self.describe))
         chunks = split_evenly(list(optimizers), self.workers)
-        return Pending(self, _worker_advance, chunks, flatten=True)
-
-    def _map(self, task, chunks: list) -> list:
-        return Pending(self, task, chunks).result()
-
-    def _replace_pool(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        self._pool = None
-        self.pool_rebuilds += 1
+        return Pending(self._pool, _worker_advance, chunks, flatten=True)
 
     def close(self) -> None:
         if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+            self._pool.shutdown()
         if self._evaluator is not None:
-            self._evaluator.instance.close()
+            self._evaluator.close()
             self._evaluator = None
+        if self._blas_limit is not None or self.workers == 1:
             if self._quiet_before is None:
                 os.environ.pop("ENGINE_MOUNT_FMU_QUIET", None)
             else:
@@ -264,71 +310,41 @@ class LocalEvaluator:
             self._blas_limit = None
         shutil.rmtree(self._directory, ignore_errors=True)
 
-    def __enter__(self) -> "LocalEvaluator":
+    def __enter__(self) -> LocalEvaluator:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
 
-class Done:
-    """A result that is already there (work done in this process)."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def result(self):
-        return self.value
-
-
-class Deferred:
-    """Work done when its result is asked for (in this process, which hands the evaluations to
-    the workers): the optimisers must not advance before the caller has taken in the previous
-    generation."""
-
-    def __init__(self, work):
-        self.work, self.value, self.done = work, None, False
-
-    def result(self):
-        if not self.done:
-            self.value, self.done, self.work = self.work(), True, None
-        return self.value
-
-
 class Pending:
-    """``task(chunk)`` for each chunk in the evaluator's worker processes, results in order.
+    """``task(chunk)`` for each chunk in the pool's worker processes, results in order.
 
     A worker that dies is replaced and the chunks without a result are submitted again (up to
-    MAX_POOL_REBUILDS times): the tasks are deterministic, so nothing changes. Several Pending
-    may be in flight; the first to see the broken pool replaces it, the others resubmit to the
-    new one.
+    MAX_POOL_REBUILDS times): the tasks are deterministic, so nothing changes.
     """
 
-    def __init__(self, evaluator: LocalEvaluator, task, chunks: list, flatten: bool = False):
-        self.evaluator, self.task, self.chunks, self.flatten = evaluator, task, chunks, flatten
+    def __init__(self, pool: WorkerPool, task, chunks: list, flatten: bool = False):
+        self.pool, self.task, self.chunks, self.flatten = pool, task, chunks, flatten
         self.results: list = [None] * len(chunks)
         self.done = [False] * len(chunks)
         self.rebuilds = 0
         self.futures: dict = {}
-        self.pool = None
+        self.executor = None
         self._submit()
 
     def _submit(self) -> None:
-        evaluator = self.evaluator
         while True:
-            if evaluator._pool is None:
-                evaluator._pool = evaluator._start_pool()
-            self.pool = evaluator._pool
+            self.executor = self.pool.executor()
             try:
-                self.futures = {i: self.pool.submit(self.task, self.chunks[i])
+                self.futures = {i: self.executor.submit(self.task, self.chunks[i])
                                 for i in range(len(self.chunks)) if not self.done[i]}
                 return
             except BrokenProcessPool:
                 self._rebuild()
 
     def _rebuild(self) -> None:
-        if self.evaluator._pool is self.pool:
-            self.evaluator._replace_pool()
+        self.pool.replace(self.executor)
         self.rebuilds += 1
         if self.rebuilds > MAX_POOL_REBUILDS:
             raise RuntimeError(f"worker processes died {self.rebuilds} times in one batch; giving up") from None

@@ -18,9 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .evaluation import BatchResult, Deferred, EvaluationSettings, design_evaluator, evaluate_batch
-from .objective import DesignEvaluator, combine, pairs
-from .study import advance_runs, split_evenly
+from ..fmu.description import ModelInterface
+from .backend import Deferred
+from .generation import advance_runs, split_evenly
+from .local import EvaluationSettings, design_evaluator, evaluate_batch
+from .objective import BatchResult, DesignEvaluator, combine, combine_descriptions, pairs
 
 PLUGIN_NAME = "engine-mount-fmu"
 TASKS_PER_THREAD = 4
@@ -59,7 +61,9 @@ class FMUPlugin(WorkerPlugin):
     def instance(self) -> DesignEvaluator:
         instance = getattr(self._local, "instance", None)
         if instance is None:
-            settings = dataclasses.replace(self.settings, fmu=str(self.fmu_file), unzip_directory=str(self.unzip_directory))
+            settings = dataclasses.replace(
+                self.settings, fmu=str(self.fmu_file), unzip_directory=str(self.unzip_directory)
+            )
             instance = design_evaluator(settings, instance_name=f"dask-{threading.get_ident()}")
             self._local.instance = instance
             with self._lock:
@@ -68,7 +72,7 @@ class FMUPlugin(WorkerPlugin):
 
     def teardown(self, worker) -> None:
         for instance in getattr(self, "_instances", []):
-            instance.instance.close()
+            instance.close()
 
 
 def _plugin(plugin_name: str) -> FMUPlugin:
@@ -82,8 +86,9 @@ def _evaluate_pairs_on_worker(task: tuple[np.ndarray, np.ndarray], plugin_name: 
     return _plugin(plugin_name).instance().evaluate_pairs(designs, point_index)
 
 
-def _describe_on_worker(designs: np.ndarray, plugin_name: str) -> list:
-    return _plugin(plugin_name).instance().describe(designs)
+def _describe_pairs_on_worker(task: tuple[np.ndarray, np.ndarray], plugin_name: str) -> tuple[np.ndarray, list]:
+    designs, point_index = task
+    return _plugin(plugin_name).instance().describe_pairs(designs, point_index)
 
 
 def _advance_on_worker(optimizers: list, plugin_name: str) -> list:
@@ -116,6 +121,7 @@ class DaskEvaluator:
         self.plugin_name = f"{PLUGIN_NAME}-{uuid.uuid4().hex[:8]}"
         plugin = FMUPlugin(Path(settings.fmu).read_bytes(), settings)
         self.client.register_plugin(plugin, name=self.plugin_name)
+        self.peak_names = ModelInterface.read(settings.fmu).peak_outputs()
 
     def _threads(self) -> int:
         workers = self.client.scheduler_info(n_workers=-1)["workers"]
@@ -128,24 +134,39 @@ class DaskEvaluator:
         points = len(self.settings.points)
         if len(designs) == 0:
             return BatchResult(np.zeros(0), [], np.zeros((0, points)))
-        design_index, point_index = pairs(len(designs), points)
-        tasks = min(len(design_index), TASKS_PER_THREAD * self._threads())
-        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, tasks),
-                                                  np.array_split(point_index, tasks)) if len(d)]
-        futures = self.client.map(_evaluate_pairs_on_worker, chunks, plugin_name=self.plugin_name,
-                                  pure=False, retries=TASK_RETRIES)
-        results = self.client.gather(futures)
-        return combine(np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]],
-                       design_index, point_index, len(designs), points)
+        design_index, point_index, values, errors = self._map_pairs(_evaluate_pairs_on_worker, designs)
+        return combine(values, errors, design_index, point_index, len(designs), points)
 
     def describe(self, designs) -> list:
         """Every peak output at every speed of each design (see DesignEvaluator.describe)."""
         designs = np.atleast_2d(np.asarray(designs, dtype=float))
-        future = self.client.submit(_describe_on_worker, designs, plugin_name=self.plugin_name, pure=False,
-                                    retries=TASK_RETRIES)
-        return future.result()
+        design_index, point_index, values, errors = self._map_pairs(_describe_pairs_on_worker, designs)
+        return combine_descriptions(values, errors, design_index, point_index, len(designs),
+                                    len(self.settings.points), self.peak_names)
 
-    overlaps = True  # the work runs on the cluster: the study writes its checkpoint meanwhile
+    def _map_pairs(self, task, designs: np.ndarray):
+        """``task`` over the (design, speed) pairs of ``designs``, a few tasks per worker thread."""
+        design_index, point_index = pairs(len(designs), len(self.settings.points))
+        tasks = min(len(design_index), TASKS_PER_THREAD * self._threads())
+        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, tasks),
+                                                  np.array_split(point_index, tasks)) if len(d)]
+        results = self.client.gather(self.client.map(task, chunks, plugin_name=self.plugin_name,
+                                                     pure=False, retries=TASK_RETRIES))
+        return design_index, point_index, np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]]
+
+    overlaps = True      # the work runs on the cluster: the study writes its checkpoint meanwhile
+    stream_groups = 0    # all runs advance together, generation by generation
+
+    @property
+    def workers(self) -> int:
+        return self._threads()
+
+    def submit_group(self, optimizers: list):
+        return self.submit(optimizers)
+
+    @staticmethod
+    def next_completed(in_flight):
+        return next(iter(in_flight))
 
     def advance(self, optimizers: list) -> list:
         return self.submit(optimizers).result()
@@ -154,7 +175,7 @@ class DaskEvaluator:
         result = self.evaluate(designs)
         return result.values, result.errors
 
-    def submit(self, optimizers: list) -> "_Gathering":
+    def submit(self, optimizers: list) -> _Gathering:
         """Start one generation of each optimiser, the runs spread over the cluster in a few tasks
         per worker thread (each task carries whole runs: their ask/tell and their evaluations).
         With fewer runs than worker threads the runs advance here and their (design, speed)
@@ -176,7 +197,7 @@ class DaskEvaluator:
         if self._owns_client:
             self.client.close()
 
-    def __enter__(self) -> "DaskEvaluator":
+    def __enter__(self) -> DaskEvaluator:
         return self
 
     def __exit__(self, *exc) -> None:

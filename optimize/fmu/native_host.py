@@ -1,4 +1,4 @@
-"""Run EngineMount.fmu in a host process without Python: the small C master of optimize/c_host/host.c.
+"""Run EngineMount.fmu in a host process without Python: the small C master of optimize/fmu/c_host/host.c.
 
 With the FMU's own Linux binary (fmu_src/native/, built by build_fmu.py where a C compiler is
 found) a host without Python needs nothing: the binary starts the interpreter recorded in
@@ -18,14 +18,16 @@ import shutil
 import subprocess
 import sys
 import sysconfig
+import xml.etree.ElementTree as ET
 import zipfile
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
-import xml.etree.ElementTree as ET
+from typing import Any
+
+from .description import MODEL_IDENTIFIER
 
 HOST_SOURCE = Path(__file__).resolve().parent / "c_host" / "host.c"
-MODEL_IDENTIFIER = "EngineMount"
 OWN_BINARY_MARK = f"binaries/linux64/{MODEL_IDENTIFIER}_bridge.so"  # only the FMU's own binary has it
 PYTHON_ENVIRONMENT = "resources/python-environment.txt"
 BARE_PATH = "/usr/local/bin:/usr/bin:/bin"

@@ -1,0 +1,207 @@
+"""What the subcommands share: option parsers, the FMU option, ``--set``, ``--out`` with
+``--overwrite``, and one way of reporting errors (one line, exit status 2; Ctrl-C one line,
+exit status 130)."""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import shutil
+import sys
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from ..fmu.description import FMUError, ModelInterface
+
+# Files an engine-mount command leaves in its --out directory: a directory holding any of them
+# is an output of this tool (which --overwrite may replace).
+TOOL_OUTPUTS = ("checkpoint.json", "results.json", "comparison.json", "significance.json", "sweep.csv",
+                "sweep.json", "orders.json")
+EXTRAS = {"distributed": "dask", "dask": "dask"}  # optional module -> the extra that installs it
+
+
+class UsageError(Exception):
+    """Bad input on the command line: reported in one line, exit status 2."""
+
+
+def report_errors(command: str, function, args, resumable: Path | None = None) -> int:
+    """Run a command; bad input becomes one line on stderr and exit status 2, Ctrl-C one line
+    and exit status 130 (with the way to continue, if ``resumable`` holds a checkpoint)."""
+    try:
+        return function(args)
+    except UsageError as error:
+        print(f"engine-mount {command}: error: {error}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as error:
+        extra = EXTRAS.get((error.name or "").split(".")[0])
+        if extra is None:
+            raise
+        print(f"engine-mount {command}: error: this needs the optional package {error.name!r}: "
+              f"pip install 'engine-mount-aca[{extra}]'", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        if resumable is not None and (resumable / "checkpoint.json").is_file():
+            after = f"continue with: engine-mount {command} --resume {resumable}"
+        else:
+            after = "nothing was saved"
+        print(f"engine-mount {command}: interrupted; {after}", file=sys.stderr)
+        return 130
+
+
+# -- option types --------------------------------------------------------------------------------
+def probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{value:g} is outside [0, 1]")
+    return value
+
+
+def positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    return value
+
+
+def assignment(text: str) -> tuple[str, str]:
+    name, separator, value = text.partition("=")
+    if not separator or not name.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not NAME=VALUE")
+    return name.strip(), value.strip()
+
+
+def speeds(text: str) -> tuple[float, ...]:
+    """W1,W2,... [rad/s]: finite, > 0 (a steady-state cycle needs a running engine), no repeats."""
+    values = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a speed in rad/s (give W1,W2,...)") from None
+        if not (math.isfinite(value) and value > 0.0):
+            raise argparse.ArgumentTypeError(f"{value:g} rad/s is not allowed: every speed must be finite and > 0 "
+                                             "rad/s (a steady-state cycle needs a running engine)")
+        if value in values:
+            raise argparse.ArgumentTypeError(f"{value:g} rad/s is listed twice")
+        values.append(value)
+    return tuple(values)
+
+
+# -- shared options ------------------------------------------------------------------------------
+def add_fmu_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fmu", type=Path, default=None,
+                        help="the FMU (default: EngineMount.fmu of this installation, built on first use into a "
+                             "per-user cache; engine-mount build-fmu writes one elsewhere)")
+
+
+def add_set_option(parser: argparse.ArgumentParser, restriction: str = "") -> None:
+    parser.add_argument("--set", dest="fixed", action="append", type=assignment, default=[], metavar="NAME=VALUE",
+                        help="set an FMU parameter for every evaluation; repeatable" + restriction
+                             + " (engine-mount parameters lists them)")
+
+
+def add_workers_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--workers", type=positive_int, default=1,
+                        help="worker processes evaluating candidates, each holding one FMU instance (default 1; "
+                             "same results)")
+
+
+def add_out_options(parser: argparse.ArgumentParser, produces: str, required: bool = True) -> None:
+    parser.add_argument("--out", type=Path, required=required, metavar="DIR", help=f"output directory ({produces})")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the results an earlier command left in --out (default: refuse)")
+
+
+def add_progress_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+# -- the FMU and its parameters ------------------------------------------------------------------
+def resolve_fmu(path: Path | None) -> Path:
+    """--fmu if given (it must exist), else the cached FMU of this installation."""
+    if path is None:
+        from ..fmu.cache import cached_fmu
+
+        return cached_fmu(report=lambda text: print(text, file=sys.stderr, flush=True))
+    if not path.is_file():
+        raise UsageError(f"--fmu {str(path)!r}: no such file (build one with `engine-mount build-fmu --output "
+                         f"{path}`, or leave --fmu out to use this installation's)")
+    return path
+
+
+def read_interface(fmu: Path) -> ModelInterface:
+    try:
+        return ModelInterface.read(fmu)
+    except FMUError as error:
+        raise UsageError(str(error)) from None
+
+
+def fixed_parameters(interface: ModelInterface, assignments: Iterable[tuple[str, str]],
+                     reserved: dict[str, str] | None = None) -> dict:
+    """--set values converted to the FMU's types; a design variable, or a name in ``reserved``
+    (name -> why the command sets it itself), is refused."""
+    fixed = {}
+    design = set(interface.design.names)
+    for name, value in assignments:
+        if name in design:
+            raise UsageError(f"--set {name}={value}: {name} is a design variable, chosen by the optimiser")
+        if reserved and name in reserved:
+            raise UsageError(f"--set {name}={value}: {reserved[name]}")
+        try:
+            fixed[name] = interface.convert(name, value)
+        except ValueError as error:
+            raise UsageError(f"--set {name}={value}: {error}") from None
+    return fixed
+
+
+# -- the output directory ------------------------------------------------------------------------
+def _holds_results(out: Path) -> bool:
+    return any((out / name).exists() for name in TOOL_OUTPUTS)
+
+
+@contextlib.contextmanager
+def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[Path]:
+    """The checked ``--out`` directory for a new result. It is refused if it holds an earlier
+    result (unless ``overwrite``, which removes that directory first); directories made here are
+    removed again if the command ends before it wrote a result, so a rejected run leaves nothing."""
+    if out is None:
+        raise UsageError(f"--out DIR is required (where {what} goes)")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {str(out)!r} is not a directory")
+    if out.is_dir() and _holds_results(out):
+        if not overwrite:
+            found = ", ".join(name for name in TOOL_OUTPUTS if (out / name).exists())
+            resume = (f"; it is a study: continue it with --resume {out}" if (out / "checkpoint.json").exists()
+                      else "")
+            raise UsageError(f"--out {str(out)!r} already holds {found} of an earlier command{resume}; add "
+                             "--overwrite to replace it, or choose another directory (nothing was changed)")
+        shutil.rmtree(out)
+    first_made = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as error:
+        raise UsageError(f"--out {str(out)!r} is not a writable directory: {error.strerror or error}") from None
+    try:
+        yield out
+    except BaseException:
+        if first_made is not None and not _holds_results(out):
+            shutil.rmtree(first_made, ignore_errors=True)
+        raise
+
+
+def resume_directory(resume: Path, out: Path | None) -> Path:
+    """The directory of a study to continue: it must hold a checkpoint (nothing is created)."""
+    if out is not None and out.resolve() != resume.resolve():
+        raise UsageError(f"--out {out} and --resume {resume} differ; a resumed study stays in its directory")
+    if not (resume / "checkpoint.json").is_file():
+        raise UsageError(f"--resume {str(resume)!r}: no checkpoint.json there (was a study started in it?)")
+    return resume

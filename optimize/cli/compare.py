@@ -1,0 +1,125 @@
+"""``engine-mount compare`` and ``engine-mount significance``."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from .. import compare
+from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
+from .common import (
+    UsageError,
+    add_fmu_option,
+    add_out_options,
+    add_progress_option,
+    add_set_option,
+    add_workers_option,
+    fixed_parameters,
+    output_directory,
+    positive_int,
+    read_interface,
+    report_errors,
+    resolve_fmu,
+)
+from .optimise import speeds_for
+
+
+def register(parser, command: str) -> None:
+    if command == "significance":
+        parser.add_argument(
+            "--study", type=Path, required=True, help="directory of a complete study (its results.json)"
+        )
+        add_out_options(parser, "significance.json, significance.md")
+        parser.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+        parser.set_defaults(func=lambda args: report_errors("significance", run_significance, args))
+        return
+    from ..fmu.description import DEFAULT_OBJECTIVE
+    from .common import speeds
+
+    add_fmu_option(parser)
+    add_out_options(parser, "comparison.json, comparison.md, comparison.png")
+    parser.add_argument("--objective", default=DEFAULT_OBJECTIVE, metavar="NAME",
+                        help=f"the peak output of the FMU to minimise (default {DEFAULT_OBJECTIVE})")
+    parser.add_argument("--omega", type=speeds, default=None, metavar="W1,W2,...",
+                        help="engine speeds [rad/s]: worst case over these, each at its own steady state")
+    parser.add_argument("--budgets", type=positive_int, nargs="+", default=list(compare.DEFAULT_BUDGETS),
+                        help="evaluation budgets (default 200 500 1000 5000)")
+    parser.add_argument("--seeds", type=positive_int, default=compare.DEFAULT_SEEDS,
+                        help=f"seeds per optimiser and budget (default {compare.DEFAULT_SEEDS})")
+    parser.add_argument("--seed", type=int, default=0, help="first seed; seeds are SEED .. SEED+SEEDS-1 (default 0)")
+    parser.add_argument("--optimizers", nargs="+", choices=compare.OPTIMIZERS, default=list(compare.OPTIMIZERS),
+                        help="which optimisers (default all)")
+    add_workers_option(parser)
+    add_set_option(parser, " (--set omega=W: the single start speed)")
+    parser.add_argument("--reference-starts", type=positive_int, default=50,
+                        help="independent local solves for D* (default 50)")
+    add_progress_option(parser)
+    parser.set_defaults(func=lambda args: report_errors("compare", run_compare, args))
+
+
+def run_compare(args) -> int:
+    fmu = resolve_fmu(args.fmu)
+    interface = read_interface(fmu)
+    fixed = fixed_parameters(interface, args.fixed)
+    try:
+        objective = interface.check_objective(args.objective)
+    except ValueError as error:
+        raise UsageError(f"--objective {args.objective}: {error}") from None
+    speeds, horizons = speeds_for(args.omega, None, fixed, interface)
+    budgets = sorted(set(args.budgets))
+    seeds = list(range(args.seed, args.seed + args.seeds))
+    optimizers = [n for n in compare.OPTIMIZERS if n in args.optimizers]
+    with output_directory(args.out, args.overwrite, "comparison.json") as out:
+        bar = None
+        if not args.no_progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(optimizers) * len(budgets) * len(seeds), unit="run", dynamic_ncols=True,
+                       file=sys.stderr)
+
+        def progress(name):
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(name)
+
+        try:
+            results = compare.comparison(fmu, interface, fixed, objective, speeds, horizons, budgets, seeds,
+                                         optimizers, args.workers, args.reference_starts, progress,
+                                         announce=lambda text: print(text, file=sys.stderr))
+        except compare.ComparisonError as error:
+            raise UsageError(str(error)) from None
+        finally:
+            if bar is not None:
+                bar.close()
+        atomic_write_bytes(out / "comparison.png", compare.figure(results))
+        atomic_write_text(out / "comparison.md", compare.markdown(results))
+        atomic_write_json(out / "comparison.json", results)
+    print(compare.markdown(results))
+    if results["below_reference"]:
+        print(f"engine-mount compare: {len(results['below_reference'])} run(s) below D*: see comparison.json",
+              file=sys.stderr)
+    print(f"Results in {out}/: comparison.json, comparison.md, comparison.png ({results['wall_time_s']:.0f} s)")
+    return 0
+
+
+def run_significance(args) -> int:
+    from ..reduced import reduced_problem, solve_reference
+
+    try:
+        results = read_json(args.study / "results.json")
+    except (OSError, ValueError) as error:
+        raise UsageError(f"--study {str(args.study)!r}: cannot read results.json: {error}") from None
+    if results.get("status") != "complete":
+        raise UsageError(f"--study {str(args.study)!r}: the study is not complete (continue it with --resume)")
+    settings = results["settings"]
+    fixed = dict(settings.get("fixed_parameters") or {})
+    problem = reduced_problem({k: v for k, v in fixed.items() if k != "omega"}, settings.get("horizons_s"),
+                              objective=compare.study_objective(results),
+                              speeds=settings.get("speeds_rad_s") or None)
+    d_star = solve_reference(problem, starts=20, grid=False).value
+    record = compare.significance(results, args.alpha, d_star)
+    record["study"] = str(args.study)
+    with output_directory(args.out, args.overwrite, "significance.json") as out:
+        atomic_write_text(out / "significance.md", compare.significance_markdown(record))
+        atomic_write_json(out / "significance.json", record)
+    print(compare.significance_markdown(record))
+    return 0

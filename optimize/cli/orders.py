@@ -1,0 +1,76 @@
+"""``engine-mount orders [--design RESULTS_DIR] [--omega W] --out DIR``."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+from .. import orders
+from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1, DesignError, load_best_design
+from ..fmu.description import SPEED_INPUT
+from ..io import atomic_write_bytes, atomic_write_json, file_sha256
+from .common import (
+    UsageError,
+    add_fmu_option,
+    add_out_options,
+    add_set_option,
+    fixed_parameters,
+    output_directory,
+    read_interface,
+    report_errors,
+    resolve_fmu,
+)
+
+RESERVED = {name: f"the order analysis sets {name} itself" + (" (use --omega)" if name == SPEED_INPUT else "")
+            for name in EVALUATION_SETTINGS}
+
+
+def register(parser, command: str) -> None:
+    parser.add_argument("--design", type=Path, default=None, metavar="RESULTS_DIR",
+                        help="also analyse the best design of this study or run (its results.json, label "
+                             "'optimum'); its fixed parameters and speed apply too, --set and --omega override them")
+    parser.add_argument("--omega", type=float, default=None, metavar="RAD_S",
+                        help="engine speed [rad/s] (default: the study's, else the FMU's start value)")
+    add_fmu_option(parser)
+    add_set_option(parser, " (not omega, start_in_steady_state or settle_time)")
+    add_out_options(parser, "orders.json, orders.png")
+    parser.set_defaults(func=lambda args: report_errors("orders", run, args))
+
+
+def run(args) -> int:
+    if args.omega is not None and not (math.isfinite(args.omega) and args.omega > 0.0):
+        raise UsageError(f"--omega {args.omega:g}: must be a finite speed > 0 rad/s (a stopped engine has no "
+                         "steady cycle)")
+    fmu = resolve_fmu(args.fmu)
+    interface = read_interface(fmu)
+    space = interface.design
+    study = None
+    fixed: dict[str, Any] = {}
+    omega = args.omega
+    if args.design is not None:
+        try:
+            study = load_best_design(args.design, space)
+            fixed.update(study.engine_parameters(interface.convert))
+        except DesignError as error:
+            raise UsageError(f"--design {error}") from None
+        if omega is None and SPEED_INPUT in study.fixed_parameters:
+            omega = float(study.fixed_parameters[SPEED_INPUT])
+    fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
+    if omega is None:
+        omega = interface.start_speed()
+    designs = {"unbalanced": space.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1}
+    if study is not None:
+        designs["optimum"] = study.design
+    try:
+        analysis = orders.order_analysis(fmu, fixed, omega, designs)
+    except orders.OrderAnalysisError as error:
+        raise UsageError(f"the FMU rejects these settings at omega = {omega:g} rad/s: {error.message}") from None
+    analysis["fmu"] = str(fmu)
+    analysis["fmu_sha256"] = file_sha256(fmu)
+    analysis["study_design"] = study.record(space) if study is not None else None
+    with output_directory(args.out, args.overwrite, "orders.json") as out:
+        atomic_write_bytes(out / "orders.png", orders.orders_figure(analysis))
+        atomic_write_json(out / "orders.json", analysis)
+    print(orders.orders_table(analysis, mount=2))
+    print(f"\nResults in {out}/: orders.json, orders.png")
+    return 0

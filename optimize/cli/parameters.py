@@ -1,0 +1,68 @@
+"""``engine-mount parameters [--json] [NAME ...]``: every parameter of the FMU with its unit,
+default, allowed range and description, from the model's parameter table (the same table the
+FMU registers its variables from and checks every value against)."""
+from __future__ import annotations
+
+import json
+import sys
+
+from .common import UsageError, report_errors
+
+
+def register(parser, command: str) -> None:
+    parser.add_argument("names", nargs="*", metavar="NAME", help="only these parameters (default: all)")
+    parser.add_argument("--json", action="store_true", help="JSON instead of a table")
+    parser.set_defaults(func=lambda args: report_errors("parameters", run, args))
+
+
+def rows() -> list[dict]:
+    """One record per parameter, then the input omega."""
+    from fmu_src import parameters, simulation
+
+    out = []
+    for spec in parameters.PARAMETERS:
+        out.append(
+            {
+                "name": spec.name,
+                "kind": {float: "Real", bool: "Boolean", str: "String", int: "Integer"}[spec.kind],
+                "unit": spec.unit,
+                "default": spec.default,
+                "allowed": spec.allowed_text(),
+                "tunable": spec.tunable,
+                "design_variable": spec.design,
+                "description": spec.description,
+            }
+        )
+    unit, description = simulation.OMEGA_INPUT
+    out.append({"name": "omega", "kind": "Real (input)", "unit": unit, "default": parameters.OMEGA_START,
+                "allowed": "a finite engine speed >= 0 rad/s (0 = engine stopped)", "tunable": True,
+                "design_variable": False, "description": description + "; --set omega=W sets its start value"})
+    return out
+
+
+def run(args) -> int:
+    records = rows()
+    if args.names:
+        known = {r["name"]: r for r in records}
+        unknown = [n for n in args.names if n not in known]
+        if unknown:
+            import difflib
+
+            hints = [m for n in unknown for m in difflib.get_close_matches(n, list(known), n=3, cutoff=0.6)]
+            raise UsageError(f"unknown parameter(s) {', '.join(unknown)}" + (f"; did you mean {', '.join(hints)}?"
+                                                                             if hints else ""))
+        records = [known[n] for n in args.names]
+    if args.json:
+        print(json.dumps(records, indent=1))
+        return 0
+    width = max(len(r["name"]) for r in records)
+    for r in records:
+        default = json.dumps(r["default"]) if isinstance(r["default"], (str, bool)) else f"{r['default']:g}"
+        unit = f" {r['unit']}" if r["unit"] not in ("", "1") else ""
+        flags = ", ".join(f for f, on in (("design variable", r["design_variable"]),
+                                          ("tunable while running", r["tunable"] and not r["design_variable"])) if on)
+        print(f"{r['name']:<{width}}  {default}{unit}  [{r['kind']}{'; ' + flags if flags else ''}]")
+        print(f"{'':<{width}}  allowed: {r['allowed']}")
+        print(f"{'':<{width}}  {r['description']}")
+    sys.stdout.flush()
+    return 0

@@ -1,0 +1,72 @@
+"""``engine-mount sweep --omega LOW:HIGH:N [--design RESULTS_DIR] [--set NAME=VALUE ...] --out DIR``."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from .. import sweep
+from ..designs import DesignError, load_best_design
+from .common import (
+    UsageError,
+    add_fmu_option,
+    add_out_options,
+    add_set_option,
+    add_workers_option,
+    fixed_parameters,
+    output_directory,
+    read_interface,
+    report_errors,
+    resolve_fmu,
+)
+
+RESERVED = {name: f"the sweep sets {name} itself (each speed of --omega in steady state, over one whole cycle)"
+            for name in sweep.SWEEP_SETTINGS}
+
+
+def register(parser, command: str) -> None:
+    parser.add_argument("--omega", required=True, metavar="LOW:HIGH:N",
+                        help="N equally spaced speeds from LOW to HIGH rad/s (LOW > 0, HIGH > LOW, N >= 2)")
+    parser.add_argument("--design", type=Path, default=None, metavar="RESULTS_DIR",
+                        help="also sweep the best design of this study or run (its results.json); its fixed "
+                             "parameters apply too, --set overrides them")
+    add_fmu_option(parser)
+    add_set_option(parser, " (not omega, start_in_steady_state or settle_time, which the sweep sets)")
+    add_workers_option(parser)
+    add_out_options(parser, "sweep.csv, sweep.png, sweep.json")
+    parser.set_defaults(func=lambda args: report_errors("sweep", run, args))
+
+
+def run(args) -> int:
+    try:
+        low, high, count = sweep.parse_speed_range(args.omega)
+    except ValueError as error:
+        raise UsageError(f"--omega {error}") from None
+    fmu = resolve_fmu(args.fmu)
+    interface = read_interface(fmu)
+    space = interface.design
+    study = None
+    fixed: dict[str, Any] = {}
+    if args.design is not None:
+        try:
+            study = load_best_design(args.design, space)
+            fixed.update(study.engine_parameters(interface.convert))
+        except DesignError as error:
+            raise UsageError(f"--design {error}") from None
+    fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
+    designs = {"unbalanced": space.unbalanced}
+    if study is not None:
+        designs["design"] = study.design
+    try:
+        result = sweep.run_sweep(fmu, fixed, sweep.speeds(low, high, count), designs, workers=args.workers)
+    except sweep.SweepError as error:  # the message names the speed
+        raise UsageError(f"the FMU rejects these settings: {error.message}") from None
+    natural = sweep.natural_frequencies(fixed)
+    metadata = sweep.sweep_metadata(result, fmu, fixed, natural, study.record(space) if study else None)
+    with output_directory(args.out, args.overwrite, "sweep.csv") as out:
+        sweep.write_sweep(out, result, metadata, natural)
+    dynamic = sweep.PEAK_OUTPUTS.index("peak_dynamic_mount_displacement")
+    for label, peaks in result.peaks.items():
+        print(f"{label}: peak dynamic mount displacement {1e3 * peaks[:, dynamic].min():.4f} to "
+              f"{1e3 * peaks[:, dynamic].max():.4f} mm over {low:g} to {high:g} rad/s ({count} speeds)")
+    print(f"Results in {out}/: sweep.csv, sweep.png, sweep.json")
+    return 0

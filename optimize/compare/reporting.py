@@ -1,0 +1,199 @@
+"""The comparison's outputs: Markdown table and figure."""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from .. import report
+from .optimizers import OPTIMIZERS
+
+LABELS = {"aca": "ACA (paper, Pc 0.6, Pm 0.05)", "differential_evolution": "differential evolution (scipy)",
+          "cma_es": "CMA-ES (cma)", "nelder_mead": "multistart Nelder-Mead (scipy)",
+          "random_search": "random search"}
+
+
+def _gap_text(percent: float) -> str:
+    return f"{percent:.3g}"
+
+
+def shown(si_unit: str) -> tuple[float, str, int]:
+    """(factor from SI, unit, decimals) the comparison shows the objective in: mm or N."""
+    factor, unit, _ = report.scaled(si_unit, 1.0)
+    return factor, unit, {"mm": 5, "N": 3}.get(unit, 6)
+
+
+def _speeds_text(settings: dict) -> str:
+    speeds = settings.get("speeds_rad_s") or []
+    if len(speeds) > 1:
+        return f", worst case over {', '.join(f'{w:g}' for w in speeds)} rad/s"
+    return f" at {speeds[0]:g} rad/s" if speeds else ""
+
+
+def markdown(results: dict) -> str:
+    ref = results["reference"]
+    d_star = ref["D_star"]
+    settings = results["settings"]
+    objective = settings.get("objective", ref.get("objective"))
+    si_unit = settings["unit"]
+    factor, unit, decimals = shown(si_unit)
+    budgets = settings["budgets"]
+    rows = {(s["optimizer"], s["budget"]): s for s in results["summary"]}
+    names = [n for n in OPTIMIZERS if any(k[0] == n for k in rows)]
+    lines = [
+        "# Optimiser comparison on EngineMount.fmu",
+        "",
+        f"Objective: {objective}{_speeds_text(settings)}. Best value after a budget of evaluations, over "
+        f"{len(settings['seeds'])} seeds per optimiser and budget: median [interquartile range] in {unit}, and the "
+        f"gap to the global optimum D* = {factor * d_star:.{decimals + 1}f} {unit} in % of D* (median [IQR]). "
+        f"Unbalanced engine: {factor * ref['unbalanced']:.{decimals + 1}f} {unit}, so the best possible reduction is "
+        f"{ref['reduction_vs_unbalanced_percent']:.2f} %.",
+        "",
+        "| optimiser | " + " | ".join(f"{b} evaluations" for b in budgets) + " |",
+        "| --- | " + " | ".join("---" for _ in budgets) + " |",
+    ]
+    for name in names:
+        cells = []
+        for b in budgets:
+            s = rows.get((name, b))
+            cells.append("–" if s is None else
+                         f"{factor * s['median']:.{decimals}f} [{factor * s['q25']:.{decimals}f}, "
+                         f"{factor * s['q75']:.{decimals}f}]")
+        lines.append(f"| {LABELS[name]} | " + " | ".join(cells) + " |")
+    lines += ["", "Gap to D* [% of D*], median [IQR]:", "",
+              "| optimiser | " + " | ".join(f"{b}" for b in budgets) + " |",
+              "| --- | " + " | ".join("---" for _ in budgets) + " |"]
+    for name in names:
+        cells = []
+        for b in budgets:
+            s = rows.get((name, b))
+            cells.append("–" if s is None else
+                         f"{_gap_text(s['median_gap_percent'])} [{_gap_text(s['q25_gap_percent'])}, "
+                         f"{_gap_text(s['q75_gap_percent'])}]")
+        lines.append(f"| {LABELS[name]} | " + " | ".join(cells) + " |")
+    if results.get("aca_vs_best_baseline"):
+        lines += ["", "ACA against the best baseline (lowest median) at each budget; two-sided Mann-Whitney U "
+                  "over the seeds:", "",
+                  "| budget | ACA gap [%] | best baseline | its gap [%] | P(ACA lower) | p | ACA rank of "
+                  f"{len(names)} |", "| --- | --- | --- | --- | --- | --- | --- |"]
+        for c in results["aca_vs_best_baseline"]:
+            lines.append(f"| {c['budget']} | {_gap_text(c['aca_median_gap_percent'])} | {LABELS[c['best_baseline']]} | "
+                         f"{_gap_text(c['baseline_median_gap_percent'])} | {c['probability_aca_lower']:.2f} | "
+                         f"{c['mann_whitney_p']:.3g} | {c['aca_rank_by_median']} |")
+    if "aca" in names:
+        used = []
+        for b in budgets:
+            e = [r["evaluations"] for r in results["runs"] if r["optimizer"] == "aca" and r["budget"] == b]
+            used.append(f"{b}: {int(np.median(e))} ({min(e)}–{max(e)})")
+        lines += ["", "Evaluations the ACA used, median (range); it stops at the budget or when its iterations "
+                  "are done: " + ", ".join(used) + ". Every baseline uses its whole budget."]
+    solves = ref["local_solves"]
+    lines += [
+        "",
+        "## Reference optimum D*",
+        "",
+        f"- D* = {d_star!r} {si_unit}; certified dual lower bound "
+        f"{ref['D_star_lower_bound']!r} {si_unit} (gap {ref['certified_gap_relative']:.2g} of D*).",
+        f"- {solves['starts']} SLSQP solves from random designs agree within {solves['relative_spread']:.2g} of D* "
+        f"(required: {solves['agreement_tolerance_relative']:g}).",
+        f"- The optimal design evaluates to {ref['design_value_fmu']!r} {si_unit} on the FMU.",
+        f"- c* = (a0, b0, a1, b1) = ({ref['coefficients']['a0_kg']:.6f} kg, {ref['coefficients']['b0_kg']:.6f} kg, "
+        f"{ref['coefficients']['a1_kg_m']:.6f} kg m, {ref['coefficients']['b1_kg_m']:.6f} kg m); one optimal design: "
+        f"m = {', '.join(f'{m:.4f}' for m in ref['design']['balancer_mass'])} kg, "
+        f"Δ = {', '.join(f'{a:.2f}' for a in ref['design']['balancer_lead_angle'])} deg.",
+    ]
+    if results["below_reference"]:
+        lines += ["", f"**{len(results['below_reference'])} run(s) reported a value below D*: see comparison.json.**"]
+    iters = results["aca_iterations"]
+    lines += ["", "ACA iterations per budget (all pilot runs reach the budget): "
+              + ", ".join(f"{b}: {iters[str(b)]['iterations']}" for b in budgets if str(b) in iters) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def best_after(trace: list, evaluations: np.ndarray) -> np.ndarray:
+    """Best-so-far value after each number of ``evaluations`` (NaN before the first)."""
+    if not trace:
+        return np.full(len(evaluations), np.nan)
+    at = np.array([t[0] for t in trace])
+    best = np.array([t[1] for t in trace])
+    index = np.searchsorted(at, evaluations, side="right") - 1
+    return np.where(index >= 0, best[np.maximum(index, 0)], np.nan)
+
+
+def figure(results: dict) -> bytes:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    d_star = results["reference"]["D_star"]
+    objective = results["settings"]["objective"]
+    factor, unit, decimals = shown(results["settings"]["unit"])
+    budget = max(results["settings"]["budgets"])
+    grid = np.unique(np.round(np.geomspace(1, budget, 400)).astype(int))
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
+    for name in OPTIMIZERS:
+        runs = [r for r in results["runs"] if r["optimizer"] == name and r["budget"] == budget]
+        if not runs:
+            continue
+        curves = np.array([best_after(r["trace"], grid) for r in runs])
+        with np.errstate(all="ignore"):
+            q25, median, q75 = np.nanpercentile(curves, [25, 50, 75], axis=0)
+        line, = left.plot(grid, factor * median, label=LABELS[name])
+        left.fill_between(grid, factor * q25, factor * q75, color=line.get_color(), alpha=0.2)
+        gap = lambda v: 100.0 * (v - d_star) / d_star  # noqa: E731
+        right.plot(grid, gap(median), color=line.get_color(), label=LABELS[name])
+        right.fill_between(grid, gap(q25), gap(q75), color=line.get_color(), alpha=0.2)
+    left.axhline(factor * d_star, color="k", ls="--", lw=1, label=f"D* = {factor * d_star:.{decimals}f} {unit}")
+    left.set_xscale("log")
+    left.set_xlabel("evaluations")
+    left.set_ylabel(f"best {objective}{_speeds_text(results['settings'])} [{unit}]", fontsize=8)
+    left.set_title(f"best so far (runs with budget {budget}): median, IQR band")
+    left.legend(fontsize=8)
+    right.set_xscale("log")
+    right.set_yscale("log")
+    right.set_xlabel("evaluations")
+    right.set_ylabel("gap to D* [% of D*]")
+    right.set_title("gap to the global optimum D* (D* itself: 0)")
+    right.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=120)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def significance_markdown(report: dict) -> str:  # noqa: F811 - the significance record, not the module
+    d_star = report["D_star"]
+    objective = report.get("objective", "peak_mount_displacement")
+    factor, unit, decimals = shown(report["study_settings"]["units"][objective])
+    lines = ["# Crossover x mutation: significance over runs", "",
+             f"Final best D = {objective}{_speeds_text(report['study_settings'])} of each run "
+             f"({report['study_settings']['iterations']} iterations, "
+             f"{report['combinations'][0]['runs']} runs per combination, common random numbers)."]
+    if d_star is not None:
+        lines.append(f"Gap in % of D* = {factor * d_star:.{decimals + 1}f} {unit}.")
+    lines += ["", f"| rank | Pc | Pm | median [{unit}] | IQR [{unit}] | mean [{unit}] | gap to D* [%] |",
+              "| --- | --- | --- | --- | --- | --- | --- |"]
+    for c in sorted(report["combinations"], key=lambda c: c["rank_by_median"]):
+        gap = f"{c['median_gap_percent']:.3g}" if "median_gap_percent" in c else "–"
+        lines.append(f"| {c['rank_by_median']} | {c['crossover']:g} | {c['mutation']:g} | "
+                     f"{factor * c['median']:.{decimals}f} | {factor * c['q25']:.{decimals}f} – "
+                     f"{factor * c['q75']:.{decimals}f} | {factor * c['mean']:.{decimals}f} | {gap} |")
+    kw = report["kruskal_wallis"]
+    lines += ["", f"Kruskal-Wallis across the {len(report['combinations'])} combinations: H = {kw['H']:.3f}, "
+              f"p = {kw['p']:.3g}."]
+    if report["friedman"] is not None:
+        fr = report["friedman"]
+        lines.append(f"Friedman (paired by run/seed): chi2 = {fr['chi2']:.3f}, p = {fr['p']:.3g}.")
+    b = report["best_by_median"]
+    lines += ["", f"Best by median: Pc {b['crossover']:g}, Pm {b['mutation']:g}; against each other combination "
+              "(two-sided; Holm-adjusted over the comparisons):", "",
+              "| Pc | Pm | Mann-Whitney U | p | p (Holm) | P(best lower) | Wilcoxon p | p (Holm) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for p in report["best_vs_others"]:
+        lines.append(f"| {p['crossover']:g} | {p['mutation']:g} | {p['mann_whitney_u']:.0f} | "
+                     f"{p['mann_whitney_p']:.3g} | "
+                     f"{p.get('mann_whitney_p_holm', float('nan')):.3g} | {p['probability_best_lower']:.2f} | "
+                     f"{p.get('wilcoxon_p', float('nan')):.3g} | {p.get('wilcoxon_p_holm', float('nan')):.3g} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,349 @@
+"""Build EngineMount.fmu (FMI 2.0 co-simulation) from the physics package with pythonfmu.
+
+    engine-mount build-fmu [--output PATH]   # or, in a checkout: python build_fmu.py
+    engine-mount build-fmu --binary stock    # pythonfmu's binary on Linux too (no compiler needed)
+    engine-mount build-fmu --reference-results dist/EngineMount_ref.csv
+
+pythonfmu packs the slave and its Python sources; the build then completes the
+modelDescription.xml that pythonfmu leaves partial: a unit on every Real with UnitDefinitions,
+``min``/``max`` where a parameter's range is closed, ModelStructure/InitialUnknowns, the design
+space (bounds and periodicity of the design variables, in the tool's VendorAnnotations, read by
+:mod:`optimize.fmu.description`), the project's version, and a deterministic GUID derived from
+the sources. The physics
+package is renamed inside the FMU (``engine_mount_physics_<hash>``) so that it cannot collide
+with a module that a Python host (fmpy, libcosimpy) has already imported, or with another
+build of this FMU loaded in the same process.
+
+On Linux the FMU gets its own binary (fmu_src/native/, compiled with the machine's C
+compiler against this interpreter's headers): binaries/linux64/EngineMount.so and
+EngineMount_bridge.so, and resources/python-environment.txt, which records this interpreter
+(libpython, home, site-packages) for hosts without Python. Without a compiler or Python headers
+it falls back to pythonfmu's stock binary, with a warning. win64 keeps pythonfmu's DLL.
+docs/fmi-tools.md explains both.
+"""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import uuid
+import warnings
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+import fmu_src
+
+from .. import __version__
+from ..io import atomic_write_bytes
+from .description import MODEL_IDENTIFIER, TOOL_NAME
+from .native_host import find_compiler, fmi_headers, python_embedding
+
+SOURCE = Path(fmu_src.__file__).resolve().parent  # the physics package, installed or in a checkout
+PHYSICS_MODULES = ("__init__", "parameters", "pressure", "mounts", "forces", "rk4", "model", "simulation")
+NATIVE_SOURCE = SOURCE / "native"
+NATIVE_FILES = ("loader.c", "bridge.c", "engine_mount_bridge.h")
+PYTHON_ENVIRONMENT = "resources/python-environment.txt"  # read by the loader (loader.c)
+BINARY_CHOICES = ("auto", "native", "stock")
+# What the FMU's Python code imports: shipped as resources/requirements.txt for `pythonfmu deploy`.
+REQUIREMENTS = "numpy>=1.26,<3\nscipy>=1.11,<2\n"
+
+# SI base-unit exponents (and factor) of every unit the FMU uses.
+UNITS = {
+    "m": {"m": 1},
+    "kg": {"kg": 1},
+    "s": {"s": 1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N/m": {"kg": 1, "s": -2},
+    "N.s/m": {"kg": 1, "s": -1},
+    "Pa": {"kg": 1, "m": -1, "s": -2},
+    "kg.m2": {"kg": 1, "m": 2},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "deg": {"rad": 1, "factor": math.pi / 180.0},
+    "1": {},
+}
+
+def variable_units() -> dict[str, str]:
+    from fmu_src import parameters, simulation
+
+    units = {spec.name: spec.unit for spec in parameters.PARAMETERS if spec.kind is float}
+    units["omega"] = simulation.OMEGA_INPUT[0]
+    units.update({name: unit for name, (unit, _) in simulation.OUTPUTS.items()})
+    return units
+
+
+def source_digest() -> str:
+    import pythonfmu
+
+    digest = hashlib.sha256(pythonfmu.__version__.encode())
+    for name in PHYSICS_MODULES + ("EngineMount",):
+        digest.update((SOURCE / f"{name}.py").read_bytes())
+    for name in NATIVE_FILES:
+        digest.update((NATIVE_SOURCE / name).read_bytes())
+    digest.update(REQUIREMENTS.encode())
+    digest.update(ENTRY_MODULE.encode())
+    digest.update(__version__.encode())
+    digest.update(Path(__file__).read_bytes())  # how the archive is completed is part of the FMU too
+    return digest.hexdigest()
+
+
+# pythonfmu loads this module; {package} is the renamed physics package. pythonfmu 0.7 executes
+# it again on every fmi2Instantiate and then releases one reference too many to its namespace
+# (without the balancing list below, instantiation fails within 20 cycles); keeping the module
+# this small makes the repeated execution create nothing else (0.2 KiB per instantiation).
+ENTRY_MODULE = '''"""pythonfmu entry module of EngineMount.fmu (written by build_fmu.py): the slave class
+lives in the physics package beside it. The list holds one reference to this namespace per
+execution, balancing the one pythonfmu 0.7 releases too many on every fmi2Instantiate."""
+from {package}.EngineMount import EngineMount
+
+_namespace = globals()
+_namespace.setdefault("_references", []).append(_namespace)
+'''
+
+
+def stage_sources(directory: Path, digest: str) -> tuple[Path, Path]:
+    """Copy the physics package (slave included) under a build-unique name and write the entry
+    module pythonfmu loads; return (entry module, package)."""
+    package_name = f"engine_mount_physics_{digest[:12]}"
+    package = directory / package_name
+    package.mkdir()
+    for name in PHYSICS_MODULES + ("EngineMount",):
+        shutil.copy2(SOURCE / f"{name}.py", package / f"{name}.py")
+    script = directory / f"engine_mount_slave_{digest[:12]}.py"
+    script.write_text(ENTRY_MODULE.format(package=package_name), encoding="utf-8")
+    (directory / "requirements.txt").write_text(REQUIREMENTS, encoding="utf-8")
+    return script, package
+
+
+def guid_for(digest: str) -> str:
+    """The FMU's GUID: a function of its sources, so the same sources give the same GUID."""
+    return "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"engine-mount-aca/{digest}")) + "}"
+
+
+def _closed_bounds(spec) -> dict[str, str]:
+    """FMI ``min``/``max`` (inclusive) for the closed ends of a parameter's range; an open end
+    (a strictly positive quantity) has none, the FMU's own check then names the rule."""
+    bounds = {}
+    if spec.minimum is not None and not spec.exclusive_minimum:
+        bounds["min"] = repr(float(spec.minimum))
+    if spec.maximum is not None and not spec.exclusive_maximum:
+        bounds["max"] = repr(float(spec.maximum))
+    return bounds
+
+
+def design_annotations() -> ET.Element:
+    """VendorAnnotations with the design space: each design variable's bounds and whether it is
+    periodic (a lead angle lives on [0, 360) deg), in the optimiser's order."""
+    from fmu_src import parameters
+
+    annotations = ET.Element("VendorAnnotations")
+    tool = ET.SubElement(annotations, "Tool", name=TOOL_NAME)
+    design = ET.SubElement(tool, "DesignVariables")
+    for spec in parameters.PARAMETERS:
+        if spec.design:
+            periodic = spec.period is not None
+            lower = 0.0 if periodic else spec.minimum
+            upper = spec.period if periodic else spec.maximum
+            ET.SubElement(design, "Variable", name=spec.name, lower=repr(float(lower)), upper=repr(float(upper)),
+                          periodic="true" if periodic else "false")
+    return annotations
+
+
+def complete_model_description(xml_bytes: bytes, digest: str) -> bytes:
+    """Add what pythonfmu omits: units, UnitDefinitions, closed ranges, InitialUnknowns, the design
+    space, the project's version, a stable GUID."""
+    from fmu_src import parameters
+
+    root = ET.fromstring(xml_bytes)
+    root.set("guid", guid_for(digest))
+    root.set("version", __version__)
+    units = variable_units()
+    variables = root.find("ModelVariables")
+    used = set()
+    outputs = []
+    for index, variable in enumerate(variables.findall("ScalarVariable"), start=1):
+        real = variable.find("Real")
+        if real is not None:
+            unit = units[variable.get("name")]
+            real.set("unit", unit)
+            used.add(unit)
+            spec = parameters.SPECS.get(variable.get("name"))
+            if spec is not None:
+                for key, value in _closed_bounds(spec).items():
+                    real.set(key, value)
+        if variable.get("causality") == "output":
+            outputs.append(index)
+
+    definitions = ET.Element("UnitDefinitions")
+    for name in [u for u in UNITS if u in used]:
+        unit = ET.SubElement(definitions, "Unit", name=name)
+        exponents = dict(UNITS[name])
+        factor = exponents.pop("factor", None)
+        base = ET.SubElement(unit, "BaseUnit", {k: str(v) for k, v in exponents.items()})
+        if factor is not None:
+            base.set("factor", repr(factor))
+    position = list(root).index(root.find("CoSimulation")) + 1
+    root.insert(position, definitions)
+    # schema order: ..., LogCategories, DefaultExperiment, VendorAnnotations, ModelVariables
+    root.insert(list(root).index(variables), design_annotations())
+
+    structure = root.find("ModelStructure")
+    for child in list(structure):
+        structure.remove(child)
+    outputs_node = ET.SubElement(structure, "Outputs")
+    initial_node = ET.SubElement(structure, "InitialUnknowns")
+    for index in outputs:
+        # At a communication point the outputs depend on the state only (omega acts during steps).
+        ET.SubElement(outputs_node, "Unknown", index=str(index), dependencies="")
+        ET.SubElement(initial_node, "Unknown", index=str(index))
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
+# --- the FMU's own Linux binary (fmu_src/native/) ------------------------------------------------
+class NativeBinaryUnavailable(RuntimeError):
+    """The FMU's own binary cannot be compiled here (not Linux, no compiler, no Python headers)."""
+
+
+class BinaryWarning(UserWarning):
+    """The FMU was built with pythonfmu's stock Linux binary, or records no libpython."""
+
+
+def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
+    """resources/python-environment.txt: this interpreter, for hosts without Python (read by loader.c)."""
+    embedding = python_embedding()
+    if embedding.libpython is None:
+        warnings.warn("; ".join(embedding.problems) + ": the FMU will run in hosts that are themselves Python "
+                      f"{sys.version_info.major}.{sys.version_info.minor} only", BinaryWarning, stacklevel=3)
+    lines = [
+        f"# {model_identifier}.fmu: the Python that runs the model in a host without Python (build_fmu.py wrote this).",
+        "# A host that is itself Python (fmpy, libcosimpy, ...) uses its own interpreter instead. Edit these",
+        "# lines, or set ENGINE_MOUNT_PYTHON_LIBRARY, ENGINE_MOUNT_PYTHON_HOME and ENGINE_MOUNT_PYTHON_PATH",
+        "# (directories separated by ':'), to use another Python of the same minor version.",
+        f"version={embedding.version}",
+        f"library={embedding.libpython or ''}",
+        f"home={embedding.home}",
+        f"executable={sys.executable}",
+    ] + [f"path={directory}" for directory in embedding.path]
+    return "\n".join(lines) + "\n"
+
+
+def compile_native_binary(directory: Path, guid: str, model_identifier: str = MODEL_IDENTIFIER) -> dict[str, bytes]:
+    """Compile fmu_src/native/ for this machine and this interpreter: {archive name: content} of
+    the two libraries and the environment file of the FMU ``model_identifier`` with ``guid``
+    (any pythonfmu FMU works). Raises NativeBinaryUnavailable with the reason."""
+    if not sys.platform.startswith("linux"):
+        raise NativeBinaryUnavailable(f"the FMU's own binary is built on Linux only (this is {sys.platform})")
+    compiler = find_compiler()
+    if compiler is None:
+        raise NativeBinaryUnavailable(f"CC={os.environ['CC']!r} is not a program on PATH" if os.environ.get("CC")
+                                      else "no C compiler (gcc, cc or clang) on PATH")
+    include = Path(sysconfig.get_paths()["include"])
+    if not (include / "Python.h").is_file():
+        raise NativeBinaryUnavailable(f"no Python headers: {include / 'Python.h'} does not exist (install this "
+                                      "Python's development files, e.g. the python3-dev package)")
+    directory.mkdir(parents=True, exist_ok=True)
+    loader, bridge = directory / f"{model_identifier}.so", directory / f"{model_identifier}_bridge.so"
+    common = [compiler, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wno-format-truncation",
+              "-I", str(include), "-I", str(fmi_headers())]
+    commands = [
+        common + [f'-DENGINE_MOUNT_MODEL_IDENTIFIER="{model_identifier}"', f'-DENGINE_MOUNT_GUID="{guid}"',
+                  str(NATIVE_SOURCE / "loader.c"), "-o", str(loader), "-ldl", "-lpthread"],
+        common + [str(NATIVE_SOURCE / "bridge.c"), "-o", str(bridge)],
+    ]
+    for command in commands:
+        try:
+            result = subprocess.run(command, capture_output=True, text=True, timeout=300)
+        except OSError as error:
+            raise NativeBinaryUnavailable(f"{compiler} cannot run: {error}") from None
+        if result.returncode != 0:
+            raise NativeBinaryUnavailable(f"{shlex.join(command)} failed:\n{result.stderr.strip()}")
+    return {f"binaries/linux64/{loader.name}": loader.read_bytes(),
+            f"binaries/linux64/{bridge.name}": bridge.read_bytes(),
+            PYTHON_ENVIRONMENT: python_environment_text(model_identifier).encode("utf-8")}
+
+
+def rewrite_fmu(source: Path, target: Path, replacements: dict[str, bytes], transform=None) -> None:
+    """Copy the FMU archive ``source`` to ``target``, with ``replacements`` ({archive name: content},
+    new or replacing) and each entry's content passed through ``transform(name, data)``."""
+    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as copy:
+        for item in original.infolist():
+            if item.filename in replacements:
+                continue
+            data = original.read(item.filename)
+            copy.writestr(item, transform(item.filename, data) if transform else data)
+        for name, data in replacements.items():
+            entry = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
+            entry.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
+            entry.compress_type = zipfile.ZIP_DEFLATED
+            copy.writestr(entry, data)
+
+
+def build(output: str | Path, binary: str = "auto") -> Path:
+    """Build the FMU and write it atomically to ``output``.
+
+    ``binary``: "auto" (the FMU's own Linux binary if it can be compiled here, otherwise
+    pythonfmu's stock one with a BinaryWarning), "native" (raise NativeBinaryUnavailable rather
+    than fall back) or "stock"."""
+    from pythonfmu import FmuBuilder
+
+    if binary not in BINARY_CHOICES:
+        raise ValueError(f"binary = {binary!r}: must be one of {', '.join(BINARY_CHOICES)}")
+    output = Path(output).resolve()
+    output.parent.mkdir(parents=True, exist_ok=True)
+    digest = source_digest()
+    with tempfile.TemporaryDirectory(prefix="engine_mount_build_") as temporary:
+        temporary = Path(temporary)
+        staging = temporary / "src"
+        staging.mkdir()
+        script, package = stage_sources(staging, digest)
+        raw = FmuBuilder.build_FMU(
+            script, dest=temporary / "raw" / f"{MODEL_IDENTIFIER}.fmu",
+            project_files=[package, staging / "requirements.txt"],
+            canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        replacements = {}
+        if binary != "stock":
+            try:
+                replacements = compile_native_binary(temporary / "native", guid_for(digest))
+            except NativeBinaryUnavailable as error:
+                if binary == "native":
+                    raise
+                warnings.warn(f"{error}; {output.name} gets pythonfmu's stock Linux binary instead of its own, so a "
+                              "host without Python needs LD_PRELOAD, PYTHONHOME and PYTHONPATH, and refused calls "
+                              "answer fmi2Discard or fmi2Fatal (docs/fmi-tools.md)", BinaryWarning, stacklevel=2)
+        final = temporary / f"{MODEL_IDENTIFIER}.fmu"
+        rewrite_fmu(raw, final, replacements, lambda name, data: complete_model_description(data, digest)
+                    if name == "modelDescription.xml" else data)
+        for name in [m for m in sys.modules if m == script.stem or m.startswith(package.name)]:
+            sys.modules.pop(name, None)  # the staged copies are gone with the temporary directory
+        atomic_write_bytes(output, final.read_bytes())
+    return output
+
+
+def write_reference_results(fmu: Path, csv_path: Path) -> None:
+    """Simulate the FMU's default experiment and write the outputs in the layout of the FMI
+    cross-check repository: ``<name>.csv`` (quoted header, "time" first) and ``<name>.opt``."""
+    from .description import ModelInterface
+    from .driver import FMUDriver
+
+    interface = ModelInterface.read(fmu)
+    step = interface.step_size
+    steps = round((interface.stop_time - interface.start_time) / step)
+    outputs = interface.outputs()
+    with FMUDriver(fmu, instance_name="reference", interface=interface) as driver:
+        rows = driver.run(step, steps, outputs, start_time=interface.start_time)
+    header = ",".join(f'"{name}"' for name in ("time", *outputs))
+    lines = [header] + [",".join(repr(row[name]) for name in ("time", *outputs)) for row in rows]
+    csv_path = Path(csv_path)
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(csv_path, ("\n".join(lines) + "\n").encode("utf-8"))
+    options = (f"StartTime, {interface.start_time!r}\nStopTime, {interface.stop_time!r}\n"
+               f"StepSize, {step!r}\nRelTol, 1e-06\n")
+    atomic_write_bytes(csv_path.with_suffix(".opt"), options.encode("utf-8"))

@@ -1,0 +1,233 @@
+"""What the tool knows of EngineMount.fmu, read from its modelDescription.xml: variables, the
+design space, the peak outputs, start values.
+
+This module reads the FMU; it does not import the physics package. Everything the optimiser
+needs about the model (the design variables, their bounds and periodicity, the unbalanced
+design, the start speed) comes from the model description, where ``optimize.fmu.build`` writes
+it (the bounds as ``min``/``max``, the periodicity in the tool's ``VendorAnnotations``).
+"""
+from __future__ import annotations
+
+import difflib
+import math
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import fmpy
+import numpy as np
+
+MODEL_IDENTIFIER = "EngineMount"
+TOOL_NAME = "engine-mount-aca"          # the VendorAnnotations tool whose entries this module reads
+PEAK_PREFIX = "peak_"                   # the scalar peak outputs (the objectives one can optimise)
+DEFAULT_OBJECTIVE = "peak_dynamic_mount_displacement"  # the vibration amplitude about the static sag
+LITERAL_OBJECTIVE = "peak_mount_displacement"          # the paper's objective (mostly static sag)
+SPEED_INPUT = "omega"
+CYCLE_ANGLE = 4.0 * math.pi             # one four-stroke engine cycle of the crank [rad]
+
+
+def cycle_duration(omega: float) -> float:
+    """Duration of one 720 deg engine cycle at ``omega`` [rad/s], in s."""
+    return CYCLE_ANGLE / omega
+
+
+class FMUError(RuntimeError):
+    """The FMU file cannot be used (missing, unreadable, another model, wrong FMI kind)."""
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    value_reference: int
+    type: str          # Real, Boolean, String, Integer
+    causality: str
+    variability: str
+    start: Any
+    unit: str | None
+    description: str | None
+
+
+@dataclass(frozen=True)
+class DesignSpace:
+    """The design variables in the optimiser's order, with their bounds, which are periodic
+    (a periodic variable lives on [lower, upper)) and the unbalanced design (their start values:
+    no balancer mass)."""
+
+    names: tuple[str, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    periodic: np.ndarray
+    unbalanced: np.ndarray
+
+    @property
+    def span(self) -> np.ndarray:
+        return self.upper - self.lower
+
+    def values(self, design) -> dict[str, float]:
+        """A design vector as FMU parameter values."""
+        return dict(zip(self.names, (float(v) for v in design), strict=True))
+
+    def record(self, design) -> dict[str, list[float]]:
+        """A design vector as the results files record it: the numbered variables grouped under
+        their common name (``balancer_mass_1..4`` -> ``balancer_mass``), periodic values wrapped
+        into [lower, upper)."""
+        record: dict[str, list[float]] = {}
+        for name, value, low, high, periodic in zip(self.names, design, self.lower, self.upper, self.periodic,
+                                                    strict=True):
+            value = float(value)
+            if periodic:
+                value = float(low + (value - low) % (high - low))
+            record.setdefault(name.rsplit("_", 1)[0], []).append(value)
+        return record
+
+    def from_record(self, record) -> np.ndarray:
+        """The design vector of a :meth:`record`."""
+        groups: dict[str, list[str]] = {}
+        for name in self.names:
+            groups.setdefault(name.rsplit("_", 1)[0], []).append(name)
+        try:
+            values = {name: float(record[group][k]) for group, names in groups.items() for k, name in enumerate(names)}
+        except (KeyError, IndexError, TypeError, ValueError) as error:
+            raise ValueError(f"a design record needs {', '.join(f'{g} ({len(n)} values)' for g, n in groups.items())}"
+                             f" ({error!r})") from None
+        return np.array([values[name] for name in self.names])
+
+    def to_dict(self) -> dict:
+        return {"names": list(self.names), "lower": self.lower.tolist(), "upper": self.upper.tolist(),
+                "periodic": [bool(p) for p in self.periodic], "unbalanced": self.unbalanced.tolist()}
+
+    @classmethod
+    def from_dict(cls, data) -> DesignSpace:
+        return cls(tuple(data["names"]), np.array(data["lower"], dtype=float), np.array(data["upper"], dtype=float),
+                   np.array(data["periodic"], dtype=bool), np.array(data["unbalanced"], dtype=float))
+
+
+def _number(text: str | None) -> float | None:
+    return None if text is None else float(text)
+
+
+def read_design_space(path: str | Path, variables: dict[str, Variable]) -> DesignSpace:
+    """The design space the build wrote into the model description's VendorAnnotations."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            root = ET.fromstring(archive.read("modelDescription.xml"))
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as error:
+        raise FMUError(f"{str(path)!r}: cannot read modelDescription.xml ({error})") from None
+    entries = root.findall(f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignVariables/Variable")
+    if not entries:
+        raise FMUError(f"{str(path)!r} declares no design variables (VendorAnnotations of {TOOL_NAME!r}); "
+                       "build it with this version of engine-mount-aca")
+    names, lower, upper, periodic, start = [], [], [], [], []
+    for entry in entries:
+        name = entry.get("name")
+        variable = variables.get(name)
+        if variable is None or variable.type != "Real" or variable.causality != "parameter":
+            raise FMUError(f"{str(path)!r}: design variable {name!r} is not a Real parameter of the FMU")
+        names.append(name)
+        lower.append(_number(entry.get("lower")))
+        upper.append(_number(entry.get("upper")))
+        periodic.append(entry.get("periodic") == "true")
+        start.append(float(variable.start))
+    return DesignSpace(tuple(names), np.array(lower), np.array(upper), np.array(periodic), np.array(start))
+
+
+@dataclass
+class ModelInterface:
+    """What the tool needs to know of the FMU, read once from modelDescription.xml."""
+
+    path: Path
+    guid: str
+    model_identifier: str
+    variables: dict[str, Variable] = field(default_factory=dict)
+    design: DesignSpace | None = None
+    start_time: float = 0.0
+    stop_time: float | None = None
+    step_size: float | None = None
+
+    @classmethod
+    def read(cls, path: str | Path) -> ModelInterface:
+        path = Path(path)
+        if not path.is_file():
+            raise FMUError(f"FMU file {str(path)!r} does not exist (build it with `engine-mount build-fmu`)")
+        try:
+            description = fmpy.read_model_description(str(path), validate=False)
+        except Exception as error:  # fmpy raises plain Exceptions for broken archives and XML
+            raise FMUError(f"{str(path)!r} is not a readable FMU: {error}") from None
+        if description.coSimulation is None:
+            raise FMUError(f"{str(path)!r} has no co-simulation interface (FMI {description.fmiVersion})")
+        identifier = description.coSimulation.modelIdentifier
+        if identifier != MODEL_IDENTIFIER:
+            raise FMUError(f"{str(path)!r} is the FMU of model {identifier!r}, not {MODEL_IDENTIFIER!r}")
+        if description.fmiVersion != "2.0":
+            raise FMUError(f"{str(path)!r} is FMI {description.fmiVersion}; this tool drives FMI 2.0")
+        variables = {
+            v.name: Variable(v.name, v.valueReference, v.type, v.causality, v.variability, v.start,
+                             getattr(v, "unit", None), v.description)
+            for v in description.modelVariables}
+        if SPEED_INPUT not in variables:
+            raise FMUError(f"{str(path)!r} lacks the input {SPEED_INPUT!r} of the EngineMount interface")
+        experiment = description.defaultExperiment
+        return cls(path, description.guid, identifier, variables, read_design_space(path, variables),
+                   float(experiment.startTime or 0.0) if experiment else 0.0,
+                   float(experiment.stopTime) if experiment and experiment.stopTime else None,
+                   float(experiment.stepSize) if experiment and experiment.stepSize else None)
+
+    def parameters(self) -> dict[str, Variable]:
+        return {n: v for n, v in self.variables.items() if v.causality in ("parameter", "input")}
+
+    def outputs(self) -> tuple[str, ...]:
+        return tuple(n for n, v in self.variables.items() if v.causality == "output")
+
+    def peak_outputs(self) -> tuple[str, ...]:
+        """The scalar peak outputs (Real outputs named ``peak_...``), in model-description order."""
+        return tuple(n for n, v in self.variables.items()
+                     if v.causality == "output" and v.type == "Real" and n.startswith(PEAK_PREFIX))
+
+    def check_objective(self, name: str) -> str:
+        """``name`` if it is a peak output of the FMU; ValueError naming the allowed ones otherwise."""
+        allowed = self.peak_outputs()
+        if name not in allowed:
+            raise ValueError(f"{name!r} is not a peak output of {self.model_identifier}; "
+                             f"allowed: {', '.join(allowed)}")
+        return name
+
+    def start_value(self, name: str) -> Any:
+        return self.variables[name].start
+
+    def start_speed(self) -> float | None:
+        """The start value of the speed input [rad/s] in the model description."""
+        start = self.variables[SPEED_INPUT].start
+        return None if start is None else float(start)
+
+    def convert(self, name: str, value: Any) -> Any:
+        """Check that ``name`` can be set and convert ``value`` (a string from the CLI, or a number)
+        to its FMI type. Raises ValueError with a message naming both."""
+        variable = self.variables.get(name)
+        if variable is None:
+            close = difflib.get_close_matches(name, list(self.parameters()), n=5, cutoff=0.6)
+            hint = f"; did you mean {', '.join(close)}?" if close else ""
+            raise ValueError(f"unknown parameter {name!r} of {self.model_identifier}{hint} "
+                             "(`engine-mount parameters` lists them)")
+        if variable.causality not in ("parameter", "input"):
+            raise ValueError(f"{name!r} is an {variable.causality} of {self.model_identifier} and cannot be set")
+        try:
+            if variable.type == "Real":
+                return float(value)
+            if variable.type == "Boolean":
+                if isinstance(value, str):
+                    lowered = value.strip().lower()
+                    if lowered in ("true", "1", "yes", "on"):
+                        return True
+                    if lowered in ("false", "0", "no", "off"):
+                        return False
+                    raise ValueError
+                return bool(value)
+            if variable.type == "Integer":
+                return int(value)
+            return str(value)
+        except (TypeError, ValueError):
+            kinds = {"Real": "a number", "Boolean": "true or false", "Integer": "an integer", "String": "a string"}
+            raise ValueError(f"{name} = {value!r}: {name} is {variable.type}, so the value must be "
+                             f"{kinds.get(variable.type, variable.type)}") from None
