@@ -106,7 +106,6 @@ class EngineMount(Fmi2Slave):
     description = ("Engine block of a four-cylinder diesel on three rubber mounts, excited by inertia, piston "
                    "slap and balancer forces (Ramachandran & Padmanaban), fixed-step RK4")
     license = "MIT"
-    version = "0.1.0"
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=_CYCLE, step_size=_CYCLE / 80.0)
 
     def __init__(self, **kwargs):

@@ -315,12 +315,34 @@ def summary(results: dict, wall_time: float | None = None) -> str:
             lines.append(f"Certified optimum: {reference['note']}")
         for text in raised_peaks(design, unbalanced, settings["speeds_rad_s"], units):
             lines.append(f"WARNING: this design raises {text}")
+    lines += orders_summary(results)
     failed = sum(len(r["failed_evaluations"]) for r in results["runs"])
     if failed:
         lines.append(f"{failed} evaluations failed; their FMU messages are in results.json (failed_evaluations)")
     if wall_time is not None:
         lines.append(f"Wall time: {wall_time:.1f} s")
     return "\n".join(lines)
+
+
+def orders_summary(results: dict) -> list[str]:
+    """Two lines on the order analysis at the first speed: order 1 at the mount where it is
+    largest, for each design, and how much the designs differ in every other order."""
+    analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
+    if not analyses:
+        return []
+    analysis = analyses[0]
+    key = "dynamic_displacement_amplitude_m"
+    first = analysis["orders"].index(1.0)
+    designs = analysis["designs"]
+    mount = max(range(3), key=lambda i: designs["unbalanced"]["mounts"][i][key][first])
+    amplitudes = {label: record["mounts"][mount][key] for label, record in designs.items()}
+    reference = amplitudes["unbalanced"]
+    others = [k for k in range(len(analysis["orders"])) if k != first]
+    spread = max(abs(values[k] - reference[k]) for values in amplitudes.values() for k in others)
+    order_one = ", ".join(f"{label} {1e3 * values[first]:.4f} mm" for label, values in amplitudes.items())
+    return [f"Engine order 1 at mount {mount + 1}, {analysis['omega_rad_s']:g} rad/s (orders.png): {order_one}; "
+            f"every other order differs by at most {1e3 * spread:.2g} mm between the designs "
+            "(crank-speed balancers move order 1 only)"]
 
 
 def write_outputs(results: dict, out: Path) -> list[Path]:

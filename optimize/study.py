@@ -111,7 +111,9 @@ class Study:
         self.out = Path(out)
         self.unbalanced = unbalanced
         self.unbalanced_peaks = unbalanced_peaks
-        self.reference: dict | None = None  # the certified optimum, once known (optimize.reduced)
+        # what the command adds once the runs are done: "certified_optimum" (optimize.reduced),
+        # "order_analysis" (optimize.orders); part of results.json
+        self.annotations: dict = {}
         self.runs: list[Run] = []
         for crossover, mutation in config.grid:
             for r in range(1, config.runs + 1):
@@ -132,7 +134,7 @@ class Study:
         serial step is mostly string assembly."""
         head = json.dumps({"schema": CHECKPOINT_SCHEMA, "config": self.config.to_dict(),
                            "generation": self.generation, "unbalanced": self.unbalanced,
-                           "unbalanced_peaks": self.unbalanced_peaks, "reference": self.reference})
+                           "unbalanced_peaks": self.unbalanced_peaks, "annotations": self.annotations})
         runs = []
         for r in self.runs:
             if r.state_json is None:
@@ -160,7 +162,7 @@ class Study:
         study.out = Path(out)
         study.unbalanced = checkpoint["unbalanced"]
         study.unbalanced_peaks = checkpoint["unbalanced_peaks"]
-        study.reference = checkpoint.get("reference")
+        study.annotations = checkpoint.get("annotations", {})
         study.runs = [Run(r["crossover"], r["mutation"], r["run"], r["seed"],
                           AntColonyOptimizer.from_state_dict(r["optimizer"]), r["failures"],
                           generation=r["generation"], best_peaks=r["best_peaks"])
@@ -251,12 +253,13 @@ class Study:
                 "fmu_sha256": self.config.fmu_sha256,
             },
             "unbalanced": {objective: self.unbalanced, **peak_summary(self.unbalanced_peaks, objective, speeds)},
-            "certified_optimum": self.reference,
+            "certified_optimum": self.annotations.get("certified_optimum"),
             "best_combination": None
             if best is None
             else {"crossover": best["crossover"], "mutation": best["mutation"]},
             "combinations": combinations,
             "runs": runs,
+            **{k: v for k, v in self.annotations.items() if k != "certified_optimum"},
         }
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from optimize.cli import main
-from optimize.cli.optimise import certified_optimum
+from optimize.cli.optimise import certified_optimum, order_analyses
 from optimize.execution.local import EvaluationSettings, LocalEvaluator
 from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
@@ -199,7 +199,9 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
         peaks = {name: peak["per_speed"] for name, peak in unbalanced["peak_outputs"].items()}
         study = run_study(Study(study_config, tmp_path, unbalanced[config["objective"]], peaks), KillingBackend())
         assert evaluator.pool_rebuilds >= 1
-        study.reference = certified_optimum(study, evaluator)  # what the command line adds at the end
+        # what the command line adds at the end
+        study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
+        study.annotations["order_analysis"] = order_analyses(fmu_path, study.config, study.results())
         study.save()
     assert (tmp_path / "results.json").read_bytes() == reference_results
     assert study.done

@@ -10,10 +10,11 @@ from pathlib import Path
 
 from threadpoolctl import threadpool_limits
 
-from .. import report
+from .. import orders, report
+from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
 from ..execution.local import EvaluationSettings, LocalEvaluator
 from ..fmu.description import DEFAULT_OBJECTIVE, SPEED_INPUT, ModelInterface, cycle_duration
-from ..io import atomic_write_json, file_sha256
+from ..io import atomic_write_bytes, atomic_write_json, file_sha256
 from ..study import PAPER_CROSSOVER, PAPER_MUTATION, Study, StudyConfig, StudyError, run_study
 from .common import (
     UsageError,
@@ -160,6 +161,19 @@ class Progress:
             self.bar.close()
 
 
+def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
+    """The engine orders of the unbalanced engine, the paper's Table 2 design and the study's best
+    design over the steady cycle at each speed of the study (optimize.orders)."""
+    best = report.chosen_run(results)["best"]
+    designs = {"unbalanced": config.design.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1,
+               "optimum": config.design.from_record(best)}
+    fixed = {k: v for k, v in config.fixed.items() if k not in EVALUATION_SETTINGS}
+    try:
+        return [orders.order_analysis(fmu, fixed, omega, designs) for omega in config.speeds]
+    except orders.OrderAnalysisError as error:
+        return [{"note": f"not computed: {error}"}]
+
+
 def certified_optimum(study: Study, evaluator) -> dict:
     """The certified global optimum of the study's objective (optimize.reduced), checked against
     the FMU: its design, evaluated by the FMU, must give D*. An FMU that is not this
@@ -228,14 +242,20 @@ def execute(args, fmu: Path, config: StudyConfig, study: Study | None, out: Path
             run_study(study, evaluator, progress)
         finally:
             progress.close()
-        study.reference = certified_optimum(study, evaluator)
+        study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
+    results = study.results()
+    analyses = order_analyses(fmu, study.config, results)
+    study.annotations["order_analysis"] = analyses
     study.save()
     results = study.results()
     report.write_outputs(results, out)
+    for analysis in (a for a in analyses if "designs" in a):
+        name = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
+        atomic_write_bytes(out / name, orders.orders_figure(analysis))
     wall = time.perf_counter() - started
     atomic_write_json(out / "run_info.json", {
         "wall_time_s": wall, "workers": args.workers, "command": sys.argv, "python": sys.version,
         "machine": platform.platform(), "cpus": os.cpu_count()})
     print(report.summary(results, wall))
-    print(f"\nResults in {out}/: results.json, table2.md, table2.csv, convergence_*.png")
+    print(f"\nResults in {out}/: results.json, table2.md, table2.csv, convergence_*.png, orders*.png")
     return 0
