@@ -176,50 +176,71 @@ def combination_label(crossover: float, mutation: float) -> str:
     return f"pc{crossover:g}_pm{mutation:g}"
 
 
-def convergence_figures(results: dict, out: Path) -> list[Path]:
-    """One figure per combination (every run's best-so-far) and an overlay of the run means with
-    the unbalanced engine's value and the certified optimum D*; its right panel shows each mean's
-    gap to D* on a log axis (or, without D*, a zoom on the last half of the iterations), where
-    the nine lines that merge on the left can be told apart."""
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _means(results: dict) -> list[tuple[str, list[float]]]:
+    """(label, mean over its runs of the best-so-far objective per iteration) per combination."""
     import numpy as np
 
+    out = []
+    for combo in results["combinations"]:
+        members = [r for r in results["runs"] if r["crossover"] == combo["crossover"]
+                   and r["mutation"] == combo["mutation"] and r["history"]]
+        if members:
+            length = min(len(r["history"]) for r in members)
+            mean = np.mean([r["history"][:length] for r in members], axis=0)
+            out.append((f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}", mean))
+    return out
+
+
+def combination_figure(results: dict, crossover: float, mutation: float):
+    """Every run's best-so-far of one combination, with the certified optimum (a Figure)."""
+    import numpy as np
+
+    plt = _pyplot()
+    objective = results["settings"]["objective"]
+    units = units_of(results)
+    factor = scaled(units.get(objective, ""), 1.0)[0]
+    optimum = (results.get("certified_optimum") or {}).get("value")
+    figure, axis = plt.subplots(figsize=(6, 4))
+    for r in results["runs"]:
+        if r["crossover"] == crossover and r["mutation"] == mutation and r["history"]:
+            axis.plot(np.arange(len(r["history"])), factor * np.array(r["history"]), label=f"run {r['run']}")
+    if optimum is not None:
+        axis.axhline(factor * optimum, color="k", ls="--", lw=1, label="certified optimum")
+    axis.set(xlabel="iteration", ylabel=f"best {label(objective, units)}",
+             title=f"ACA convergence, crossover {crossover:g}, mutation {mutation:g}")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8)
+    return figure
+
+
+def overlay_figure(results: dict):
+    """The run means of every combination (a Figure): on the left with the unbalanced engine's
+    value and the certified optimum D*; on the right each mean's gap to D* on a log axis (or,
+    without D*, a zoom on the last half of the iterations), where the lines that merge on the
+    left can be told apart."""
+    import numpy as np
+
+    plt = _pyplot()
     objective = results["settings"]["objective"]
     units = units_of(results)
     factor = scaled(units.get(objective, ""), 1.0)[0]
     axis_label = f"best {label(objective, units)}"
-    unbalanced = results["unbalanced"][objective]
     optimum = (results.get("certified_optimum") or {}).get("value")
-    written = []
-    overlay, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
-    means = []
-    for combo in results["combinations"]:
-        members = [r for r in results["runs"] if r["crossover"] == combo["crossover"]
-                   and r["mutation"] == combo["mutation"] and r["history"]]
-        if not members:
-            continue
-        figure, axis = plt.subplots(figsize=(6, 4))
-        for r in members:
-            axis.plot(np.arange(len(r["history"])), factor * np.array(r["history"]), label=f"run {r['run']}")
-        if optimum is not None:
-            axis.axhline(factor * optimum, color="k", ls="--", lw=1, label="certified optimum")
-        axis.set(xlabel="iteration", ylabel=axis_label,
-                 title=f"ACA convergence, crossover {combo['crossover']:g}, mutation {combo['mutation']:g}")
-        axis.grid(alpha=0.3)
-        axis.legend(fontsize=8)
-        path = out / f"convergence_{combination_label(combo['crossover'], combo['mutation'])}.png"
-        _save(figure, path)
-        plt.close(figure)
-        written.append(path)
-        length = min(len(r["history"]) for r in members)
-        mean = np.mean([r["history"][:length] for r in members], axis=0)
-        means.append((f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}", mean))
+    means = _means(results)
+    figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
     for name, mean in means:
         left.plot(np.arange(len(mean)), factor * mean, label=name)
-    left.axhline(factor * unbalanced, color="tab:red", ls=":", lw=1.2, label="unbalanced engine")
+    left.axhline(factor * results["unbalanced"][objective], color="tab:red", ls=":", lw=1.2,
+                 label="unbalanced engine")
     if optimum is not None:
         left.axhline(factor * optimum, color="k", ls="--", lw=1.2, label="certified optimum")
     left.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}", title="all combinations")
@@ -238,12 +259,24 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
         right.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}", title="zoom: the last half")
     right.grid(alpha=0.3, which="both")
     right.legend(fontsize=7, ncol=2)
-    overlay.suptitle(f"ACA convergence, {objective}")
-    path = out / "convergence_overlay.png"
-    _save(overlay, path)
-    plt.close(overlay)
-    written.append(path)
-    return written
+    figure.suptitle(f"ACA convergence, {objective}")
+    return figure
+
+
+def convergence_figures(results: dict, out: Path) -> list[Path]:
+    """One figure per combination and the overlay (see overlay_figure)."""
+    plt = _pyplot()
+    written = []
+    for combo in results["combinations"]:
+        path = out / f"convergence_{combination_label(combo['crossover'], combo['mutation'])}.png"
+        figure = combination_figure(results, combo["crossover"], combo["mutation"])
+        _save(figure, path)
+        plt.close(figure)
+        written.append(path)
+    figure = overlay_figure(results)
+    _save(figure, out / "convergence_overlay.png")
+    plt.close(figure)
+    return written + [out / "convergence_overlay.png"]
 
 
 def _save(figure, path: Path) -> None:
