@@ -2,20 +2,17 @@
 "inf"/"-inf"), complete enough to continue a run bit for bit (the rng's PCG64 state included)."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from ..io import from_jsonable, jsonable
 from .options import ACAOptions
 
-if TYPE_CHECKING:
-    from .optimizer import AntColonyOptimizer
-
 STATE_VERSION = 1
 
 
-def state_dict(optimizer: AntColonyOptimizer) -> dict:
+def state_dict(optimizer) -> dict:
     """JSON-serialisable snapshot of everything needed to continue.
 
     May be taken at any time, also between ask and tell (the pending batch
@@ -55,10 +52,8 @@ def state_dict(optimizer: AntColonyOptimizer) -> dict:
         "pending": pending,
     }
 
-def from_state_dict(state: dict, cls: type | None = None) -> AntColonyOptimizer:
+def from_state_dict(state: dict, cls: type):
     """Rebuild an optimizer from :meth:`state_dict` (also after a JSON round trip)."""
-    if cls is None:
-        from .optimizer import AntColonyOptimizer as cls
     if state.get("version") != STATE_VERSION:
         raise ValueError(f"unsupported state version {state.get('version')!r} "
                          f"(expected {STATE_VERSION})")
