@@ -249,6 +249,13 @@ def test_build_fmu_writes_where_it_is_told(tmp_path):
     assert root.get("version") == __version__
 
 
+def test_the_same_sources_build_the_same_bytes(fmu_path, tmp_path):
+    """So that --resume, which compares FMUs by hash, accepts the same model built again."""
+    from optimize.fmu.build import build
+
+    assert build(tmp_path / "again.fmu", binary="native").read_bytes() == fmu_path.read_bytes()
+
+
 def test_the_model_description_declares_the_design_space(fmu_path):
     """The spec's design space (masses [0, 1] kg, lead angles periodic over 360 deg), as the
     build writes it and the optimiser reads it."""

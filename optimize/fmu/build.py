@@ -164,6 +164,8 @@ def complete_model_description(xml_bytes: bytes, digest: str) -> bytes:
     root = ET.fromstring(xml_bytes)
     root.set("guid", guid_for(digest))
     root.set("version", __version__)
+    # optional in FMI 2.0; the build time would make every build differ (the GUID names the sources)
+    root.attrib.pop("generationDateAndTime", None)
     units = variable_units()
     variables = root.find("ModelVariables")
     used = set()
@@ -270,18 +272,26 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
             PYTHON_ENVIRONMENT: python_environment_text(model_identifier).encode("utf-8")}
 
 
+ARCHIVE_DATE = (2020, 1, 1, 0, 0, 0)  # every entry's timestamp: the same sources give the same bytes
+
+
 def rewrite_fmu(source: Path, target: Path, replacements: dict[str, bytes], transform=None) -> None:
     """Copy the FMU archive ``source`` to ``target``, with ``replacements`` ({archive name: content},
-    new or replacing) and each entry's content passed through ``transform(name, data)``."""
-    with zipfile.ZipFile(source) as original, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as copy:
-        for item in original.infolist():
-            if item.filename in replacements:
-                continue
-            data = original.read(item.filename)
-            copy.writestr(item, transform(item.filename, data) if transform else data)
-        for name, data in replacements.items():
-            entry = zipfile.ZipInfo(name, date_time=(2020, 1, 1, 0, 0, 0))
-            entry.external_attr = (0o755 if name.endswith(".so") else 0o644) << 16
+    new or replacing) and each entry's content passed through ``transform(name, data)``. The
+    entries are sorted and carry one fixed timestamp, so that a rebuild of the same sources with
+    the same interpreter is byte for byte the same FMU (``--resume`` compares FMUs by hash)."""
+    with zipfile.ZipFile(source) as original:
+        entries = {item.filename: (original.read(item.filename), item.external_attr) for item in original.infolist()
+                   if not item.is_dir()}
+    for name, data in replacements.items():
+        entries[name] = (data, (0o755 if name.endswith(".so") else 0o644) << 16)
+    with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as copy:
+        for name in sorted(entries):
+            data, attributes = entries[name]
+            if transform is not None and name not in replacements:
+                data = transform(name, data)
+            entry = zipfile.ZipInfo(name, date_time=ARCHIVE_DATE)
+            entry.external_attr = attributes or (0o644 << 16)
             entry.compress_type = zipfile.ZIP_DEFLATED
             copy.writestr(entry, data)
 
