@@ -218,6 +218,13 @@ class BinaryWarning(UserWarning):
     """The FMU was built with pythonfmu's stock Linux binary, or records no libpython."""
 
 
+def canonical_executable() -> Path:
+    """This interpreter under one name whatever it was started as (``python``, ``python3.11``, a
+    console script's shebang), so that builds from the same environment are the same bytes."""
+    versioned = Path(sys.executable).with_name(f"python{sys.version_info.major}.{sys.version_info.minor}")
+    return versioned if versioned.exists() else Path(sys.executable)
+
+
 def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
     """resources/python-environment.txt: this interpreter, for hosts without Python (read by loader.c)."""
     embedding = python_embedding()
@@ -232,7 +239,7 @@ def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
         f"version={embedding.version}",
         f"library={embedding.libpython or ''}",
         f"home={embedding.home}",
-        f"executable={sys.executable}",
+        f"executable={canonical_executable()}",
     ] + [f"path={directory}" for directory in embedding.path]
     return "\n".join(lines) + "\n"
 
