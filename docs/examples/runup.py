@@ -32,7 +32,7 @@ import numpy as np
 REPOSITORY = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPOSITORY))
 
-from optimize.designs import UNBALANCED  # noqa: E402
+from optimize.fmu.description import ModelInterface  # noqa: E402
 from optimize.io import atomic_write_bytes  # noqa: E402
 from optimize.runup import (  # noqa: E402
     DYNAMIC_OUTPUTS,
@@ -73,7 +73,8 @@ def main() -> None:
 
     # Part A's steady-state sweep over the same speeds (5 rad/s apart), each in steady state.
     started = time.perf_counter()
-    sweep = run_sweep(args.fmu, {}, speeds(IDLE, RATED, 69), {"unbalanced": UNBALANCED})
+    unbalanced = ModelInterface.read(args.fmu).design.unbalanced  # all balancer masses 0
+    sweep = run_sweep(args.fmu, {}, speeds(IDLE, RATED, 69), {"unbalanced": unbalanced})
     sweep_seconds = time.perf_counter() - started
     steady = sweep.peaks["unbalanced"][:, 1]
     ramp = times >= IDLE_HOLD

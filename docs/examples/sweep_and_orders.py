@@ -85,7 +85,7 @@ def report(sweep_dir: Path, orders_dir: Path) -> None:
                              f"{m['transmitted_force_amplitude_N'][k]:.3e}")
             print(f"  {order:4g}  " + "  |  ".join(cells))
     design = analysis["study_design"]
-    print("study design:", design["balancer_mass_kg"], design["balancer_lead_angle_deg"],
+    print("study design:", design["balancer_mass"], design["balancer_lead_angle"],
           f"run {design['run']} of crossover {design['crossover']}, mutation {design['mutation']}")
 
 
