@@ -73,7 +73,7 @@ def fmpy_rows(fmu: str, values: dict, step: float, steps: int) -> tuple[list[dic
     from .fmu.driver import FMUDriver
 
     with FMUDriver(fmu, instance_name="doctor") as driver:
-        rows = driver.run(step, steps, values=values)
+        rows = driver.run(step, steps, values=values, accumulate=True)  # the C host's steps, to the ulp
         messages = [f"[{status}] {text}" for status, _, text in driver.messages]
     return rows, messages
 

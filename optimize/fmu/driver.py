@@ -203,12 +203,17 @@ class FMUDriver:
 
     def run(self, step: float, steps: int, outputs: Sequence[str] | None = None,
             values: Mapping[str, Any] | None = None, speeds: Sequence[float] | None = None,
-            start_time: float = 0.0) -> list[dict[str, float]]:
+            start_time: float = 0.0, accumulate: bool = False) -> list[dict[str, float]]:
         """A fixed-step co-simulation: ``values`` (name -> value, on top of the fixed parameters)
         set before initialisation, then ``steps`` steps of ``step`` [s]; with ``speeds``, the input
         omega is set to ``speeds[k]`` before step k (held over the step, as a master does). Returns
         ``{"time": t, name: value}`` for the Real ``outputs`` (default all) at the start and after
-        every step."""
+        every step.
+
+        The communication points are ``start + k step`` and each step is the difference of two of
+        them, as fmpy's ``simulate_fmu`` does; with ``accumulate`` every step is ``step`` itself
+        and the time the running sum, as a C master that adds the step does (the two differ by an
+        ulp here and there, and the FMU's values with them)."""
         names = list(outputs if outputs is not None else self.interface.outputs())
         references = self.references(names)
         saved = dict(self._fixed)
@@ -225,8 +230,8 @@ class FMUDriver:
                     self._slave.setReal(speed, [float(speeds[k - 1])])
                 # communication points start + k step, each step the difference of two (as fmpy
                 # does): no drift over a long run, and the same doubles as fmpy's simulate_fmu
-                following = start_time + k * step
-                self.step(time, following - time)
+                following = time + step if accumulate else start_time + k * step
+                self.step(time, step if accumulate else following - time)
                 time = following
             rows.append({"time": time, **dict(zip(names, self._slave.getReal(references), strict=True))})
         return rows
