@@ -373,7 +373,8 @@ def orders_summary(results: dict) -> list[str]:
     others = [k for k in range(len(analysis["orders"])) if k != first]
     spread = max(abs(values[k] - reference[k]) for values in amplitudes.values() for k in others)
     order_one = ", ".join(f"{label} {1e3 * values[first]:.4f} mm" for label, values in amplitudes.items())
-    return [f"Engine order 1 at mount {mount + 1}, {analysis['omega_rad_s']:g} rad/s (orders.png): {order_one}; "
+    figure = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
+    return [f"Engine order 1 at mount {mount + 1}, {analysis['omega_rad_s']:g} rad/s ({figure}): {order_one}; "
             f"every other order differs by at most {1e3 * spread:.2g} mm between the designs "
             "(crank-speed balancers move order 1 only)"]
 

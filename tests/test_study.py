@@ -85,7 +85,7 @@ def assert_peaks_recorded(record, expected):
 
 def test_results_json_holds_every_run_as_documented(short_study):
     results = json.loads((short_study / "results.json").read_text())
-    assert results["schema"] == "engine-mount-aca/study-results/2" and results["status"] == "complete"
+    assert results["schema"] == "engine-mount-aca/study-results/3" and results["status"] == "complete"
     settings = results["settings"]
     assert settings["objective"] == OBJECTIVE and settings["speeds_rad_s"] == [159.0]
     assert settings["horizons_s"] == [cycle_duration(159.0)]
@@ -142,7 +142,16 @@ def test_table2_and_figures(short_study):
     assert float(first["F_dyn_N"]) == peaks["peak_dynamic_mount_force"]["max_over_speeds"]
     assert first["objective"] == OBJECTIVE and first["speeds_rad_s"] == "159"
     figures = sorted(p.name for p in short_study.glob("*.png"))
-    assert figures == ["convergence_overlay.png", "convergence_pc0.6_pm0.05.png", "convergence_pc0.8_pm0.05.png"]
+    assert figures == ["convergence_overlay.png", "convergence_pc0.6_pm0.05.png", "convergence_pc0.8_pm0.05.png",
+                       "orders.png"]
+    # the order analysis of the unbalanced engine, the paper's Table 2 design and the best design
+    results = json.loads((short_study / "results.json").read_text())
+    (analysis,) = results["order_analysis"]
+    assert list(analysis["designs"]) == ["unbalanced", "paper_table2_run1", "optimum"]
+    best = min((r for r in results["runs"] if r["best"]), key=lambda r: r["best"][OBJECTIVE])["best"]
+    optimum = analysis["designs"]["optimum"]
+    assert optimum["balancer_mass"] == best["balancer_mass"]
+    assert optimum["balancer_lead_angle"] == best["balancer_lead_angle"]
     for name in figures:
         assert (short_study / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

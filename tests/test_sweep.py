@@ -32,7 +32,7 @@ def study_results(best_design_of_best_run, other=PAPER_TABLE2_RUN1, fixed=None) 
                 "history": [value], "evaluations": 20, "failed_evaluations": []}
 
     return {
-        "schema": "engine-mount-aca/study-results/2", "status": "complete", "generation": 1,
+        "schema": "engine-mount-aca/study-results/3", "status": "complete", "generation": 1,
         "settings": {"objective": "peak_mount_displacement", "fixed_parameters": dict(fixed or {}),
                      "horizons_s": [0.079], "grid": [[0.6, 0.05], [0.8, 0.05]]},
         "future_key": {"anything": [1, 2, 3]},

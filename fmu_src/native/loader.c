@@ -7,7 +7,7 @@
  * process:
  *
  *   (a) a host that is itself Python (fmpy, libcosimpy, ecospy, ...): its interpreter is used;
- *   (b) otherwise the libpython recorded by build_fmu.py in resources/python-environment.txt
+ *   (b) otherwise the libpython recorded by the build (engine-mount build-fmu) in resources/python-environment.txt
  *       (or named by ENGINE_MOUNT_PYTHON_LIBRARY / _HOME / _PATH) is loaded with RTLD_GLOBAL and
  *       started with an isolated PyConfig. Every failure -- no libpython, another version, a
  *       home without a standard library, a PyStatus error -- becomes a logged fmi2Error and a
@@ -18,7 +18,7 @@
  * exits, and nothing of this FMU runs at exit (no destructors, no Py_Finalize), which is what
  * makes exits safe.
  *
- * Built by build_fmu.py:
+ * Built by optimize/fmu/build.py (engine-mount build-fmu, python build_fmu.py):
  *   cc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I<Python include> -I<FMI 2.0 headers>
  *      -DENGINE_MOUNT_MODEL_IDENTIFIER='"EngineMount"' -DENGINE_MOUNT_GUID='"{...}"'
  *      loader.c -o EngineMount.so -ldl -lpthread
@@ -418,7 +418,7 @@ static int start(const PythonEnvironment *env, char *why, size_t n)
     const char *version = api.get_version();
     if (!version_matches(version)) {
         snprintf(why, n, "EngineMount's binary was built for Python %s, but the Python in %s is %.40s; run it in "
-                 "a Python %s process, or rebuild the FMU (build_fmu.py) with this one", PYTHON_VERSION, where,
+                 "a Python %s process, or rebuild the FMU (engine-mount build-fmu) with this one", PYTHON_VERSION, where,
                  version, PYTHON_VERSION);
         return 0;
     }

@@ -2,7 +2,7 @@
 
 Each worker process holds one :class:`~optimize.fmu.driver.FMUDriver` for its life (created by the pool's
 initialiser from an FMU extracted once by the parent), which evaluates a design at every speed
-of the settings (:class:`optimize.objective.DesignEvaluator`). ``evaluate`` splits the
+of the settings (:class:`optimize.execution.objective.DesignEvaluator`). ``evaluate`` splits the
 (design, speed) evaluations of a batch into one contiguous chunk per worker; ``submit``/
 ``submit_group`` send whole ACA runs, whose ask/tell then runs in the workers too (with fewer
 runs than workers, the runs' (design, speed) evaluations are split instead). Results come back

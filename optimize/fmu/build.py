@@ -98,7 +98,7 @@ def source_digest() -> str:
 # it again on every fmi2Instantiate and then releases one reference too many to its namespace
 # (without the balancing list below, instantiation fails within 20 cycles); keeping the module
 # this small makes the repeated execution create nothing else (0.2 KiB per instantiation).
-ENTRY_MODULE = '''"""pythonfmu entry module of EngineMount.fmu (written by build_fmu.py): the slave class
+ENTRY_MODULE = '''"""pythonfmu entry module of EngineMount.fmu (written by optimize/fmu/build.py): the slave class
 lives in the physics package beside it. The list holds one reference to this namespace per
 execution, balancing the one pythonfmu 0.7 releases too many on every fmi2Instantiate."""
 from {package}.EngineMount import EngineMount
@@ -232,7 +232,7 @@ def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
         warnings.warn("; ".join(embedding.problems) + ": the FMU will run in hosts that are themselves Python "
                       f"{sys.version_info.major}.{sys.version_info.minor} only", BinaryWarning, stacklevel=3)
     lines = [
-        f"# {model_identifier}.fmu: the Python that runs the model in a host without Python (build_fmu.py wrote this).",
+        f"# {model_identifier}.fmu: the Python that runs the model in a host without Python (engine-mount build-fmu wrote this).",
         "# A host that is itself Python (fmpy, libcosimpy, ...) uses its own interpreter instead. Edit these",
         "# lines, or set ENGINE_MOUNT_PYTHON_LIBRARY, ENGINE_MOUNT_PYTHON_HOME and ENGINE_MOUNT_PYTHON_PATH",
         "# (directories separated by ':'), to use another Python of the same minor version.",

@@ -30,9 +30,9 @@ def cache_directory() -> Path:
 def cache_key() -> str:
     """``<version>-<hash of the sources and of this interpreter>``: the FMU's binary is compiled
     against this interpreter and records it for hosts without Python."""
-    from .build import source_digest
+    from .build import canonical_executable, source_digest
 
-    interpreter = f"{sys.version}|{sys.prefix}|{sys.executable}".encode()
+    interpreter = f"{sys.version}|{sys.prefix}|{canonical_executable()}".encode()
     return f"{__version__}-{hashlib.sha256(source_digest().encode() + interpreter).hexdigest()[:16]}"
 
 

@@ -1,13 +1,13 @@
 """Run EngineMount.fmu in a host process without Python: the small C master of optimize/fmu/c_host/host.c.
 
-With the FMU's own Linux binary (fmu_src/native/, built by build_fmu.py where a C compiler is
+With the FMU's own Linux binary (fmu_src/native/, built by optimize.fmu.build where a C compiler is
 found) a host without Python needs nothing: the binary starts the interpreter recorded in
 ``resources/python-environment.txt`` (:func:`recorded_python`), and :func:`run` uses a bare
 environment (PATH only). With pythonfmu's stock binary (the fallback) the host must preload the
 shared libpython and point the embedded interpreter at its standard library (PYTHONHOME) and at a
 site-packages with numpy and scipy (PYTHONPATH): :func:`python_embedding` works these out for the
 running interpreter. :func:`compile` builds the C host with the FMI 2.0 headers that fmpy ships;
-:func:`run` runs it and parses its CSV. Used by ``python -m optimize.doctor``, build_fmu.py and
+:func:`run` runs it and parses its CSV. Used by ``engine-mount doctor``, optimize.fmu.build and
 the tests.
 """
 from __future__ import annotations
