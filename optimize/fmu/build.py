@@ -232,7 +232,8 @@ def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
         warnings.warn("; ".join(embedding.problems) + ": the FMU will run in hosts that are themselves Python "
                       f"{sys.version_info.major}.{sys.version_info.minor} only", BinaryWarning, stacklevel=3)
     lines = [
-        f"# {model_identifier}.fmu: the Python that runs the model in a host without Python (engine-mount build-fmu wrote this).",
+        f"# {model_identifier}.fmu: the Python that runs the model in a host without Python (written by the "
+        "build, engine-mount build-fmu).",
         "# A host that is itself Python (fmpy, libcosimpy, ...) uses its own interpreter instead. Edit these",
         "# lines, or set ENGINE_MOUNT_PYTHON_LIBRARY, ENGINE_MOUNT_PYTHON_HOME and ENGINE_MOUNT_PYTHON_PATH",
         "# (directories separated by ':'), to use another Python of the same minor version.",
