@@ -166,23 +166,6 @@ typedef struct {
     PyObject *bytes; /* its serialisation, once asked for */
 } SavedState;
 
-/* FMI 2.0 (2.1.5): the logger's message is printf-like and '#' starts a variable reference, so
- * literal '%' and '#' are doubled. */
-static char *escape_message(const char *text)
-{
-    size_t extra = 0;
-    for (const char *p = text; *p; ++p) extra += (*p == '%' || *p == '#');
-    char *out = malloc(strlen(text) + extra + 1);
-    if (!out) return NULL;
-    char *q = out;
-    for (const char *p = text; *p; ++p) {
-        *q++ = *p;
-        if (*p == '%' || *p == '#') *q++ = *p;
-    }
-    *q = '\0';
-    return out;
-}
-
 static int debug_enabled(Instance *in, const char *category)
 {
     if (!in->logging_on) return 0;

@@ -7,10 +7,13 @@
  *                                           once an interpreter is in the process
  *
  * The loader calls the bridge through the table below, obtained from the bridge's only exported
- * symbol ENGINE_MOUNT_BRIDGE_ENTRY. Both are compiled from this repository by build_fmu.py.
+ * symbol ENGINE_MOUNT_BRIDGE_ENTRY. Both are compiled from this repository by optimize/fmu/build.py.
  */
 #ifndef ENGINE_MOUNT_BRIDGE_H
 #define ENGINE_MOUNT_BRIDGE_H
+
+#include <stdlib.h>
+#include <string.h>
 
 #include "fmi2FunctionTypes.h"
 
@@ -62,5 +65,23 @@ typedef struct {
 } EngineMountBridge;
 
 typedef const EngineMountBridge *EngineMountBridgeEntry(int abi);
+
+/* FMI 2.0 (2.1.5): the logger's message is printf-like and '#' starts a variable reference, so
+ * literal '%' and '#' are doubled. Both libraries log; each gets its own copy of this function.
+ * The caller frees the result (NULL: out of memory). */
+static inline char *escape_message(const char *text)
+{
+    size_t extra = 0;
+    for (const char *p = text; *p; ++p) extra += (*p == '%' || *p == '#');
+    char *out = malloc(strlen(text) + extra + 1);
+    if (!out) return NULL;
+    char *q = out;
+    for (const char *p = text; *p; ++p) {
+        *q++ = *p;
+        if (*p == '%' || *p == '#') *q++ = *p;
+    }
+    *q = '\0';
+    return out;
+}
 
 #endif

@@ -64,23 +64,6 @@ static const EngineMountBridge *bridge;  /* non-NULL once an interpreter runs an
 static int loader_started_python;         /* this copy of the loader initialised the interpreter */
 
 /* -- logging before an instance exists ---------------------------------------------------------- */
-/* FMI 2.0 (2.1.5): the logger's message is printf-like and '#' starts a variable reference, so
- * literal '%' and '#' are doubled. */
-static char *escape_message(const char *text)
-{
-    size_t extra = 0;
-    for (const char *p = text; *p; ++p) extra += (*p == '%' || *p == '#');
-    char *out = malloc(strlen(text) + extra + 1);
-    if (!out) return NULL;
-    char *q = out;
-    for (const char *p = text; *p; ++p) {
-        *q++ = *p;
-        if (*p == '%' || *p == '#') *q++ = *p;
-    }
-    *q = '\0';
-    return out;
-}
-
 static void log_error(const fmi2CallbackFunctions *functions, fmi2String instance_name, const char *format, ...)
 {
     char message[MESSAGE_SIZE];

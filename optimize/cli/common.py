@@ -118,6 +118,18 @@ def add_out_options(parser: argparse.ArgumentParser, produces: str, required: bo
                         help="replace the results an earlier command left in --out (default: refuse)")
 
 
+def add_objective_options(parser: argparse.ArgumentParser) -> None:
+    """--objective and --omega (run, study, compare)."""
+    from ..fmu.description import DEFAULT_OBJECTIVE
+
+    parser.add_argument("--objective", default=DEFAULT_OBJECTIVE, metavar="NAME",
+                        help=f"the peak output of the FMU to minimise (default {DEFAULT_OBJECTIVE}; "
+                             "peak_mount_displacement is the paper's literal objective)")
+    parser.add_argument("--omega", type=speeds, default=None, metavar="W1,W2,...",
+                        help="engine speeds [rad/s]: a design's value is the worst of the objective over these "
+                             "speeds, each at its own steady state (default: the single start speed)")
+
+
 def add_progress_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -140,6 +152,27 @@ def read_interface(fmu: Path) -> ModelInterface:
         return ModelInterface.read(fmu)
     except FMUError as error:
         raise UsageError(str(error)) from None
+
+
+def study_design(path: Path | None, interface: ModelInterface):
+    """(the best design of the study in ``path``, its engine parameters checked against the
+    FMU), or (None, {}) without ``--design``."""
+    if path is None:
+        return None, {}
+    from ..designs import DesignError, load_best_design
+
+    try:
+        study = load_best_design(path, interface.design)
+        return study, study.engine_parameters(interface.convert)
+    except DesignError as error:
+        raise UsageError(f"--design {error}") from None
+
+
+def objective_of(interface: ModelInterface, name: str) -> str:
+    try:
+        return interface.check_objective(name)
+    except ValueError as error:
+        raise UsageError(f"--objective {name}: {error}") from None
 
 
 def fixed_parameters(interface: ModelInterface, assignments: Iterable[tuple[str, str]],

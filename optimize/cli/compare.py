@@ -9,11 +9,13 @@ from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_
 from .common import (
     UsageError,
     add_fmu_option,
+    add_objective_options,
     add_out_options,
     add_progress_option,
     add_set_option,
     add_workers_option,
     fixed_parameters,
+    objective_of,
     output_directory,
     positive_int,
     read_interface,
@@ -32,15 +34,9 @@ def register(parser, command: str) -> None:
         parser.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
         parser.set_defaults(func=lambda args: report_errors("significance", run_significance, args))
         return
-    from ..fmu.description import DEFAULT_OBJECTIVE
-    from .common import speeds
-
     add_fmu_option(parser)
     add_out_options(parser, "comparison.json, comparison.md, comparison.png")
-    parser.add_argument("--objective", default=DEFAULT_OBJECTIVE, metavar="NAME",
-                        help=f"the peak output of the FMU to minimise (default {DEFAULT_OBJECTIVE})")
-    parser.add_argument("--omega", type=speeds, default=None, metavar="W1,W2,...",
-                        help="engine speeds [rad/s]: worst case over these, each at its own steady state")
+    add_objective_options(parser)
     parser.add_argument("--budgets", type=positive_int, nargs="+", default=list(compare.DEFAULT_BUDGETS),
                         help="evaluation budgets (default 200 500 1000 5000)")
     parser.add_argument("--seeds", type=positive_int, default=compare.DEFAULT_SEEDS,
@@ -60,10 +56,7 @@ def run_compare(args) -> int:
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     fixed = fixed_parameters(interface, args.fixed)
-    try:
-        objective = interface.check_objective(args.objective)
-    except ValueError as error:
-        raise UsageError(f"--objective {args.objective}: {error}") from None
+    objective = objective_of(interface, args.objective)
     speeds, horizons = speeds_for(args.omega, None, fixed, interface)
     budgets = sorted(set(args.budgets))
     seeds = list(range(args.seed, args.seed + args.seeds))

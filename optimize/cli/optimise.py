@@ -13,17 +13,19 @@ from threadpoolctl import threadpool_limits
 from .. import orders, report
 from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
 from ..execution.local import EvaluationSettings, LocalEvaluator
-from ..fmu.description import DEFAULT_OBJECTIVE, SPEED_INPUT, ModelInterface, cycle_duration
+from ..fmu.description import SPEED_INPUT, ModelInterface, cycle_duration
 from ..io import atomic_write_bytes, atomic_write_json, file_sha256
 from ..study import PAPER_CROSSOVER, PAPER_MUTATION, Study, StudyConfig, StudyError, run_study
 from .common import (
     UsageError,
     add_fmu_option,
+    add_objective_options,
     add_out_options,
     add_progress_option,
     add_set_option,
     add_workers_option,
     fixed_parameters,
+    objective_of,
     output_directory,
     positive_int,
     probability,
@@ -31,7 +33,6 @@ from .common import (
     report_errors,
     resolve_fmu,
     resume_directory,
-    speeds,
 )
 
 REFERENCE_STARTS = 20  # local solves behind the certified optimum drawn in the convergence figures
@@ -39,12 +40,7 @@ REFERENCE_STARTS = 20  # local solves behind the certified optimum drawn in the 
 
 def register(parser, command: str) -> None:
     add_fmu_option(parser)
-    parser.add_argument("--objective", default=DEFAULT_OBJECTIVE, metavar="NAME",
-                        help=f"the peak output of the FMU to minimise (default {DEFAULT_OBJECTIVE}; "
-                             "peak_mount_displacement is the paper's literal objective)")
-    parser.add_argument("--omega", type=speeds, default=None, metavar="W1,W2,...",
-                        help="engine speeds [rad/s]: a design's value is the worst of the objective over these "
-                             "speeds, each at its own steady state (default: the single start speed)")
+    add_objective_options(parser)
     parser.add_argument("--iterations", type=positive_int, default=50, help="ACA iterations per run (default 50)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; run r uses seed + r - 1 (default 0)")
     add_workers_option(parser)
@@ -110,10 +106,7 @@ def speeds_for(omega: tuple[float, ...] | None, horizon: float | None, fixed: di
 
 def new_config(args, interface: ModelInterface, sha256: str) -> StudyConfig:
     fixed = fixed_parameters(interface, args.fixed)
-    try:
-        objective = interface.check_objective(args.objective)
-    except ValueError as error:
-        raise UsageError(f"--objective {args.objective}: {error}") from None
+    objective = objective_of(interface, args.objective)
     omegas, horizons = speeds_for(args.omega, args.horizon, fixed, interface)
     grid = ([(args.crossover, args.mutation)] if args.command == "run"
             else [(c, m) for c in args.crossover for m in args.mutation])

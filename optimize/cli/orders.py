@@ -3,10 +3,9 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
 
 from .. import orders
-from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1, DesignError, load_best_design
+from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
 from ..fmu.description import SPEED_INPUT
 from ..io import atomic_write_bytes, atomic_write_json, file_sha256
 from .common import (
@@ -19,6 +18,7 @@ from .common import (
     read_interface,
     report_errors,
     resolve_fmu,
+    study_design,
 )
 
 RESERVED = {name: f"the order analysis sets {name} itself" + (" (use --omega)" if name == SPEED_INPUT else "")
@@ -44,17 +44,10 @@ def run(args) -> int:
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
-    study = None
-    fixed: dict[str, Any] = {}
+    study, fixed = study_design(args.design, interface)
     omega = args.omega
-    if args.design is not None:
-        try:
-            study = load_best_design(args.design, space)
-            fixed.update(study.engine_parameters(interface.convert))
-        except DesignError as error:
-            raise UsageError(f"--design {error}") from None
-        if omega is None and SPEED_INPUT in study.fixed_parameters:
-            omega = float(study.fixed_parameters[SPEED_INPUT])
+    if omega is None and study is not None and SPEED_INPUT in study.fixed_parameters:
+        omega = float(study.fixed_parameters[SPEED_INPUT])
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
     if omega is None:
         omega = interface.start_speed()

@@ -2,10 +2,8 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
 from .. import sweep
-from ..designs import DesignError, load_best_design
 from .common import (
     UsageError,
     add_fmu_option,
@@ -17,6 +15,7 @@ from .common import (
     read_interface,
     report_errors,
     resolve_fmu,
+    study_design,
 )
 
 RESERVED = {name: f"the sweep sets {name} itself (each speed of --omega in steady state, over one whole cycle)"
@@ -44,14 +43,7 @@ def run(args) -> int:
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
-    study = None
-    fixed: dict[str, Any] = {}
-    if args.design is not None:
-        try:
-            study = load_best_design(args.design, space)
-            fixed.update(study.engine_parameters(interface.convert))
-        except DesignError as error:
-            raise UsageError(f"--design {error}") from None
+    study, fixed = study_design(args.design, interface)
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
     designs = {"unbalanced": space.unbalanced}
     if study is not None:
