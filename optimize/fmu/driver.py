@@ -26,11 +26,16 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2Real,
+    fmi2ValueReference,
 )
 
 from .description import SPEED_INPUT, FMUError, ModelInterface
 
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+FMI2_WARNING, FMI2_FATAL = 1, 4
+HOT_PATH_CALLS = ("fmi2Reset", "fmi2SetReal", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
+                  "fmi2ExitInitializationMode", "fmi2DoStep", "fmi2GetReal")
 
 
 class EvaluationError(RuntimeError):
@@ -93,6 +98,7 @@ class FMUDriver:
             values.append(value)
         self._fixed = converted
         self._fixed_groups = groups
+        self._hot_arrays = None  # the hot path's arrays hold the fixed Reals: made again when used
 
     def _instantiate(self) -> None:
         self._slave = FMU2Slave(guid=self.interface.guid, unzipDirectory=str(self.unzip_directory),
@@ -107,18 +113,19 @@ class FMUDriver:
             raise FMUError(f"{self.interface.path} could not be instantiated: {said or 'fmi2Instantiate returned NULL'}"
                            ) from None
         self._fresh = True
+        # the hot path calls the library's entry points itself (fmpy has set their argument types):
+        # fmpy's wrappers make new ctypes arrays and check the status in Python on every call
+        self._calls = {name: getattr(self._slave.dll, name) for name in HOT_PATH_CALLS}
+
+    def _apply_group(self, kind: str, vrs: list[int], values: list) -> None:
+        setter = {"Real": self._slave.setReal, "Boolean": self._slave.setBoolean, "Integer": self._slave.setInteger,
+                  "String": self._slave.setString}[kind]
+        setter(vrs, values)
 
     def _apply(self, design: Iterable[float] | None, omega: float | None = None) -> None:
         slave = self._slave
         for kind, (vrs, values) in self._fixed_groups.items():
-            if kind == "Real":
-                slave.setReal(vrs, values)
-            elif kind == "Boolean":
-                slave.setBoolean(vrs, values)
-            elif kind == "Integer":
-                slave.setInteger(vrs, values)
-            else:
-                slave.setString(vrs, values)
+            self._apply_group(kind, vrs, values)
         if design is not None and omega is not None:
             slave.setReal(self._design_and_speed_vrs, [*(float(x) for x in design), float(omega)])
         elif design is not None:
@@ -186,20 +193,65 @@ class FMUDriver:
     def get(self, names: Iterable[str]) -> list[float]:
         return self._slave.getReal(self.references(names))
 
+    def _arrays(self):
+        """(value references, values) for one fmi2SetReal of the fixed Reals, the design and the
+        start speed, the fixed values filled in; the number of fixed Reals; the output readers."""
+        if self._hot_arrays is None:
+            vrs, values = self._fixed_groups.get("Real", ([], []))
+            references = [*vrs, *self._design_and_speed_vrs]
+            array = (fmi2Real * len(references))(*values)
+            self._hot_arrays = ((fmi2ValueReference * len(references))(*references), array, len(vrs), {})
+        return self._hot_arrays
+
+    def _check(self, call: str, status: int) -> None:
+        if status > FMI2_WARNING:
+            logged = [text for level, _, text in self.messages if level >= 2]
+            if status == FMI2_FATAL:  # the instance is gone: get a new one
+                self._discard_instance()
+            raise EvaluationError("; ".join(dict.fromkeys(logged)) if logged else
+                                  f"{call} failed with status {STATUS_NAMES.get(status, status)}", status)
+
     def peak(
-        self, design: Iterable[float], horizon: float, omega: float | None, references: Sequence[int]
+        self, design: Sequence[float], horizon: float, omega: float | None, references: Sequence[int]
     ) -> list[float]:
-        """One design evaluation: the Real outputs ``references`` (peak outputs) after one step
-        over ``horizon`` [s] from t = 0, starting at the speed ``omega`` [rad/s] if given.
-        EvaluationError if the FMU refuses or any value is not finite."""
-        self.start(design, omega=omega)
-        self.step(0.0, horizon)
-        values = self._slave.getReal(references)
-        if not all(math.isfinite(v) for v in values):
+        """One design evaluation, the optimiser's hot path: the Real outputs ``references`` (peak
+        outputs) after one step over ``horizon`` [s] from t = 0, starting at the speed ``omega``
+        [rad/s] if given. Seven FMI calls on arrays made once; EvaluationError if the FMU refuses
+        or any value is not finite."""
+        if self._slave is None:
+            self._instantiate()
+        component, calls = self._slave.component, self._calls
+        vrs, values, fixed, outputs = self._arrays()
+        self.messages.clear()  # messages belong to one run: a long study must not accumulate them
+        if not self._fresh:
+            self._check("fmi2Reset", calls["fmi2Reset"](component))
+        self._fresh = False
+        for kind, (kind_vrs, kind_values) in self._fixed_groups.items():  # rare: --set of a non-Real
+            if kind != "Real":
+                self._apply_group(kind, kind_vrs, kind_values)
+        count = fixed + len(design)
+        values[fixed:count] = [float(x) for x in design]
+        if omega is not None:
+            values[count] = float(omega)
+            count += 1
+        self._check("fmi2SetReal", calls["fmi2SetReal"](component, vrs, count, values))
+        self._check("fmi2SetupExperiment", calls["fmi2SetupExperiment"](component, 0, 0.0, 0.0, 0, 0.0))
+        self._check("fmi2EnterInitializationMode", calls["fmi2EnterInitializationMode"](component))
+        self._check("fmi2ExitInitializationMode", calls["fmi2ExitInitializationMode"](component))
+        if any(level >= 3 for level, _, _ in self.messages):  # pythonfmu's binary only logs the refusal
+            self._check("fmi2ExitInitializationMode", 3)
+        self._check("fmi2DoStep", calls["fmi2DoStep"](component, 0.0, horizon, 1))
+        key = tuple(references)
+        reader = outputs.get(key)
+        if reader is None:
+            reader = outputs[key] = ((fmi2ValueReference * len(key))(*key), (fmi2Real * len(key))())
+        self._check("fmi2GetReal", calls["fmi2GetReal"](component, reader[0], len(key), reader[1]))
+        result = list(reader[1])
+        if not all(math.isfinite(v) for v in result):
             names = {v.value_reference: n for n, v in self.interface.variables.items() if v.type == "Real"}
-            raise EvaluationError("; ".join(f"{names[r]} is {v!r}" for r, v in zip(references, values)
+            raise EvaluationError("; ".join(f"{names[r]} is {v!r}" for r, v in zip(key, result)
                                             if not math.isfinite(v)))
-        return values
+        return result
 
     def run(self, step: float, steps: int, outputs: Sequence[str] | None = None,
             values: Mapping[str, Any] | None = None, speeds: Sequence[float] | None = None,
