@@ -117,6 +117,12 @@ def test_an_earlier_result_is_kept_unless_overwrite(fmu_path, finished_run, tmp_
     code, _, err = run_cli(["run", "--fmu", str(fmu_path), "--out", str(out), *QUICK, "--seed", "7"])
     assert code == 2 and "already holds checkpoint.json, results.json" in err and "--overwrite" in err
     assert (out / "results.json").read_bytes() == before and (out / "notes.txt").exists()
+    # --overwrite with settings the FMU refuses: the earlier result is still there afterwards
+    code, _, err = run_cli(["run", "--fmu", str(fmu_path), "--out", str(out), *QUICK, "--overwrite",
+                            "--set", "solver_step=0.01"])
+    assert code == 2 and "solver_step" in err
+    assert (out / "results.json").read_bytes() == before and (out / "notes.txt").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]  # nothing left beside it
     code, _, _ = run_cli(["run", "--fmu", str(fmu_path), "--out", str(out), *QUICK, "--seed", "7", "--overwrite"])
     assert code == 0
     results = json.loads((out / "results.json").read_text())

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import shutil
 import sys
 from collections.abc import Iterable, Iterator
@@ -201,12 +202,14 @@ def _holds_results(out: Path) -> bool:
 @contextlib.contextmanager
 def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[Path]:
     """The checked ``--out`` directory for a new result. It is refused if it holds an earlier
-    result (unless ``overwrite``, which removes that directory first); directories made here are
-    removed again if the command ends before it wrote a result, so a rejected run leaves nothing."""
+    result, unless ``overwrite``: then the earlier directory is moved aside and removed once the
+    command has finished, or put back if the command ends before it wrote a result. Directories
+    made here are removed again in that case, so a rejected run leaves nothing and loses nothing."""
     if out is None:
         raise UsageError(f"--out DIR is required (where {what} goes)")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {str(out)!r} is not a directory")
+    earlier = None
     if out.is_dir() and _holds_results(out):
         if not overwrite:
             found = ", ".join(name for name in TOOL_OUTPUTS if (out / name).exists())
@@ -214,7 +217,8 @@ def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[P
                       else "")
             raise UsageError(f"--out {str(out)!r} already holds {found} of an earlier command{resume}; add "
                              "--overwrite to replace it, or choose another directory (nothing was changed)")
-        shutil.rmtree(out)
+        earlier = out.with_name(f".{out.name}.replaced-{os.getpid()}")
+        out.rename(earlier)
     first_made = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -222,13 +226,22 @@ def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[P
         probe.write_text("")
         probe.unlink()
     except OSError as error:
+        if earlier is not None:
+            earlier.rename(out)
         raise UsageError(f"--out {str(out)!r} is not a writable directory: {error.strerror or error}") from None
     try:
         yield out
     except BaseException:
-        if first_made is not None and not _holds_results(out):
-            shutil.rmtree(first_made, ignore_errors=True)
+        if not _holds_results(out):
+            if first_made is not None:
+                shutil.rmtree(first_made, ignore_errors=True)
+            if earlier is not None:
+                earlier.rename(out)
+        elif earlier is not None:  # the new command wrote results (a checkpoint to resume): they stay
+            shutil.rmtree(earlier, ignore_errors=True)
         raise
+    if earlier is not None:
+        shutil.rmtree(earlier, ignore_errors=True)
 
 
 def resume_directory(resume: Path, out: Path | None) -> Path:

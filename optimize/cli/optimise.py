@@ -13,7 +13,7 @@ from threadpoolctl import threadpool_limits
 from .. import orders, report
 from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
 from ..execution.local import EvaluationSettings, LocalEvaluator
-from ..fmu.description import SPEED_INPUT, ModelInterface, cycle_duration
+from ..fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
 from ..io import atomic_write_bytes, atomic_write_json, file_sha256
 from ..study import PAPER_CROSSOVER, PAPER_MUTATION, Study, StudyConfig, StudyError, run_study
 from .common import (
@@ -125,10 +125,8 @@ def make_evaluator(settings: EvaluationSettings, args):
             raise UsageError(str(error)) from None
     try:
         return LocalEvaluator(settings, workers=args.workers)
-    except Exception as error:  # e.g. fmi2Instantiate refused: the FMU's own words
-        if type(error).__name__ == "FMUError":
-            raise UsageError(str(error)) from None
-        raise
+    except FMUError as error:  # e.g. fmi2Instantiate refused: the FMU's own words
+        raise UsageError(str(error)) from None
 
 
 class Progress:
