@@ -1,9 +1,9 @@
 """FMI 2.0 co-simulation slave ``EngineMount`` (pythonfmu): variables and delegation only.
 
-This module is part of the physics package (``fmu_src`` in the repository; build_fmu.py renames
-the package inside the FMU so that it cannot collide with a module a Python host has already
-imported, and adds the small entry module pythonfmu loads). This class registers one FMI
-variable per model parameter, the input and the outputs, keeps their values by value
+This module is part of the physics package (``fmu_src`` in the repository; the build,
+optimize/fmu/build.py, renames the package inside the FMU so that it cannot collide with a
+module a Python host has already imported, and adds the small entry module pythonfmu loads).
+This class registers one FMI variable per model parameter, the input and the outputs, keeps their values by value
 reference, and hands them to :class:`Simulation` at initialisation and at every step.
 
 Status codes. Errors the user can fix are logged with status fmi2Error (category
@@ -111,7 +111,7 @@ class EngineMount(Fmi2Slave):
     def __init__(self, **kwargs):
         # Fmi2Slave.__init__ is not called: it registers nothing we need at run time but calls
         # uuid1(), ~15 us on every fmi2Reset (pythonfmu re-creates the object). These are the
-        # attributes it sets; the GUID in modelDescription.xml is written by build_fmu.py.
+        # attributes it sets; the GUID in modelDescription.xml is written by the build.
         self.instance_name = kwargs["instance_name"]
         self.resources = kwargs.get("resources")
         _forget_repeated_path(self.resources)
