@@ -3,8 +3,8 @@
 This module is part of the physics package (``fmu_src`` in the repository; the build,
 optimize/fmu/build.py, renames the package inside the FMU so that it cannot collide with a
 module a Python host has already imported, and adds the small entry module pythonfmu loads).
-This class registers one FMI variable per model parameter, the input and the outputs, keeps their values by value
-reference, and hands them to :class:`Simulation` at initialisation and at every step.
+This class registers one FMI variable per model parameter, the input and the outputs, keeps
+their values by value reference, and hands them to :class:`Simulation` at initialisation and at every step.
 
 Status codes. Errors the user can fix are logged with status fmi2Error (category
 logStatusError), naming the parameter and the allowed range, and the call that cannot proceed
