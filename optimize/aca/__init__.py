@@ -32,9 +32,14 @@ iteration ask, for iteration t = 1..iterations (T = t / iterations)
 All draws are made whether or not their outcome is used, so the stream
 position after an iteration does not depend on the objective values.
 
+first polish ask (only with ``ACAOptions.polish_evaluations > 0``)
+    ``rng.integers(2**63)``: the seed of the pattern search's own PCG64, which then draws
+    ``standard_normal((d, d))`` for every poll (:mod:`.pattern_search`).
+
 Modules: :mod:`.options` (the frozen, validated :class:`ACAOptions`), :mod:`.operators` (the
 paper's operators as pure functions of an explicit rng), :mod:`.optimizer` (the ask/tell
-:class:`AntColonyOptimizer`), :mod:`.state` (its versioned strict-JSON state). The names below
+:class:`AntColonyOptimizer`), :mod:`.state` (its versioned strict-JSON state),
+:mod:`.pattern_search` (the optional polish after the iterations; not in the paper). The names below
 are importable from ``optimize.aca`` itself.
 """
 from __future__ import annotations
@@ -52,11 +57,13 @@ from .operators import (
 )
 from .optimizer import AntColonyOptimizer
 from .options import ACAOptions
+from .pattern_search import PatternSearch
 from .state import STATE_VERSION
 
 __all__ = [
     "ACAOptions",
     "AntColonyOptimizer",
+    "PatternSearch",
     "wrap_periodic",
     "periodic_difference",
     "initial_population",

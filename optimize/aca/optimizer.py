@@ -1,4 +1,7 @@
-"""The ask/tell Ant Colony Optimizer (paper, section 3): it never calls the objective."""
+"""The ask/tell Ant Colony Optimizer (paper, section 3): it never calls the objective.
+
+With ``ACAOptions.polish_evaluations > 0`` a run ends with a pattern search from its best
+solution (:mod:`.pattern_search`), asked and told through the same interface."""
 from __future__ import annotations
 
 import math
@@ -16,6 +19,7 @@ from .operators import (
     update_age_pheromone,
 )
 from .options import ACAOptions, _is_int
+from .pattern_search import PatternSearch
 from .state import from_state_dict, state_dict
 
 
@@ -75,15 +79,24 @@ class AntColonyOptimizer:
         self._init_todo = np.arange(n)  # slots of the initial population still without a value
         self._init_round = 0
         self._pending: dict | None = None  # what the last ask produced, until tell
+        self.polish: PatternSearch | None = None  # made by the first ask after the iterations
 
     # ---------------------------------------------------------------- status
     def stop(self) -> dict[str, int]:
         """The reasons to stop, as pycma's ``es.stop()`` gives them: empty (falsy) while the run
         goes on, ``{"iterations": n}`` once its n iterations are done (initial population =
-        iteration 0)."""
-        if self._phase == "run" and self._pending is None and self.nit >= self.options.iterations:
+        iteration 0) and, with a polish, its own reason beside that once it has stopped too."""
+        if not (self._phase == "run" and self._pending is None and self.nit >= self.options.iterations):
+            return {}
+        if self.options.polish_evaluations == 0:
             return {"iterations": self.options.iterations}
-        return {}
+        reason = self.polish.stop() if self.polish is not None else {}
+        return {"iterations": self.options.iterations, **reason} if reason else {}
+
+    @property
+    def polishing(self) -> bool:
+        """True once the iterations are done and the polish goes on."""
+        return self._phase == "run" and self.nit >= self.options.iterations and not self.stop()
 
     @property
     def initialized(self) -> bool:
@@ -102,8 +115,19 @@ class AntColonyOptimizer:
             X = initial_population(self.rng, self.lower, self.upper, slots.size)
             self._pending = {"kind": "init", "X": X, "slots": slots}
             return X.copy()
+        if self.nit >= self.options.iterations:
+            self._pending = {"kind": "polish", "X": self._polish_search().ask()}
+            return self._pending["X"].copy()
         self._pending = self._ask_iteration()
         return self._pending["X"].copy()
+
+    def _polish_search(self) -> PatternSearch:
+        if self.polish is None:  # its generator is seeded from this run's: the run stays one seed
+            o = self.options
+            self.polish = PatternSearch(self.lower, self.upper, self.periodic, self.X[0], self.values[0],
+                                        o.polish_evaluations, o.polish_step, o.polish_min_step,
+                                        rng=np.random.Generator(np.random.PCG64(int(self.rng.integers(2**63)))))
+        return self.polish
 
     def _ask_iteration(self) -> dict:
         o = self.options
@@ -164,6 +188,8 @@ class AntColonyOptimizer:
         self.n_failed += int(np.count_nonzero(np.isnan(v)))
         if pending["kind"] == "init":
             self._tell_init(pending, v)
+        elif pending["kind"] == "polish":
+            self.polish.tell(pending["X"], v)
         else:
             self._tell_iteration(pending, v)
 
@@ -225,20 +251,32 @@ class AntColonyOptimizer:
 
     # --------------------------------------------------------------- result
     def result(self) -> OptimizeResult:
-        """Best solution so far (OptimizeResult: x, fun, nfev, nit, message, success, history, n_failed)."""
+        """Best solution so far (OptimizeResult: x, fun, nfev, nit, message, success, history,
+        n_failed, population, population_values; with a polish also polish_history, the best
+        value after each of its polls, and polish_nfev). ``history`` is the best value after each
+        iteration of the ACA, so ``fun`` is below ``history[-1]`` where the polish improved it."""
         if self._phase != "run":
             raise RuntimeError("no result yet: the initial population has not been evaluated")
-        done = self.nit >= self.options.iterations
-        fun = float(self.values[0])
-        if done:
-            message = f"maximum number of iterations ({self.options.iterations}) reached"
+        iterations = self.options.iterations
+        x, fun = self.X[0].copy(), float(self.values[0])
+        if self.nit < iterations:
+            message = f"in progress: {self.nit} of {iterations} iterations done"
         else:
-            message = f"in progress: {self.nit} of {self.options.iterations} iterations done"
+            message = f"maximum number of iterations ({iterations}) reached"
+        extra = {}
+        if self.polish is not None:
+            x, fun = self.polish.best
+            stopped = self.polish.stop()
+            why = ("its budget" if "polish_evaluations" in stopped else "the step limit" if stopped
+                   else "in progress")
+            message += (f"; pattern-search polish: {self.polish.nfev} of {self.options.polish_evaluations} "
+                        f"evaluations ({why}), {self.values[0]:.6g} -> {fun:.6g}")
+            extra = {"polish_history": list(self.polish.history), "polish_nfev": self.polish.nfev}
         return OptimizeResult(
-            x=self.X[0].copy(), fun=fun, nfev=self.nfev, nit=self.nit, message=message,
-            success=bool(done and math.isfinite(fun)), history=list(self.history),
+            x=x, fun=fun, nfev=self.nfev, nit=self.nit, message=message,
+            success=bool(self.stop() and math.isfinite(fun)), history=list(self.history),
             n_failed=self.n_failed,
-            population=self.X.copy(), population_values=self.values.copy(),
+            population=self.X.copy(), population_values=self.values.copy(), **extra,
         )
 
     # ---------------------------------------------------------------- state

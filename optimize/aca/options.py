@@ -7,6 +7,8 @@ import numbers
 from dataclasses import dataclass
 from typing import Any
 
+from .pattern_search import MAX_STEP
+
 
 def _is_int(value: Any) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
@@ -48,6 +50,14 @@ class ACAOptions:
     init_retries
         How many times an initial solution whose evaluation failed (NaN) is
         re-drawn before giving up (choice: 10).
+    polish_evaluations
+        Evaluations of a pattern search from the best solution once the
+        iterations are done (:mod:`.pattern_search`; not in the paper: 0, the
+        default, is the paper's ACA alone).
+    polish_step, polish_min_step
+        Its first poll step and the step at which it stops, as fractions of
+        each variable's range (choice: 0.05, half the largest local-search
+        step Ls, and 1e-6).
     """
 
     n_ants: int = 20
@@ -66,6 +76,9 @@ class ACAOptions:
     pheromone_min: float = 0.1
     pheromone_max: float = 1.0
     init_retries: int = 10
+    polish_evaluations: int = 0
+    polish_step: float = 0.05
+    polish_min_step: float = 1e-6
 
     def __post_init__(self) -> None:
         def fail(name: str, allowed: str) -> None:
@@ -74,11 +87,11 @@ class ACAOptions:
             )
 
         for name in ("n_ants", "n_superior", "n_diffusion", "iterations",
-                     "initial_age", "age_min", "age_max", "init_retries"):
+                     "initial_age", "age_min", "age_max", "init_retries", "polish_evaluations"):
             if not _is_int(getattr(self, name)):
                 fail(name, "must be an integer")
         for name in ("crossover", "mutation", "mutation_exponent", "k1", "k2",
-                     "initial_pheromone", "pheromone_min", "pheromone_max"):
+                     "initial_pheromone", "pheromone_min", "pheromone_max", "polish_step", "polish_min_step"):
             v = getattr(self, name)
             if not _is_real(v) or not math.isfinite(v):
                 fail(name, "must be a finite real number")
@@ -127,6 +140,12 @@ class ACAOptions:
                  f"[{self.pheromone_min!r}, {self.pheromone_max!r}]")
         if self.init_retries < 0:
             fail("init_retries", "must be >= 0")
+        if self.polish_evaluations < 0:
+            fail("polish_evaluations", "must be >= 0 (0: no polish)")
+        if not 0.0 < self.polish_step <= MAX_STEP:
+            fail("polish_step", f"must be in (0, {MAX_STEP}]")
+        if not 0.0 < self.polish_min_step < self.polish_step:
+            fail("polish_min_step", f"must be in (0, polish_step) = (0, {self.polish_step!r})")
 
     @property
     def n_walk(self) -> int:

@@ -8,8 +8,9 @@ import numpy as np
 
 from ..io import from_jsonable, jsonable
 from .options import ACAOptions
+from .pattern_search import PatternSearch
 
-STATE_VERSION = 1
+STATE_VERSION = 2  # 2: the polish (pattern search)
 
 
 def state_dict(optimizer) -> dict:
@@ -32,7 +33,7 @@ def state_dict(optimizer) -> dict:
         pending = {"kind": p["kind"], "X": arr(p["X"]), "X_shape": list(p["X"].shape)}
         if p["kind"] == "init":
             pending["slots"] = ints(p["slots"])
-        else:
+        elif p["kind"] == "iter":
             pending.update(inf_X=arr(p["inf_X"]), known=arr(p["known"]),
                            inf_eval=ints(p["inf_eval"]), sup_eval=ints(p["sup_eval"]))
     return {
@@ -50,6 +51,7 @@ def state_dict(optimizer) -> dict:
         "init_todo": ints(optimizer._init_todo),
         "init_round": optimizer._init_round,
         "pending": pending,
+        "polish": None if optimizer.polish is None else optimizer.polish.state_dict(),
     }
 
 def from_state_dict(state: dict, cls: type):
@@ -87,9 +89,13 @@ def from_state_dict(state: dict, cls: type):
     elif p["kind"] == "init":
         opt._pending = {"kind": "init", "X": farr(p["X"], p["X_shape"]),
                         "slots": iarr(p["slots"])}
+    elif p["kind"] == "polish":
+        opt._pending = {"kind": "polish", "X": farr(p["X"], p["X_shape"])}
     else:
         m = opt.options.n_ants - opt.options.n_superior
         opt._pending = {"kind": "iter", "X": farr(p["X"], p["X_shape"]),
                         "inf_X": farr(p["inf_X"], (m, d)), "known": farr(p["known"], m),
                         "inf_eval": iarr(p["inf_eval"]), "sup_eval": iarr(p["sup_eval"])}
+    if state["polish"] is not None:
+        opt.polish = PatternSearch.from_state_dict(state["polish"])
     return opt
