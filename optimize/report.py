@@ -130,6 +130,9 @@ def table2_markdown(results: dict) -> str:
     lines += ["", "Unbalanced engine (all masses 0): " + ", ".join(
         f"{PEAK_LABELS.get(n, n)} = {quantity(n, v, units)}" for n in names
         if (v := _value(unbalanced, n, objective)) is not None) + "."]
+    polish = polish_text(results)
+    if polish:
+        lines += ["", polish + "."]
     reference = results.get("certified_optimum") or {}
     if reference.get("value") is not None:
         lines += ["", f"Certified global optimum of the objective: {PEAK_LABELS.get(objective, objective)}* = "
@@ -212,9 +215,14 @@ def combination_figure(results: dict, crossover: float, mutation: float):
     figure, axis = plt.subplots(figsize=(6, 4))
     for r in results["runs"]:
         if r["crossover"] == crossover and r["mutation"] == mutation and r["history"]:
-            axis.plot(np.arange(len(r["history"])), factor * np.array(r["history"]), label=f"run {r['run']}")
+            (line,) = axis.plot(np.arange(len(r["history"])), factor * np.array(r["history"]), label=f"run {r['run']}")
+            if r.get("polish"):  # where the polish took the run's best, drawn at its last iteration
+                axis.plot([len(r["history"]) - 1], [factor * r["best"][objective]], marker="v", ls="none",
+                          color=line.get_color())
     if optimum is not None:
         axis.axhline(factor * optimum, color="k", ls="--", lw=1, label="certified optimum")
+    if any(r.get("polish") for r in results["runs"]):
+        axis.plot([], [], marker="v", ls="none", color="0.4", label="after the polish")
     axis.set(xlabel="iteration", ylabel=f"best {label(objective, units)}",
              title=f"ACA convergence, crossover {crossover:g}, mutation {mutation:g}")
     axis.grid(alpha=0.3)
@@ -286,8 +294,25 @@ def _save(figure, path: Path) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def _change(value: float, reference: float) -> str:
-    return f"{100 * (value / reference - 1):+.1f} %" if reference else "n/a"
+NEAR_OPTIMUM = 0.01  # relative gap to the certified optimum above which the summary adds a note
+
+
+def polish_text(results: dict) -> str | None:
+    """What the polish after the ACA did to the chosen run's best design, if there was one."""
+    budget = results["settings"]["aca_options"].get("polish_evaluations", 0)
+    polish = chosen_run(results).get("polish") if results["best_combination"] else None
+    if not budget or not polish:
+        return None
+    objective, units = results["settings"]["objective"], units_of(results)
+    return (f"Each run's best design is polished by a pattern search of at most {budget} evaluations after the "
+            f"{results['settings']['iterations']} ACA iterations (docs/optimization.md, \"Polish\"): run "
+            f"{chosen_run(results)['run']} went from {quantity(objective, polish['aca_best'], units)} to "
+            f"{quantity(objective, chosen_run(results)['best'][objective], units)} in {polish['evaluations']} "
+            "evaluations")
+
+
+def _change(value: float, reference: float, decimals: int = 1) -> str:
+    return f"{100 * (value / reference - 1):+.{decimals}f} %" if reference else "n/a"
 
 
 def raised_peaks(design: dict, unbalanced: dict, speeds: list[float], units: Mapping[str, str]) -> list[str]:
@@ -338,12 +363,19 @@ def summary(results: dict, wall_time: float | None = None) -> str:
         parts = [f"{n} {quantity(n, v, units)} ({_change(v, u)})" for n in names
                  if (v := _value(design, n, objective)) is not None and (u := _value(unbalanced, n, objective))]
         lines.append(f"Its best design (run {run['run']}), against the unbalanced engine: " + ", ".join(parts))
+        polish = polish_text(results)
+        if polish:
+            lines.append(polish)
         reference = results.get("certified_optimum") or {}
         if reference.get("value") is not None:
             optimum = reference["value"]
             lines.append(f"Certified global optimum {quantity(objective, optimum, units)}: the best design is "
-                         f"{_change(design[objective], optimum)} above it, the combination's mean "
-                         f"{_change(combo['mean'], optimum)}")
+                         f"{_change(design[objective], optimum, 2)} above it, the combination's mean "
+                         f"{_change(combo['mean'], optimum, 2)}")
+            if design[objective] > (1 + NEAR_OPTIMUM) * optimum:
+                lines.append(f"NOTE: the best design is more than {100 * NEAR_OPTIMUM:g} % above the certified "
+                             "optimum; more --runs, more --iterations or a larger --polish may come closer (the "
+                             "optimum's own design is in results.json, certified_optimum)")
         elif reference.get("note"):
             lines.append(f"Certified optimum: {reference['note']}")
         for text in raised_peaks(design, unbalanced, settings["speeds_rad_s"], units):

@@ -223,13 +223,16 @@ class Study:
         runs = []
         for r in self.runs:
             record = {"crossover": r.crossover, "mutation": r.mutation, "run": r.run, "seed": r.seed,
-                      "complete": r.done, "best": None, "history": [], "evaluations": r.optimizer.nfev,
-                      "failed_evaluations": r.failures}
+                      "complete": r.done, "best": None, "history": [], "polish": None,
+                      "evaluations": r.optimizer.nfev, "failed_evaluations": r.failures}
             if r.optimizer.initialized:
                 res = r.optimizer.result()
                 record["best"] = {**self.config.design.record(res.x), objective: float(res.fun),
                                   **peak_summary(r.best_peaks, objective, speeds)}
-                record["history"] = [float(v) for v in res.history]
+                record["history"] = [float(v) for v in res.history]  # the ACA's, one value per iteration
+                if "polish_history" in res:
+                    record["polish"] = {"evaluations": int(res.polish_nfev), "aca_best": float(res.history[-1]),
+                                        "history": [float(v) for v in res.polish_history]}
             runs.append(record)
         combinations = summarise(runs, self.config.grid, objective)
         best = min(combinations, key=lambda c: (c["mean"], c["median"])) if all(
@@ -365,7 +368,3 @@ def _run_streaming(study: Study, backend: Backend, progress) -> None:
                 progress(study, evaluations)
             evaluations = 0
 
-
-def expected_generations(config: StudyConfig) -> int:
-    """Generations of a study without failed initial evaluations (the initial colony + iterations)."""
-    return config.iterations + 1

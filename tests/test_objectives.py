@@ -70,10 +70,20 @@ def test_gas_off_run_removes_most_of_the_vibration_and_never_goes_below_d_star(g
     assert f"({100 * (best / unbalanced - 1):+.1f} %)" in printed
 
 
-@pytest.mark.xfail(strict=True, reason="measured: the paper's ACA with its 50 iterations ends 3-44 % above D* "
-                   "on this objective (seeds 0-19); 400 iterations reach it (next test); docs/optimization.md")
 def test_gas_off_run_of_50_iterations_ends_within_1_percent_of_d_star(gas_off_run, gas_off_d_star):
-    assert gas_off_run[0]["runs"][0]["best"][DYNAMIC] <= 1.01 * gas_off_d_star
+    """The ACA's 50 iterations end 3.2 % above D* (seed 0; 3-44 % over seeds 0-19), the polish
+    that follows them takes the design to D* (docs/optimization.md, "Polish")."""
+    results, printed = gas_off_run
+    run = results["runs"][0]
+    assert results["settings"]["iterations"] == 50
+    assert results["settings"]["aca_options"] == {"polish_evaluations": 1600}
+    assert len(run["history"]) == 51 and 0 < run["polish"]["evaluations"] <= 1600
+    assert run["polish"]["aca_best"] == run["history"][-1] > 1.01 * gas_off_d_star
+    assert gas_off_d_star * (1 - BELOW_TOLERANCE) <= run["best"][DYNAMIC] <= 1.01 * gas_off_d_star
+    assert run["best"][DYNAMIC] == run["polish"]["history"][-1] == min(run["polish"]["history"])
+    assert run["evaluations"] > run["polish"]["evaluations"] + 50 * 10  # the ACA's own evaluations beside
+    assert (f"run 1 went from {1e3 * run['polish']['aca_best']:.4f} mm to {1e3 * run['best'][DYNAMIC]:.4f} mm in "
+            f"{run['polish']['evaluations']} evaluations") in printed and "NOTE" not in printed
 
 
 def aca_run(fmu_path, iterations, speeds):
@@ -140,10 +150,11 @@ def test_robust_run_never_goes_below_the_certified_robust_optimum(robust_run, ro
     assert min(run["history"]) >= robust_d_star * (1 - BELOW_TOLERANCE)
 
 
-@pytest.mark.xfail(strict=True, reason="measured: with 50 iterations the robust run ends 6-40 % above the robust "
-                   "D* (seeds 0-9); docs/optimization.md")
 def test_robust_run_of_50_iterations_ends_within_1_percent_of_the_robust_optimum(robust_run, robust_d_star):
-    assert robust_run[1]["runs"][0]["best"][DYNAMIC] <= 1.01 * robust_d_star
+    """The ACA ends 18.6 % above the robust D* (seed 0), the polish within 1 % of it."""
+    run = robust_run[1]["runs"][0]
+    assert run["polish"]["aca_best"] > 1.01 * robust_d_star
+    assert robust_d_star * (1 - BELOW_TOLERANCE) <= run["best"][DYNAMIC] <= 1.01 * robust_d_star
 
 
 def test_robust_run_of_400_iterations_ends_within_1_percent_of_the_robust_optimum(fmu_path, robust_d_star):

@@ -17,7 +17,9 @@ from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
 from optimize.study import Study, StudyConfig, run_study
 
-SHORT = ["--iterations", "4", "--runs", "2", "--crossover", "0.6", "0.8", "--mutation", "0.03", "--no-progress"]
+# with a short polish: its generations go through every backend too
+SHORT = ["--iterations", "4", "--polish", "48", "--runs", "2", "--crossover", "0.6", "0.8", "--mutation", "0.03",
+         "--no-progress"]
 HORIZON = cycle_duration(159.0)
 SPEEDS = (100.0, 159.0, 250.0)
 THREE_SPEEDS = ["--omega", "100,159,250", "--set", "gas_pressure_scale=0.5"]
@@ -38,6 +40,7 @@ def random_designs(n, seed=0):
 
 
 def test_two_workers_give_the_results_of_one(fmu_path, reference_results, tmp_path):
+    assert all(r["polish"]["evaluations"] == 48 for r in json.loads(reference_results)["runs"])
     assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT, "--workers", "2"]) == 0
     assert (tmp_path / "results.json").read_bytes() == reference_results
 
@@ -169,7 +172,7 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
     config = results["settings"]
     speeds, horizons = tuple(config["speeds_rad_s"]), tuple(config["horizons_s"])
     study_config = StudyConfig(file_sha256(fmu_path), design_space, horizons[0], config["iterations"], config["runs"],
-                               config["seed"], tuple(tuple(p) for p in config["grid"]),
+                               config["seed"], tuple(tuple(p) for p in config["grid"]), aca=config["aca_options"],
                                objective=config["objective"], speeds=speeds, horizons=horizons,
                                units=config["units"])
     settings = EvaluationSettings(str(fmu_path), HORIZON, objective=config["objective"], speeds=speeds,

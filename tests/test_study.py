@@ -52,6 +52,10 @@ def test_study_prints_the_dynamic_result_against_the_unbalanced_engine(short_stu
             f"against the unbalanced engine), best = {1e3 * combination['best']:.4f} mm") in printed
     assert f"Unbalanced engine (all balancer masses 0): peak_mount_displacement 18.0880 mm, {OBJECTIVE} " \
            f"{1e3 * d0:.4f} mm" in printed
+    # three iterations and no polish (a study's default) end far from D*: the summary says so
+    best = min(r["best"][OBJECTIVE] for r in results["runs"])
+    assert best > 1.01 * results["certified_optimum"]["value"] and "is polished by" not in printed
+    assert "NOTE: the best design is more than 1 % above the certified optimum" in printed
 
 
 def test_significance_takes_the_objective_of_the_study(short_study, tmp_path, capsys):
@@ -211,3 +215,19 @@ def test_failed_candidates_are_recorded_not_scored(fmu_path, design_space, tmp_p
     assert all(f["design"]["balancer_lead_angle"][0] < 40.0 for f in run["failed_evaluations"])
     assert study.runs[0].optimizer.result().n_failed == len(run["failed_evaluations"])
     assert math.isfinite(run["best"][OBJECTIVE]) and run["best"]["balancer_mass"][0] <= 1.0
+
+
+def test_a_run_saved_mid_polish_resumes_to_the_uninterrupted_result(fmu_path, design_space, tmp_path):
+    """The polish's state (its step, its generator, its poll in flight) is part of the checkpoint."""
+    config = StudyConfig(file_sha256(fmu_path), design_space, cycle_duration(159.0), 3, 1, 0, ((0.6, 0.05),),
+                         aca={"polish_evaluations": 64})
+    with LocalEvaluator(EvaluationSettings(str(fmu_path), config.horizon)) as evaluator:
+        reference = run_study(Study(config, tmp_path / "uninterrupted", 0.018), evaluator).results()
+        study = Study(config, tmp_path / "saved", 0.018)
+        study.out.mkdir()
+        while not (study.runs[0].optimizer.polish is not None and study.runs[0].optimizer.polish.polls == 2):
+            study.step(evaluator)
+        study.save()
+        resumed = run_study(Study.load(study.out), evaluator).results()
+    assert reference["runs"][0]["polish"]["evaluations"] == 64
+    assert json.dumps(resumed) == json.dumps(reference)

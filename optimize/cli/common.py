@@ -60,14 +60,22 @@ def probability(text: str) -> float:
     return value
 
 
-def positive_int(text: str) -> int:
+def _integer_at_least(text: str, smallest: int) -> int:
     try:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{value} must be >= 1")
+    if value < smallest:
+        raise argparse.ArgumentTypeError(f"{value} must be >= {smallest}")
     return value
+
+
+def positive_int(text: str) -> int:
+    return _integer_at_least(text, 1)
+
+
+def non_negative_int(text: str) -> int:
+    return _integer_at_least(text, 0)
 
 
 def assignment(text: str) -> tuple[str, str]:

@@ -25,6 +25,7 @@ from .common import (
     add_set_option,
     add_workers_option,
     fixed_parameters,
+    non_negative_int,
     objective_of,
     output_directory,
     positive_int,
@@ -36,12 +37,18 @@ from .common import (
 )
 
 REFERENCE_STARTS = 20  # local solves behind the certified optimum drawn in the convergence figures
+# evaluations of the pattern-search polish after a run's iterations (docs/optimization.md, "Polish"):
+# `run` finds a design, so it polishes; `study` reproduces the paper's comparison of the ACA's settings
+DEFAULT_POLISH = {"run": 1600, "study": 0}
 
 
 def register(parser, command: str) -> None:
     add_fmu_option(parser)
     add_objective_options(parser)
     parser.add_argument("--iterations", type=positive_int, default=50, help="ACA iterations per run (default 50)")
+    parser.add_argument("--polish", type=non_negative_int, default=DEFAULT_POLISH[command], metavar="N",
+                        help="then at most N evaluations of a pattern search from each run's best design "
+                             f"(default {DEFAULT_POLISH[command]}; 0 = the paper's ACA alone)")
     parser.add_argument("--seed", type=int, default=0, help="base seed; run r uses seed + r - 1 (default 0)")
     add_workers_option(parser)
     add_out_options(parser, "results.json, table2.md/csv, figures", required=False)
@@ -111,8 +118,9 @@ def new_config(args, interface: ModelInterface, sha256: str) -> StudyConfig:
     grid = ([(args.crossover, args.mutation)] if args.command == "run"
             else [(c, m) for c in args.crossover for m in args.mutation])
     units = {name: interface.variables[name].unit for name in interface.peak_outputs()}
+    aca = {"polish_evaluations": args.polish} if args.polish else {}
     return StudyConfig(sha256, interface.design, horizons[0], args.iterations, args.runs, args.seed, tuple(grid),
-                       fixed, objective=objective, speeds=omegas, horizons=horizons, units=units)
+                       fixed, aca=aca, objective=objective, speeds=omegas, horizons=horizons, units=units)
 
 
 def make_evaluator(settings: EvaluationSettings, args):
@@ -143,9 +151,10 @@ class Progress:
 
     def __call__(self, study: Study, evaluations: int) -> None:
         if self.bar is not None:
-            self.bar.n = max(0, study.completed_round() - 1)
+            self.bar.n = min(self.bar.total, max(0, study.completed_round() - 1))
             best = report.quantity(study.config.objective, study.best_value(), study.config.units)
-            self.bar.set_postfix_str(f"best {best}, {study.evaluations()} evaluations")
+            polishing = " (polishing)" if any(r.optimizer.polishing for r in study.runs) else ""
+            self.bar.set_postfix_str(f"best {best}, {study.evaluations()} evaluations{polishing}")
 
     def close(self) -> None:
         if self.bar is not None:
