@@ -29,7 +29,7 @@ from .io import atomic_write_text, dumps
 
 PAPER_CROSSOVER = (0.6, 0.7, 0.8)
 PAPER_MUTATION = (0.03, 0.04, 0.05)
-CHECKPOINT_SCHEMA = "engine-mount-aca/checkpoint/3"  # 3: the design space in the configuration
+CHECKPOINT_SCHEMA = "engine-mount-aca/checkpoint/4"  # 3: the design space in the configuration; 4: the polish
 RESULTS_SCHEMA = "engine-mount-aca/study-results/3"  # 3: design space, units, certified optimum, orders
 
 

@@ -176,6 +176,19 @@ def test_resume_without_a_checkpoint(fmu_path, tmp_path, capsys):
     assert code == 2 and "no checkpoint.json" in err
 
 
+def test_a_checkpoint_of_another_version_is_refused_and_left_alone(fmu_path, tmp_path, capsys):
+    """A checkpoint of schema 3 (before the polish joined the optimiser's state) cannot be resumed."""
+    assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT]) == 0
+    checkpoint = json.loads((tmp_path / "checkpoint.json").read_text())
+    checkpoint["schema"] = "engine-mount-aca/checkpoint/3"
+    (tmp_path / "checkpoint.json").write_text(json.dumps(checkpoint))
+    before = digest(tmp_path)
+    code, err = cli(capsys, "study", "--fmu", str(fmu_path), "--resume", str(tmp_path), "--no-progress")
+    assert code == 2 and "checkpoint schema 'engine-mount-aca/checkpoint/3' is not" in err
+    assert "a study of another version of this tool; start it again" in err and "Traceback" not in err
+    assert digest(tmp_path) == before
+
+
 # --- nothing lost: SIGKILL and resume -------------------------------------------------------------
 STUDY = ["--iterations", "30", "--runs", "2", "--no-progress"]  # the paper's 3 x 3 grid, 18 runs
 
