@@ -125,7 +125,7 @@ class AntColonyOptimizer:
         if self.polish is None:  # its generator is seeded from this run's: the run stays one seed
             o = self.options
             self.polish = PatternSearch(self.lower, self.upper, self.periodic, self.X[0], self.values[0],
-                                        o.polish_evaluations, o.polish_step, o.polish_min_step,
+                                        int(o.polish_evaluations), o.polish_step, o.polish_min_step,
                                         rng=np.random.Generator(np.random.PCG64(int(self.rng.integers(2**63)))))
         return self.polish
 

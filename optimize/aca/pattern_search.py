@@ -1,8 +1,9 @@
 """A local polish for the ACA's best design: an ask/tell pattern search that never calls the objective.
 
-The paper's ACA, at its 50 iterations, stops 3-30 % above the certified optimum of the dynamic
-objectives (docs/optimization.md, "Polish"): its local search moves one variable at a time by a
-random step and has no step control. Like ``scipy.optimize.differential_evolution(polish=True)``,
+The paper's ACA, at its 50 iterations, stops 3-48 % above the certified optimum of the dynamic
+objectives (docs/optimization.md, "Polish"): its local moves change every variable at once by random
+fractions of a step of 1-10 % of its range, and rarely land in the narrow valley of a non-smooth
+maximum. Like ``scipy.optimize.differential_evolution(polish=True)``,
 a run may therefore end with a local method started from its best design. The objectives are
 maxima over time and mounts (non-smooth), where a search along the coordinate axes can stall at
 a kink whose descent directions lie between the axes. So each poll uses the 2d directions
@@ -130,4 +131,3 @@ class PatternSearch:
     @property
     def best(self) -> tuple[np.ndarray, float]:
         return self.x.copy(), self.f
-
