@@ -132,6 +132,24 @@ rows = [[float(out[n][k]) for n in names] for k in range(1, {steps} + 1)]
 print(json.dumps({{"rows": rows, "names": names, "version": "gemseo-fmu " + importlib.metadata.version("gemseo-fmu")
                    + ", fmpy " + importlib.metadata.version("fmpy")}}))
 '''),
+    "fmipp": ("fmipp", '''
+import json, importlib.metadata, tempfile
+import fmipp
+fmu, design, names = {fmu!r}, {design!r}, {names!r}
+uri = fmipp.extractFMU(fmu, tempfile.mkdtemp())
+s = fmipp.FMUCoSimulationV2(uri, "EngineMount", False, 1e-9)
+assert s.instantiate("engine", 0.0, False, False) == fmipp.statusOK
+for n, x in design.items():
+    assert s.setRealValue(n, x) == fmipp.statusOK
+assert s.initialize(0.0, True, {steps} * {step}) == fmipp.statusOK
+rows, t = [], 0.0
+for k in range({steps}):
+    assert s.doStep(t, {step}, True) == fmipp.statusOK
+    t += {step}
+    rows.append([s.getRealValue(n) for n in names])
+s.terminate()
+print(json.dumps({{"rows": rows, "names": names, "version": "fmipp " + importlib.metadata.version("fmipp")}}))
+'''),
 }
 
 
@@ -199,7 +217,7 @@ def main(argv=None) -> int:
     parser.add_argument("--fmu", type=Path, default=None, help="the FMU (default: build one with build_fmu.py)")
     parser.add_argument("--exits", type=int, default=10, help="process exits per host (default 10)")
     parser.add_argument("--python", action="append", default=[], metavar="HOST=PYTHON",
-                        help="interpreter for a Python host (fmpy, libcosimpy, ecospy, cofmupy, gemseo-fmu)")
+                        help="interpreter for a Python host (fmpy, libcosimpy, ecospy, cofmupy, gemseo-fmu, fmipp)")
     args = parser.parse_args(argv)
     pythons = dict(item.split("=", 1) for item in args.python)
     with tempfile.TemporaryDirectory(prefix="engine_mount_hosts_") as scratch:
@@ -242,7 +260,8 @@ def main(argv=None) -> int:
                                  ("ecospy", "EcosSimulation, in the host's Python", False),
                                  ("ecospy", "EcosSimulation with proxyfmu:// (a proxy process without Python)", True),
                                  ("cofmupy", "Coordinator, in the host's Python", False),
-                                 ("gemseo-fmu", "FMUDiscipline, in the host's Python", False)]:
+                                 ("gemseo-fmu", "FMUDiscipline, in the host's Python", False),
+                                 ("fmipp", "FMUCoSimulationV2, in the host's Python", False)]:
             python = pythons.get(host, sys.executable)
             module = PYTHON_HOSTS[host][0]
             if not installed(python, module):
