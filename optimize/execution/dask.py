@@ -22,7 +22,7 @@ from ..fmu.description import ModelInterface
 from .backend import Deferred
 from .generation import advance_runs, split_evenly
 from .local import EvaluationSettings, design_evaluator, evaluate_batch
-from .objective import BatchResult, DesignEvaluator, combine, combine_descriptions, pairs
+from .objective import BatchResult, DesignEvaluator, combine, combine_descriptions, pair_chunks
 
 PLUGIN_NAME = "engine-mount-fmu"
 TASKS_PER_THREAD = 4
@@ -146,10 +146,8 @@ class DaskEvaluator:
 
     def _map_pairs(self, task, designs: np.ndarray):
         """``task`` over the (design, speed) pairs of ``designs``, a few tasks per worker thread."""
-        design_index, point_index = pairs(len(designs), len(self.settings.points))
-        tasks = min(len(design_index), TASKS_PER_THREAD * self._threads())
-        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, tasks),
-                                                  np.array_split(point_index, tasks)) if len(d)]
+        tasks = min(len(designs) * len(self.settings.points), TASKS_PER_THREAD * self._threads())
+        design_index, point_index, chunks = pair_chunks(designs, len(self.settings.points), tasks)
         results = self.client.gather(self.client.map(task, chunks, plugin_name=self.plugin_name,
                                                      pure=False, retries=TASK_RETRIES))
         return design_index, point_index, np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]]

@@ -44,7 +44,7 @@ from .objective import (
     combine,
     combine_descriptions,
     operating_points,
-    pairs,
+    pair_chunks,
 )
 
 # Worker processes must not fight over the cores with BLAS threads, and single-threaded BLAS
@@ -215,11 +215,11 @@ class LocalEvaluator:
         """Process ids of the live workers (for tests that kill one)."""
         return [] if self._pool is None else self._pool.pids()
 
-    def _split_pairs(self, designs: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
-        design_index, point_index = pairs(len(designs), len(self.settings.points))
-        chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, self.workers),
-                                                  np.array_split(point_index, self.workers)) if len(d)]
-        return design_index, point_index, chunks
+    def _map_pairs(self, task, designs: np.ndarray):
+        """``task`` over the (design, speed) pairs of ``designs``, one chunk per worker."""
+        design_index, point_index, chunks = pair_chunks(designs, len(self.settings.points), self.workers)
+        results = Pending(self._pool, task, chunks).result()
+        return design_index, point_index, np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]]
 
     def evaluate(self, designs) -> BatchResult:
         """The objective of each design (k, 8), worst case over the speeds; the (design, speed)
@@ -230,10 +230,7 @@ class LocalEvaluator:
             return BatchResult(np.zeros(0), [], np.zeros((0, points)))
         if self._evaluator is not None:
             return self._evaluator.evaluate(designs)
-        design_index, point_index, chunks = self._split_pairs(designs)
-        results = Pending(self._pool, _worker_evaluate_pairs, chunks).result()
-        values = np.concatenate([r[0] for r in results])
-        errors = [e for r in results for e in r[1]]
+        design_index, point_index, values, errors = self._map_pairs(_worker_evaluate_pairs, designs)
         return combine(values, errors, design_index, point_index, len(designs), points)
 
     def _values_and_errors(self, designs) -> tuple[np.ndarray, list]:
@@ -246,10 +243,7 @@ class LocalEvaluator:
         designs = np.atleast_2d(np.asarray(designs, dtype=float))
         if self._evaluator is not None:
             return self._evaluator.describe(designs)
-        design_index, point_index, chunks = self._split_pairs(designs)
-        results = Pending(self._pool, _worker_describe_pairs, chunks).result()
-        values = np.concatenate([r[0] for r in results])
-        errors = [e for r in results for e in r[1]]
+        design_index, point_index, values, errors = self._map_pairs(_worker_describe_pairs, designs)
         return combine_descriptions(values, errors, design_index, point_index, len(designs),
                                     len(self.settings.points), self.peak_names)
 

@@ -51,6 +51,16 @@ def pairs(designs: int, points: int) -> tuple[np.ndarray, np.ndarray]:
     return np.tile(np.arange(designs), points), np.repeat(np.arange(points), designs)
 
 
+def pair_chunks(designs: np.ndarray, points: int, parts: int) -> tuple[np.ndarray, np.ndarray, list]:
+    """The (design, speed) pairs of ``designs`` (see :func:`pairs`) and at most ``parts``
+    contiguous chunks of them, each ``(designs of its pairs, their point indices)``: the tasks
+    the worker backends send out."""
+    design_index, point_index = pairs(len(designs), points)
+    chunks = [(designs[d], p) for d, p in zip(np.array_split(design_index, parts),
+                                              np.array_split(point_index, parts)) if len(d)]
+    return design_index, point_index, chunks
+
+
 def combine(values: np.ndarray, errors: list, design_index: np.ndarray, point_index: np.ndarray,
             designs: int, points: int) -> BatchResult:
     """Per-pair results -> the worst case per design (k,), the value per design and point (k, S)
