@@ -52,25 +52,19 @@ def markdown(results: dict) -> str:
         "| optimiser | " + " | ".join(f"{b} evaluations" for b in budgets) + " |",
         "| --- | " + " | ".join("---" for _ in budgets) + " |",
     ]
-    for name in names:
-        cells = []
-        for b in budgets:
-            s = rows.get((name, b))
-            cells.append("–" if s is None else
-                         f"{factor * s['median']:.{decimals}f} [{factor * s['q25']:.{decimals}f}, "
-                         f"{factor * s['q75']:.{decimals}f}]")
-        lines.append(f"| {LABELS[name]} | " + " | ".join(cells) + " |")
+
+    def table_rows(cell) -> list[str]:
+        """One row per optimiser, ``cell(summary)`` per budget ("–" where it did not run)."""
+        return [f"| {LABELS[name]} | " + " | ".join("–" if (s := rows.get((name, b))) is None else cell(s)
+                                                    for b in budgets) + " |" for name in names]
+
+    lines += table_rows(lambda s: f"{factor * s['median']:.{decimals}f} [{factor * s['q25']:.{decimals}f}, "
+                                  f"{factor * s['q75']:.{decimals}f}]")
     lines += ["", "Gap to D* [% of D*], median [IQR]:", "",
               "| optimiser | " + " | ".join(f"{b}" for b in budgets) + " |",
               "| --- | " + " | ".join("---" for _ in budgets) + " |"]
-    for name in names:
-        cells = []
-        for b in budgets:
-            s = rows.get((name, b))
-            cells.append("–" if s is None else
-                         f"{_gap_text(s['median_gap_percent'])} [{_gap_text(s['q25_gap_percent'])}, "
-                         f"{_gap_text(s['q75_gap_percent'])}]")
-        lines.append(f"| {LABELS[name]} | " + " | ".join(cells) + " |")
+    lines += table_rows(lambda s: f"{_gap_text(s['median_gap_percent'])} [{_gap_text(s['q25_gap_percent'])}, "
+                                  f"{_gap_text(s['q75_gap_percent'])}]")
     if results.get("aca_vs_best_baseline"):
         lines += ["", "ACA against the best baseline (lowest median) at each budget; two-sided Mann-Whitney U "
                   "over the seeds:", "",
