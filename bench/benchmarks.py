@@ -101,6 +101,26 @@ def in_process(values: dict, omega: float = OMEGA, objective: str = DEFAULT_OBJE
     return simulation.peak_value(PEAK_OUTPUTS.index(objective))
 
 
+def time_studies(cases, repeats: int, unbalanced: float) -> tuple[dict, dict]:
+    """Each case ``(key, evaluator, config)`` run as a whole study ``repeats`` times, the cases
+    interleaved (so that a busy spell of the machine hits them alike): the wall times per key
+    and the FMU evaluations of each key's study."""
+    import tempfile
+
+    from optimize.study import Study, run_study
+
+    times, evaluations = {key: [] for key, _, _ in cases}, {}
+    for _ in range(repeats):
+        for key, evaluator, config in cases:
+            with tempfile.TemporaryDirectory() as directory:
+                study = Study(config, Path(directory), unbalanced)
+                start = time.perf_counter()
+                run_study(study, evaluator)
+                times[key].append(time.perf_counter() - start)
+                evaluations[key] = sum(r.optimizer.nfev for r in study.runs)
+    return times, evaluations
+
+
 def section_solver(args, out):
     designs = random_designs(40, seed=1)
     values = [design_values(d) for d in designs]
@@ -207,29 +227,19 @@ def section_c(args, out):
 def section_d(args, out, fmu: Path):
     """Study throughput, 2 workers against 1: the two set-ups alternate, repeat after repeat, and
     the figure is the median of the per-repeat ratios (the machine's load drifts)."""
-    import tempfile
 
     from optimize.execution.local import EvaluationSettings, LocalEvaluator
     from optimize.fmu.description import ModelInterface
     from optimize.io import file_sha256
-    from optimize.study import Study, StudyConfig, run_study
+    from optimize.study import StudyConfig
 
     config = StudyConfig(file_sha256(fmu), ModelInterface.read(fmu).design, CYCLE, args.study_iterations, 5, 0,
                          tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05)))
     settings = EvaluationSettings(str(fmu), CYCLE)
-    times = {1: [], 2: []}
-    evaluations = {}
     with LocalEvaluator(settings, workers=2) as two, LocalEvaluator(settings, workers=1) as one:
         for evaluator in (one, two):
             evaluator.evaluate(random_designs(8))  # pool up and FMU loaded before timing
-        for _ in range(args.repeats_study):
-            for workers, evaluator in ((1, one), (2, two)):
-                with tempfile.TemporaryDirectory() as directory:
-                    study = Study(config, Path(directory), 0.018)
-                    start = time.perf_counter()
-                    run_study(study, evaluator)
-                    times[workers].append(time.perf_counter() - start)
-                    evaluations[workers] = sum(r.optimizer.nfev for r in study.runs)
+        times, evaluations = time_studies([(1, one, config), (2, two, config)], args.repeats_study, 0.018)
     assert evaluations[1] == evaluations[2]
     ratios = [a / b for a, b in zip(times[1], times[2])]
     t1, t2, n = statistics.median(times[1]), statistics.median(times[2]), evaluations[1]
@@ -279,11 +289,10 @@ FIVE_SPEEDS = (100.0, 130.0, 159.0, 200.0, 250.0)  # rad/s
 def section_f(args, out, fmu: Path):
     """A robust study (the objective's worst case over five speeds), 2 workers against 1: paired
     repeats as in (d), and the same study at one speed for the cost per speed."""
-    import tempfile
 
     from optimize.execution.local import EvaluationSettings, LocalEvaluator
     from optimize.io import file_sha256
-    from optimize.study import Study, StudyConfig, run_study
+    from optimize.study import StudyConfig
 
     grid = tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05))
     horizons = tuple(cycle_duration(w) for w in FIVE_SPEEDS)
@@ -296,20 +305,12 @@ def section_f(args, out, fmu: Path):
                          horizons=(CYCLE,))
     settings = EvaluationSettings(str(fmu), horizons[0], speeds=FIVE_SPEEDS, horizons=horizons)
     single_settings = EvaluationSettings(str(fmu), CYCLE, speeds=(OMEGA,), horizons=(CYCLE,))
-    times = {1: [], 2: [], "single": []}
-    evaluations = {}
     with LocalEvaluator(settings, workers=2) as two, LocalEvaluator(settings, workers=1) as one, \
             LocalEvaluator(single_settings, workers=1) as one_speed:
         for evaluator in (one, two, one_speed):
             evaluator.evaluate(random_designs(8))  # pool up, FMU loaded, every speed's cycle cached
-        for _ in range(args.repeats_study):
-            for key, evaluator, study_config in ((1, one, config), (2, two, config), ("single", one_speed, single)):
-                with tempfile.TemporaryDirectory() as directory:
-                    study = Study(study_config, Path(directory), 0.0)
-                    start = time.perf_counter()
-                    run_study(study, evaluator)
-                    times[key].append(time.perf_counter() - start)
-                    evaluations[key] = sum(r.optimizer.nfev for r in study.runs)
+        times, evaluations = time_studies([(1, one, config), (2, two, config), ("single", one_speed, single)],
+                                          args.repeats_study, 0.0)
     assert evaluations[1] == evaluations[2]
     ratios = [a / b for a, b in zip(times[1], times[2])]
     per_speed = [a / b for a, b in zip(times[1], times["single"])]
