@@ -40,22 +40,27 @@ STEPS = 40
 DESIGN = {"balancer_mass_1": 0.42, "balancer_lead_angle_1": 163.0, "balancer_mass_3": 0.77,
           "balancer_lead_angle_3": 12.5, "gas_pressure_scale": 0.8}  # Reals only: gemseo-fmu sets Reals
 
-# Each host: a program that prints one JSON line, {"rows": [[output values after step k], ...],
-# "names": [...], "version": "..."}. {fmu}, {steps}, {step}, {design} are filled in.
-PYTHON_HOSTS = {
-    "fmpy": ("fmpy", '''
+# fmpy's FMU2Slave, instantiated, the design set and initialised: the start of the fmpy host and of
+# the reference. {fmu}, {design}, {instance} are filled in.
+FMPY_INSTANCE = '''
 import json, fmpy
 from fmpy.fmi2 import FMU2Slave
 fmu, design = {fmu!r}, {design!r}
 d = fmpy.read_model_description(fmu)
 v = {{x.name: x for x in d.modelVariables}}
 names = [x.name for x in d.modelVariables if x.causality == "output"]
-s = FMU2Slave(guid=d.guid, unzipDirectory=fmpy.extract(fmu), modelIdentifier="EngineMount", instanceName="fmpy")
+s = FMU2Slave(guid=d.guid, unzipDirectory=fmpy.extract(fmu), modelIdentifier="EngineMount", instanceName={instance!r})
 s.instantiate()
 for n, x in design.items():
     (s.setBoolean if v[n].type == "Boolean" else s.setReal)([v[n].valueReference], [x])
 s.setupExperiment(startTime=0.0); s.enterInitializationMode(); s.exitInitializationMode()
 s.getReal([v[n].valueReference for n in names])
+'''
+
+# Each host: a program that prints one JSON line, {"rows": [[output values after step k], ...],
+# "names": [...], "version": "..."}. {fmu}, {steps}, {step}, {design} are filled in.
+PYTHON_HOSTS = {
+    "fmpy": ("fmpy", FMPY_INSTANCE + '''
 rows, t = [], 0.0
 for k in range({steps}):
     s.doStep(t, {step}); t += {step}
@@ -159,27 +164,16 @@ NATIVE_HOSTS = ("C host", "libcosim C API")
 def fmpy_reference(fmu: Path, points: str) -> tuple[list[str], list[list[float]]]:
     """fmpy in a process of this interpreter: uniform steps of STEP, or libcosim's nanosecond
     points (t = k * 1e6 ns / 1e9, h the difference of two such times)."""
-    code = f'''
-import json, fmpy
-from fmpy.fmi2 import FMU2Slave
-fmu, design = {str(fmu)!r}, {DESIGN!r}
-d = fmpy.read_model_description(fmu)
-v = {{x.name: x for x in d.modelVariables}}
-names = [x.name for x in d.modelVariables if x.causality == "output"]
-s = FMU2Slave(guid=d.guid, unzipDirectory=fmpy.extract(fmu), modelIdentifier="EngineMount", instanceName="reference")
-s.instantiate()
-for n, x in design.items():
-    (s.setBoolean if v[n].type == "Boolean" else s.setReal)([v[n].valueReference], [x])
-s.setupExperiment(startTime=0.0); s.enterInitializationMode(); s.exitInitializationMode()
-s.getReal([v[n].valueReference for n in names])
+    code = (FMPY_INSTANCE + '''
 rows = []
-times = [k * {round(STEP * 1e9)} / 1e9 for k in range({STEPS} + 1)]
-for k in range({STEPS}):
-    t, h = ({points!r} == "libcosim") and (times[k], times[k + 1] - times[k]) or (k * {STEP}, {STEP})
+times = [k * {nanoseconds} / 1e9 for k in range({steps} + 1)]
+for k in range({steps}):
+    t, h = ({points!r} == "libcosim") and (times[k], times[k + 1] - times[k]) or (k * {step}, {step})
     s.doStep(t, h)
     rows.append(s.getReal([v[n].valueReference for n in names]))
 print(json.dumps([names, rows]))
-'''
+''').format(fmu=str(fmu), design=DESIGN, instance="reference", steps=STEPS, step=STEP,
+              nanoseconds=round(STEP * 1e9), points=points)
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     if result.returncode != 0:
         raise RuntimeError(result.stderr)
@@ -201,7 +195,8 @@ def difference(rows, names, reference_names, reference) -> float:
 
 def run_python_host(name: str, python: str, fmu: Path, names: list[str], proxy: bool = False):
     module, template = PYTHON_HOSTS[name]
-    code = template.format(fmu=str(fmu), steps=STEPS, step=STEP, design=DESIGN, names=names, proxy=proxy)
+    code = template.format(fmu=str(fmu), steps=STEPS, step=STEP, design=DESIGN, names=names, proxy=proxy,
+                           instance=name)
     with tempfile.TemporaryDirectory(prefix="engine_mount_host_") as directory:
         result = subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=600, cwd=directory,
                                 env={**os.environ, "TMPDIR": directory})
