@@ -705,18 +705,27 @@ static PyObject *string_to_python(const void *values, size_t k)
     return PyUnicode_DecodeUTF8(text ? text : "", text ? (Py_ssize_t)strlen(text) : 0, "strict");
 }
 
+/* Whether a getter or setter has values to move: not for nvr == 0 (status fmi2OK, nothing to do)
+   nor for a NULL array (logged; status stays fmi2Error). */
+static int arrays_given(Instance *in, const char *fmi_call, const fmi2ValueReference vr[], size_t nvr,
+                        const void *values, fmi2Status *status)
+{
+    if (nvr == 0) {
+        *status = fmi2OK;
+        return 0;
+    }
+    if (!vr || !values) {
+        log_text(in, fmi2Error, "%s: NULL value reference or value array for %zu values", fmi_call, nvr);
+        return 0;
+    }
+    return 1;
+}
+
 static fmi2Status set_values(fmi2Component c, const char *fmi_call, int method, const fmi2ValueReference vr[],
                              size_t nvr, const void *values, ToPython *convert)
 {
     BEGIN(fmi_call, 0)
-    if (nvr == 0) {
-        status = fmi2OK;
-        goto done;
-    }
-    if (!vr || !values) {
-        log_text(in, fmi2Error, "%s: NULL value reference or value array for %zu values", fmi_call, nvr);
-        goto done;
-    }
+    if (!arrays_given(in, fmi_call, vr, nvr, values, &status)) goto done;
     PyObject *args[2] = {value_references(vr, nvr), PyList_New((Py_ssize_t)nvr)};
     for (size_t k = 0; args[1] && k < nvr; ++k) {
         PyObject *item = convert(values, k);
@@ -816,14 +825,7 @@ static fmi2Status get_values(fmi2Component c, const char *fmi_call, int method, 
         in->strings = calloc(nvr ? nvr : 1, sizeof *in->strings);
         if (!in->strings) goto done;
     }
-    if (nvr == 0) {
-        status = fmi2OK;
-        goto done;
-    }
-    if (!vr || !values) {
-        log_text(in, fmi2Error, "%s: NULL value reference or value array for %zu values", fmi_call, nvr);
-        goto done;
-    }
+    if (!arrays_given(in, fmi_call, vr, nvr, values, &status)) goto done;
     PyObject *args[1] = {value_references(vr, nvr)};
     if (!args[0]) {
         status = report_exception(in, fmi_call);
