@@ -58,24 +58,24 @@ def speeds(low: float, high: float, count: int) -> np.ndarray:
     return np.linspace(float(low), float(high), int(count))
 
 
-def parse_speed_range(text: str) -> tuple[float, float, int]:
-    """``LOW:HIGH:N`` -> (low, high, n); ValueError with a one-line reason naming the rule broken."""
+def parse_speed_range(text: str, unit: str = "rad/s") -> tuple[float, float, int]:
+    """``LOW:HIGH:N`` -> (low, high, n) in ``unit``; ValueError with a one-line reason naming the rule broken."""
     parts = text.split(":")
     if len(parts) != 3:
-        raise ValueError(f"{text!r} is not LOW:HIGH:N (speeds in rad/s, N the number of speeds)")
+        raise ValueError(f"{text!r} is not LOW:HIGH:N (speeds in {unit}, N the number of speeds)")
     try:
         low, high = float(parts[0]), float(parts[1])
     except ValueError:
-        raise ValueError(f"{text!r}: LOW and HIGH must be numbers (rad/s)") from None
+        raise ValueError(f"{text!r}: LOW and HIGH must be numbers ({unit})") from None
     try:
         count = int(parts[2])
     except ValueError:
         raise ValueError(f"{text!r}: N must be an integer >= 2") from None
     if not (math.isfinite(low) and low > 0.0):
-        raise ValueError(f"{text!r}: LOW must be a finite speed > 0 rad/s (omega = 0 is a stopped engine, "
+        raise ValueError(f"{text!r}: LOW must be a finite speed > 0 {unit} (omega = 0 is a stopped engine, "
                          "which has no steady cycle)")
     if not (math.isfinite(high) and high > low):
-        raise ValueError(f"{text!r}: HIGH must be a finite speed > LOW = {low:g} rad/s")
+        raise ValueError(f"{text!r}: HIGH must be a finite speed > LOW = {low:g} {unit}")
     if count < 2:
         raise ValueError(f"{text!r}: N must be an integer >= 2, got {count}")
     return low, high, count

@@ -5,6 +5,7 @@
     engine-mount run --omega 100,159,250 --out results/robust   # worst case over three speeds
     engine-mount study --resume results/study       # continue a study that was stopped
     engine-mount sweep --omega 60:450:40 --out results/sweep
+    engine-mount campbell --rpm 800:4000:33 --out results/campbell   # order tracks against rpm
     engine-mount parameters                          # every parameter, unit, default, range
     engine-mount build-fmu --output EngineMount.fmu
     engine-mount doctor                             # can a host without Python run the FMU here?
@@ -27,6 +28,8 @@ COMMANDS = {
     "sweep": ("sweep", "steady-state peaks (total, dynamic, dynamic force) against engine speed"),
     "orders": ("orders", "amplitude of each engine order (0.5 .. 8) per mount for the unbalanced engine, "
                          "the paper's Table 2 and a study's best design"),
+    "campbell": ("campbell", "order tracks over engine speed per mount and direction, with the rigid-body modes "
+                             "(Campbell diagram)"),
     "parameters": ("parameters", "every FMU parameter with its unit, default, allowed range and description"),
     "build-fmu": ("build_fmu", "build EngineMount.fmu (the default FMU is built on first use into a per-user cache)"),
     "doctor": ("doctor", "can a host process without Python run the FMU on this machine? Proves it"),

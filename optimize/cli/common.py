@@ -17,7 +17,7 @@ from ..fmu.description import FMUError, ModelInterface
 # Files an engine-mount command leaves in its --out directory: a directory holding any of them
 # is an output of this tool (which --overwrite may replace).
 TOOL_OUTPUTS = ("checkpoint.json", "results.json", "comparison.json", "significance.json", "sweep.csv",
-                "sweep.json", "orders.json")
+                "sweep.json", "orders.json", "campbell.csv", "campbell.json")
 EXTRAS = {"distributed": "dask", "dask": "dask"}  # optional module -> the extra that installs it
 
 
@@ -85,21 +85,48 @@ def assignment(text: str) -> tuple[str, str]:
     return name.strip(), value.strip()
 
 
-def speeds(text: str) -> tuple[float, ...]:
-    """W1,W2,... [rad/s]: finite, > 0 (a steady-state cycle needs a running engine), no repeats."""
+def speeds(text: str, unit: str = "rad/s") -> tuple[float, ...]:
+    """W1,W2,... [rad/s, or ``unit``]: finite, > 0 (a steady-state cycle needs a running engine), no repeats."""
     values = []
     for item in text.split(","):
         try:
             value = float(item)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a speed in rad/s (give W1,W2,...)") from None
+            raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a speed in {unit} (give W1,W2,...)") from None
         if not (math.isfinite(value) and value > 0.0):
-            raise argparse.ArgumentTypeError(f"{value:g} rad/s is not allowed: every speed must be finite and > 0 "
-                                             "rad/s (a steady-state cycle needs a running engine)")
+            raise argparse.ArgumentTypeError(f"{value:g} {unit} is not allowed: every speed must be finite and > 0 "
+                                             f"{unit} (a steady-state cycle needs a running engine)")
         if value in values:
-            raise argparse.ArgumentTypeError(f"{value:g} rad/s is listed twice")
+            raise argparse.ArgumentTypeError(f"{value:g} {unit} is listed twice")
         values.append(value)
     return tuple(values)
+
+
+def speeds_rpm(text: str) -> tuple[float, ...]:
+    """R1,R2,... [rpm], checked as :func:`speeds`, returned in rad/s."""
+    return tuple(RAD_S_PER_RPM * value for value in speeds(text, "rpm"))
+
+
+RAD_S_PER_RPM = math.pi / 30.0
+
+
+def add_speed_option(parser: argparse.ArgumentParser, metavar: str, help_text: str, type=str,
+                     required: bool = False, rpm_type=None) -> None:
+    """``--omega`` [rad/s] or ``--rpm`` (the same in rpm): at most one of the two (exactly one if
+    ``required``). With ``rpm_type`` (a parser returning rad/s) --rpm lands in ``args.omega``
+    already converted; otherwise ``args.rpm`` holds its text and :func:`speed_option` says which
+    was given, for commands that check the value themselves."""
+    group = parser.add_mutually_exclusive_group(required=required)
+    group.add_argument("--omega", type=type, default=None, metavar=metavar, help=f"{help_text} [rad/s]")
+    group.add_argument("--rpm", dest="omega" if rpm_type else "rpm", type=rpm_type or type, default=None,
+                       metavar=metavar, help="the same in rpm instead of rad/s (1 rpm = pi/30 rad/s)")
+
+
+def speed_option(args) -> tuple[str, object, float]:
+    """(the option given, its value as typed, the factor that turns its unit into rad/s)."""
+    if getattr(args, "rpm", None) is not None:
+        return "--rpm", args.rpm, RAD_S_PER_RPM
+    return "--omega", args.omega, 1.0
 
 
 # -- shared options ------------------------------------------------------------------------------
@@ -134,9 +161,9 @@ def add_objective_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--objective", default=DEFAULT_OBJECTIVE, metavar="NAME",
                         help=f"the peak output of the FMU to minimise (default {DEFAULT_OBJECTIVE}; "
                              "peak_mount_displacement is the paper's literal objective)")
-    parser.add_argument("--omega", type=speeds, default=None, metavar="W1,W2,...",
-                        help="engine speeds [rad/s]: a design's value is the worst of the objective over these "
-                             "speeds, each at its own steady state (default: the single start speed)")
+    add_speed_option(parser, "W1,W2,...", "engine speeds: a design's value is the worst of the objective over "
+                     "these speeds, each at its own steady state (default: the single start speed)",
+                     type=speeds, rpm_type=speeds_rpm)
 
 
 def add_progress_option(parser: argparse.ArgumentParser) -> None:

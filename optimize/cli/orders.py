@@ -1,4 +1,4 @@
-"""``engine-mount orders [--design RESULTS_DIR] [--omega W] --out DIR``."""
+"""``engine-mount orders [--design RESULTS_DIR] [--omega W | --rpm R] --out DIR``."""
 from __future__ import annotations
 
 import math
@@ -13,11 +13,13 @@ from .common import (
     add_fmu_option,
     add_out_options,
     add_set_option,
+    add_speed_option,
     fixed_parameters,
     output_directory,
     read_interface,
     report_errors,
     resolve_fmu,
+    speed_option,
     study_design,
 )
 
@@ -29,8 +31,7 @@ def register(parser, command: str) -> None:
     parser.add_argument("--design", type=Path, default=None, metavar="RESULTS_DIR",
                         help="also analyse the best design of this study or run (its results.json, label "
                              "'optimum'); its fixed parameters and speed apply too, --set and --omega override them")
-    parser.add_argument("--omega", type=float, default=None, metavar="RAD_S",
-                        help="engine speed [rad/s] (default: the study's, else the FMU's start value)")
+    add_speed_option(parser, "W", "engine speed (default: the study's, else the FMU's start value)", type=float)
     add_fmu_option(parser)
     add_set_option(parser, " (not omega, start_in_steady_state or settle_time)")
     add_out_options(parser, "orders.json, orders.png")
@@ -38,14 +39,16 @@ def register(parser, command: str) -> None:
 
 
 def run(args) -> int:
-    if args.omega is not None and not (math.isfinite(args.omega) and args.omega > 0.0):
-        raise UsageError(f"--omega {args.omega:g}: must be a finite speed > 0 rad/s (a stopped engine has no "
+    option, given, factor = speed_option(args)
+    unit = "rpm" if option == "--rpm" else "rad/s"
+    if given is not None and not (math.isfinite(given) and given > 0.0):
+        raise UsageError(f"{option} {given:g}: must be a finite speed > 0 {unit} (a stopped engine has no "
                          "steady cycle)")
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
     study, fixed = study_design(args.design, interface)
-    omega = args.omega
+    omega = None if given is None else factor * given
     if omega is None and study is not None and SPEED_INPUT in study.fixed_parameters:
         omega = float(study.fixed_parameters[SPEED_INPUT])
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED))

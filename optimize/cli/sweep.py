@@ -1,4 +1,5 @@
-"""``engine-mount sweep --omega LOW:HIGH:N [--design RESULTS_DIR] [--set NAME=VALUE ...] --out DIR``."""
+"""``engine-mount sweep --omega LOW:HIGH:N | --rpm LOW:HIGH:N [--design RESULTS_DIR] [--set NAME=VALUE ...]
+--out DIR``."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,12 +10,14 @@ from .common import (
     add_fmu_option,
     add_out_options,
     add_set_option,
+    add_speed_option,
     add_workers_option,
     fixed_parameters,
     output_directory,
     read_interface,
     report_errors,
     resolve_fmu,
+    speed_option,
     study_design,
 )
 
@@ -23,8 +26,8 @@ RESERVED = {name: f"the sweep sets {name} itself (each speed of --omega in stead
 
 
 def register(parser, command: str) -> None:
-    parser.add_argument("--omega", required=True, metavar="LOW:HIGH:N",
-                        help="N equally spaced speeds from LOW to HIGH rad/s (LOW > 0, HIGH > LOW, N >= 2)")
+    add_speed_option(parser, "LOW:HIGH:N", "N equally spaced speeds from LOW to HIGH (LOW > 0, HIGH > LOW, "
+                     "N >= 2)", required=True)
     parser.add_argument("--design", type=Path, default=None, metavar="RESULTS_DIR",
                         help="also sweep the best design of this study or run (its results.json); its fixed "
                              "parameters apply too, --set overrides them")
@@ -35,11 +38,18 @@ def register(parser, command: str) -> None:
     parser.set_defaults(func=lambda args: report_errors("sweep", run, args))
 
 
-def run(args) -> int:
+def speed_range(args) -> tuple[float, float, int]:
+    """(LOW, HIGH [rad/s], N) of --omega LOW:HIGH:N or --rpm LOW:HIGH:N (checked in the unit given)."""
+    option, text, factor = speed_option(args)
     try:
-        low, high, count = sweep.parse_speed_range(args.omega)
+        low, high, count = sweep.parse_speed_range(text, "rpm" if option == "--rpm" else "rad/s")
     except ValueError as error:
-        raise UsageError(f"--omega {error}") from None
+        raise UsageError(f"{option} {error}") from None
+    return factor * low, factor * high, count
+
+
+def run(args) -> int:
+    low, high, count = speed_range(args)
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
@@ -59,6 +69,7 @@ def run(args) -> int:
     dynamic = sweep.PEAK_OUTPUTS.index("peak_dynamic_mount_displacement")
     for label, peaks in result.peaks.items():
         print(f"{label}: peak dynamic mount displacement {1e3 * peaks[:, dynamic].min():.4f} to "
-              f"{1e3 * peaks[:, dynamic].max():.4f} mm over {low:g} to {high:g} rad/s ({count} speeds)")
+              f"{1e3 * peaks[:, dynamic].max():.4f} mm over {low * sweep.RPM_PER_RAD_S:.0f} to "
+              f"{high * sweep.RPM_PER_RAD_S:.0f} rpm ({low:g} to {high:g} rad/s, {count} speeds)")
     print(f"Results in {out}/: sweep.csv, sweep.png, sweep.json")
     return 0
