@@ -411,8 +411,24 @@ def orders_summary(results: dict) -> list[str]:
             "(crank-speed balancers move order 1 only)"]
 
 
+def order_figures(results: dict, out: Path) -> list[Path]:
+    """orders.png (orders_W_rad_s.png per speed with several) of results.json's order analysis."""
+    from . import orders
+
+    analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
+    written = []
+    for analysis in analyses:
+        name = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
+        atomic_write_bytes(out / name, orders.orders_figure(analysis))
+        written.append(out / name)
+    return written
+
+
 def write_outputs(results: dict, out: Path) -> list[Path]:
-    """Table 2 and the figures (results.json is written by the study itself)."""
+    """Table 2, the figures and report.html, which embeds them (results.json is written by the
+    study itself)."""
+    from .html_report import write_study_report
+
     out = Path(out)
     written = []
     if results["best_combination"] is not None:
@@ -420,4 +436,6 @@ def write_outputs(results: dict, out: Path) -> list[Path]:
         atomic_write_text(out / "table2.csv", table2_csv(results))
         written += [out / "table2.md", out / "table2.csv"]
     written += convergence_figures(results, out)
+    written += order_figures(results, out)
+    written.append(write_study_report(results, out))
     return written

@@ -1,0 +1,274 @@
+"""``report.html``: one self-contained page per result directory (study, run, sweep, campbell,
+compare), for a reader with a browser and nothing else.
+
+Self-contained means: every figure is embedded as a ``data:image/png;base64`` URI, the style is
+inline, there is no script and no reference to any other file or to the network, so the page can
+be mailed or archived on its own. It renders what the result holds: a section whose data the
+result does not have is left out with a one-line note saying so, and fields of a results.json
+this module does not know are shown generically at the end, so that later fields appear as they
+land. Written atomically (optimize.io), after the figures it embeds.
+"""
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import re
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+
+from .io import atomic_write_text
+
+NAME = "report.html"
+RPM_PER_RAD_S = 30.0 / math.pi
+STYLE = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1100px; color: #222; line-height: 1.4; }
+h1 { font-size: 1.5em; } h2 { font-size: 1.2em; border-bottom: 1px solid #ccc; margin-top: 1.8em; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.9em; }
+th, td { border: 1px solid #ccc; padding: 0.2em 0.6em; text-align: right; }
+th { background: #f2f2f2; } td:first-child, th:first-child { text-align: left; }
+img { max-width: 100%; border: 1px solid #eee; margin: 0.4em 0; }
+.note { color: #666; font-style: italic; } pre { background: #f7f7f7; padding: 0.6em; white-space: pre-wrap; }
+"""
+
+
+def esc(value) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def number(value, digits: int = 6) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return esc(value)
+    return esc(f"{value:.{digits}g}")
+
+
+def image(path: str | Path, alt: str) -> str:
+    """An <img> holding the PNG at ``path`` as a data URI ('' if the file is absent)."""
+    path = Path(path)
+    if not path.is_file():
+        return ""
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<figure><img src="data:image/png;base64,{data}" alt="{esc(alt)}"><figcaption>{esc(path.name)}' \
+           "</figcaption></figure>"
+
+
+def table(header: Sequence[str], rows: Iterable[Sequence], raw: bool = False) -> str:
+    """An HTML table; cells are escaped (numbers to 6 significant digits) unless ``raw``."""
+    cell = (lambda v: str(v)) if raw else number
+    head = "".join(f"<th>{esc(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{cell(v)}</td>" for v in row) + "</tr>" for row in rows)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def note(text: str) -> str:
+    return f'<p class="note">{esc(text)}</p>'
+
+
+def generic(value) -> str:
+    """Any JSON value as HTML: a mapping of scalars as a two-column table, a list of mappings as a
+    table over their keys, scalars as text, anything else as indented JSON."""
+    scalar = (str, int, float, bool, type(None))
+    if isinstance(value, Mapping) and all(isinstance(v, scalar) for v in value.values()):
+        return table(["name", "value"], value.items())
+    if (isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value)
+            and all(isinstance(x, scalar) for v in value for x in v.values())):
+        keys = list(dict.fromkeys(k for v in value for k in v))
+        return table(keys, [[v.get(k, "") for k in keys] for v in value])
+    if isinstance(value, scalar):
+        return f"<p>{number(value)}</p>"
+    return f"<pre>{esc(json.dumps(value, indent=1, default=str))}</pre>"
+
+
+_TABLE_RULE = re.compile(r"^\|(\s*:?-+:?\s*\|)+\s*$")
+
+
+def markdown(text: str) -> str:
+    """The Markdown the project's own tables are written in (table2.md, comparison.md): headings,
+    pipe tables, bullets and paragraphs, with **bold**; enough for those files, not a general
+    Markdown renderer."""
+    out, rows, items = [], [], []
+
+    def inline(s: str) -> str:
+        return re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", esc(s))
+
+    def flush():
+        if rows:
+            cells = [[inline(c.strip()) for c in r.strip().strip("|").split("|")] for r in rows]
+            head = "".join(f"<th>{c}</th>" for c in cells[0])
+            body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in cells[1:])
+            out.append(f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>")
+            rows.clear()
+        if items:
+            out.append("<ul>" + "".join(f"<li>{inline(i)}</li>" for i in items) + "</ul>")
+            items.clear()
+
+    for line in text.splitlines():
+        if line.startswith("|"):
+            if not _TABLE_RULE.match(line):
+                rows.append(line)
+            continue
+        flush()
+        if line.startswith("#"):
+            level = min(len(line) - len(line.lstrip("#")) + 1, 4)
+            out.append(f"<h{level}>{inline(line.lstrip('#').strip())}</h{level}>")
+        elif line.startswith("- "):
+            items.append(line[2:])
+        elif line.strip():
+            out.append(f"<p>{inline(line)}</p>")
+    flush()
+    return "\n".join(out)
+
+
+def page(title: str, sections: Sequence[tuple[str, str | None, str]]) -> str:
+    """The whole page: ``sections`` are (heading, HTML body or None, note when None)."""
+    parts = [f"<h1>{esc(title)}</h1>"]
+    for heading, body, absent in sections:
+        parts.append(f"<h2>{esc(heading)}</h2>")
+        parts.append(body if body is not None else note(absent))
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>{esc(title)}</title><style>{STYLE}</style></head><body>\n"
+            + "\n".join(parts) + "\n</body></html>\n")
+
+
+def write(out: str | Path, title: str, sections: Sequence[tuple[str, str | None, str]]) -> Path:
+    path = Path(out) / NAME
+    atomic_write_text(path, page(title, sections))
+    return path
+
+
+# -- shared sections ---------------------------------------------------------------------------------
+def speeds_text(omegas: Sequence[float]) -> str:
+    return ", ".join(f"{w * RPM_PER_RAD_S:.0f} rpm ({w:g} rad/s)" for w in omegas)
+
+
+def engine_section(fixed: Mapping, preset: str | None, fmu_sha256: str | None = None) -> tuple[str, str, str]:
+    parts = [f"<p>Preset: <b>{esc(preset)}</b> (its values, then the --set overrides below).</p>" if preset else
+             note("No preset recorded: the FMU's defaults (the paper formulation, docs/model.md) with the "
+                  "--set overrides below.")]
+    parts.append(table(["--set override", "value"], fixed.items()) if fixed else note("No --set overrides."))
+    if fmu_sha256:
+        parts.append(f"<p>FMU sha256: <code>{esc(fmu_sha256)}</code></p>")
+    return "Engine and preset", "\n".join(parts), ""
+
+
+def modes_section(modes, crossings: Sequence[Mapping] | None = None) -> tuple[str, str | None, str]:
+    """The mode table: a list of frequencies [Hz], or records as the FMU's modal outputs give them."""
+    absent = "No mode table in this result."
+    if not modes:
+        return "Rigid-body modes", None, absent
+    if all(isinstance(m, (int, float)) for m in modes):
+        body = table(["mode", "frequency [Hz]", "order 1 meets it at [rpm]", "order 2 at [rpm]"],
+                     [[k + 1, f, 60.0 * f, 30.0 * f] for k, f in enumerate(modes)])
+    else:
+        body = generic(list(modes))
+    if crossings:
+        body += "<p>Crossings of the orders shown with the modes, inside the speed range (rpm = 60 f / k):</p>"
+        body += table(["order", "mode", "frequency [Hz]", "speed [rpm]"],
+                      [[c["order"], c["mode"], c["frequency_hz"], c["speed_rpm"]] for c in crossings])
+    return "Rigid-body modes", body, absent
+
+
+def figures_section(heading: str, out: Path, names: Iterable[str], absent: str) -> tuple[str, str | None, str]:
+    body = "".join(image(out / name, name) for name in names)
+    return heading, body or None, absent
+
+
+# -- study and run -----------------------------------------------------------------------------------
+KNOWN_RESULT_FIELDS = {"schema", "status", "generation", "settings", "unbalanced", "certified_optimum",
+                       "best_combination", "combinations", "runs", "order_analysis", "preset", "modes",
+                       "constraints"}
+
+
+def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]]:
+    from . import report
+
+    settings = results["settings"]
+    objective = settings["objective"]
+    units = report.units_of(results)
+    preset = results.get("preset") or settings.get("preset")
+    sections = [engine_section(settings.get("fixed_parameters") or {}, preset, settings.get("fmu_sha256"))]
+
+    speeds = settings.get("speeds_rad_s") or []
+    space = settings.get("design_space")
+    body = (f"<p>Objective: <b>{esc(objective)}</b>, {esc(report.PEAK_MEANINGS.get(objective, objective))}; "
+            + (f"worst case over {esc(speeds_text(speeds))}" if len(speeds) > 1 else
+               f"at {esc(speeds_text(speeds))}" if speeds else "at the FMU's start speed")
+            + f". {settings.get('iterations')} iterations, {settings.get('runs')} runs per combination.</p>")
+    if space:
+        body += table(["design variable", "lower", "upper", "periodic", "unbalanced engine"],
+                      zip(space["names"], space["lower"], space["upper"], space["periodic"], space["unbalanced"]))
+    sections.append(("Objective and design space", body, ""))
+
+    if results.get("best_combination"):
+        run = report.chosen_run(results)
+        best, unbalanced = run["best"], results["unbalanced"]
+        names = report.peak_names(results)
+        optimum = (results.get("certified_optimum") or {}).get("value")
+        rows = [["unbalanced engine (all balancer masses 0)",
+                 *(report._cell(n, report._value(unbalanced, n, objective), units) for n in names), "0 %", ""],
+                [f"best found (run {run['run']}, after the polish if any)",
+                 *(report._cell(n, report._value(best, n, objective), units) for n in names),
+                 report._change(best[objective], unbalanced[objective]),
+                 report._change(best[objective], optimum, 2) if optimum else "–"]]
+        if optimum is not None:
+            rows.append(["certified optimum (optimize.reduced)",
+                         *(report._cell(n, optimum, units) if n == objective else "–" for n in names),
+                         report._change(optimum, unbalanced[objective]), "0 %"])
+        header = ["design", *(report.label(n, units) for n in names), "objective against unbalanced",
+                  "above the certified optimum"]
+        body = table(header, rows, raw=True)
+        reference = results.get("certified_optimum") or {}
+        if optimum is None and reference.get("note"):
+            body += note(f"Certified optimum: {reference['note']}")
+        body += f"<pre>{esc(report.summary(results))}</pre>"
+        sections.append(("Result", body, ""))
+        sections.append(("Table 2", markdown(report.table2_markdown(results)), ""))
+    else:
+        sections.append(("Result", None, "The study has no complete combination yet (status "
+                         f"{results.get('status')!r}): no result and no Table 2."))
+
+    convergence = sorted(p.name for p in out.glob("convergence_*.png"))
+    convergence.sort(key=lambda n: n != "convergence_overlay.png")
+    sections.append(figures_section("Convergence", out, convergence, "No convergence figures in this directory."))
+    analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
+    if analyses:
+        names = ["orders.png"] if len(analyses) == 1 else [f"orders_{a['omega_rad_s']:g}_rad_s.png" for a in analyses]
+        body = figures_section("", out, names, "")[1] or ""
+        body += orders_table(analyses[0])
+        sections.append(("Engine orders", body, ""))
+    else:
+        notes = [a.get("note") for a in results.get("order_analysis") or [] if "note" in a]
+        sections.append(("Engine orders", None, notes[0] if notes else "No order analysis in results.json."))
+    modes = results.get("modes") or settings.get("modes")
+    sections.append(modes_section(modes) if modes else (
+        "Rigid-body modes", None, "results.json holds no mode table (this FMU version does not record its modal "
+        "outputs in the study); engine-mount campbell and sweep list the in-process model's modes."))
+    constraints = results.get("constraints")
+    sections.append(("Constraints", generic(constraints) if constraints else None,
+                     "results.json holds no constraint values (this study is unconstrained)."))
+    for key in results:
+        if key not in KNOWN_RESULT_FIELDS:
+            sections.append((f"results.json: {key}", generic(results[key]), ""))
+    return sections
+
+
+def orders_table(analysis: Mapping) -> str:
+    """Per design, order 1 and 2 at each mount and direction [mm], single-sided amplitude per axis."""
+    orders = analysis["orders"]
+    picks = [k for k, o in enumerate(orders) if o in (1.0, 2.0)]
+    rows = []
+    for label, record in analysis["designs"].items():
+        for m in record["mounts"]:
+            axes = m["dynamic_displacement_axis_amplitude_m"]
+            rows.append([label, m["mount"], *(f"{1e3 * axes[a][k]:.4g}" for k in picks for a in "xyz")])
+    header = ["design", "mount", *(f"order {orders[k]:g} {a} [mm]" for k in picks for a in "xyz")]
+    return (f"<p>Dynamic displacement amplitude per direction at {analysis['speed_rpm']:.0f} rpm "
+            f"({analysis['omega_rad_s']:g} rad/s), single-sided per axis:</p>" + table(header, rows, raw=True))
+
+
+def write_study_report(results: dict, out: str | Path) -> Path:
+    out = Path(out)
+    kind = "Study" if len(results["settings"].get("grid") or []) > 1 else "Run"
+    return write(out, f"{kind}: ACA balancer optimisation of EngineMount.fmu ({results.get('status')})",
+                 study_sections(results, out))
