@@ -27,6 +27,7 @@ docs/orders.md).
 """
 from __future__ import annotations
 
+import csv
 import io
 import math
 from collections.abc import Mapping, Sequence
@@ -151,35 +152,48 @@ def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
 
 DESIGN_COLOURS = ("tab:red", "tab:green", "tab:blue", "tab:purple", "tab:orange")
 DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", PAPER_LABEL: "paper's Table 2, run 1",
-                 "optimum": "optimum (best design of the study)"}
+                 "optimum": "best found (the study's best design)"}
+AXIS_MARKERS = {"x": "^", "y": "s", "z": "o"}
 FLOOR = 1e-5  # bars below this fraction of a panel's largest amplitude are not drawn (log axis)
+NORM_TEXT = ("bars: root-sum-square over the directions, sqrt(Ax² + Ay² + Az²) of the single-sided amplitudes "
+             "per direction (markers);\nit can exceed the peak |u| of the cycle, since the directions peak at "
+             "different times")
 
 
 def orders_figure(analysis: Mapping[str, Any], title: str | None = None) -> bytes:
-    """PNG: amplitude against order, one panel per mount, displacement [mm] above and transmitted
-    force [N] below, the designs side by side (log axis, from FLOOR x the panel maximum)."""
+    """PNG: amplitude against order, one panel per mount, dynamic displacement [mm] above and
+    transmitted force [N] below, the designs side by side (log axis, from FLOOR x the panel
+    maximum): a bar per design of the root-sum-square over the directions (the figure says so),
+    with a marker per direction x, y, z at that direction's own amplitude."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     orders = np.asarray(analysis["orders"])
     labels = list(analysis["designs"])
     width = 0.42 / max(len(labels), 1)
-    figure, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True)
-    rows = [("dynamic_displacement_amplitude_m", 1e3, "dynamic displacement amplitude [mm]"),
-            ("transmitted_force_amplitude_N", 1.0, "transmitted force amplitude [N]")]
-    for row, (key, scale, ylabel) in enumerate(rows):
+    figure, axes = plt.subplots(2, 3, figsize=(13, 7.6), sharex=True)
+    rows = [("dynamic_displacement", 1e3, "dynamic displacement amplitude [mm]", "_amplitude_m"),
+            ("transmitted_force", 1.0, "transmitted force amplitude [N]", "_amplitude_N")]
+    for row, (key, scale, ylabel, suffix) in enumerate(rows):
         for mount in range(3):
             axis = axes[row, mount]
-            values = {label: scale * np.asarray(analysis["designs"][label]["mounts"][mount][key]) for label in labels}
+            records = {label: analysis["designs"][label]["mounts"][mount] for label in labels}
+            values = {label: scale * np.asarray(r[key + suffix]) for label, r in records.items()}
             top = max(float(v.max()) for v in values.values())
             floor = FLOOR * top if top > 0 else 1.0
             for n, label in enumerate(labels):
+                colour = DESIGN_COLOURS[n % len(DESIGN_COLOURS)]
                 x = orders + (n - (len(labels) - 1) / 2) * width
                 height = np.where(values[label] > floor, values[label] - floor, 0.0)
-                axis.bar(x, height, width=width, bottom=floor, color=DESIGN_COLOURS[n % len(DESIGN_COLOURS)],
-                         label=DISPLAY_NAMES.get(label, label))
+                axis.bar(x, height, width=width, bottom=floor, color=colour, alpha=0.55)
+                for a in AXES:
+                    per_axis = scale * np.asarray(records[label][key + "_axis" + suffix][a])
+                    shown = per_axis > floor
+                    axis.plot(x[shown], per_axis[shown], ls="none", marker=AXIS_MARKERS[a], ms=3.2,
+                              mfc="none" if a == "z" else colour, mec="k", mew=0.5)
             axis.set_yscale("log")
             axis.set_ylim(floor, top * 2.0)
             axis.set_xticks(orders)
@@ -191,13 +205,42 @@ def orders_figure(analysis: Mapping[str, Any], title: str | None = None) -> byte
                 axis.set_ylabel(ylabel)
             if row == 1:
                 axis.set_xlabel("engine order")
-    axes[0, 0].legend(fontsize=8)
-    figure.suptitle(title or (f"Engine orders of the steady-state cycle at {analysis['omega_rad_s']:g} rad/s "
-                              f"({analysis['speed_rpm']:.0f} rpm)"), fontsize=11)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=DESIGN_COLOURS[n % len(DESIGN_COLOURS)], alpha=0.55)
+               for n in range(len(labels))]
+    names = [DISPLAY_NAMES.get(label, label) + " (root-sum-square)" for label in labels]
+    handles += [Line2D([], [], ls="none", marker=AXIS_MARKERS[a], mfc="0.6" if a != "z" else "none", mec="k")
+                for a in AXES]
+    names += [f"direction {a}" for a in AXES]
+    figure.legend(handles, names, loc="lower center", ncol=len(names), fontsize=7.5, frameon=False)
+    figure.suptitle((title or f"Engine orders of the steady-state cycle at {analysis['speed_rpm']:.0f} rpm "
+                              f"({analysis['omega_rad_s']:g} rad/s)") + "\n" + NORM_TEXT, fontsize=9.5)
     buffer = io.BytesIO()
-    figure.tight_layout()
+    figure.tight_layout(rect=(0, 0.04, 1, 0.99))
     figure.savefig(buffer, format="png", dpi=110)
     plt.close(figure)
+    return buffer.getvalue()
+
+
+CSV_COLUMNS = ("speed_rpm", "omega_rad_s", "design", "order", "mount", "direction", "displacement_amplitude_mm",
+               "transmitted_force_amplitude_N")
+
+
+def orders_csv(analysis: Mapping[str, Any]) -> str:
+    """One row per design, order, mount and direction (x, y, z, then ``rss``: the root-sum-square
+    over the three, the value the figure's bars show); mm and N, floats in shortest round-trip form."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CSV_COLUMNS)
+    speed = (repr(float(analysis["speed_rpm"])), repr(float(analysis["omega_rad_s"])))
+    for label, record in analysis["designs"].items():
+        for k, order in enumerate(analysis["orders"]):
+            for m in record["mounts"]:
+                cells = [(a, m["dynamic_displacement_axis_amplitude_m"][a][k],
+                          m["transmitted_force_axis_amplitude_N"][a][k]) for a in AXES]
+                cells.append(("rss", m["dynamic_displacement_amplitude_m"][k], m["transmitted_force_amplitude_N"][k]))
+                for direction, u, f in cells:
+                    writer.writerow([*speed, label, f"{order:g}", m["mount"], direction, repr(float(1e3 * u)),
+                                     repr(float(f))])
     return buffer.getvalue()
 
 

@@ -188,10 +188,12 @@ def _pyplot():
     return plt
 
 
-def _means(results: dict) -> list[tuple[str, list[float]]]:
-    """(label, mean over its runs of the best-so-far objective per iteration) per combination."""
+def _means(results: dict) -> list[tuple[str, list[float], float | None]]:
+    """(label, mean over its runs of the best-so-far objective per iteration, mean of the runs'
+    final best after the polish or None without one) per combination."""
     import numpy as np
 
+    objective = results["settings"]["objective"]
     out = []
     for combo in results["combinations"]:
         members = [r for r in results["runs"] if r["crossover"] == combo["crossover"]
@@ -199,8 +201,25 @@ def _means(results: dict) -> list[tuple[str, list[float]]]:
         if members:
             length = min(len(r["history"]) for r in members)
             mean = np.mean([r["history"][:length] for r in members], axis=0)
-            out.append((f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}", mean))
+            polished = (float(np.mean([r["best"][objective] for r in members]))
+                        if all(r.get("polish") and r.get("best") for r in members) else None)
+            out.append((f"Pc {combo['crossover']:g}, Pm {combo['mutation']:g}", mean, polished))
     return out
+
+
+def _draw_polish(axis, mean, polished, values, colour) -> None:
+    """The polish as one dashed step after the last iteration, to the polished mean."""
+    if polished is not None:
+        axis.plot([len(mean) - 1, len(mean)], [values(mean[-1]), values(polished)], ls="--", color=colour)
+        axis.plot([len(mean)], [values(polished)], marker="v", ls="none", color=colour)
+
+
+def _polish_ticks(axis, means) -> None:
+    if any(p is not None for _, _, p in means):
+        length = max(len(m) for _, m, _ in means)
+        ticks = [t for t in axis.get_xticks() if 0 <= t <= length - 1 and float(t).is_integer()]
+        axis.set_xticks([*ticks, length], [f"{t:g}" for t in ticks] + ["polish"])
+        axis.plot([], [], ls="--", marker="v", color="0.4", label="after the polish (pattern search)")
 
 
 def combination_figure(results: dict, crossover: float, mutation: float):
@@ -216,13 +235,13 @@ def combination_figure(results: dict, crossover: float, mutation: float):
     for r in results["runs"]:
         if r["crossover"] == crossover and r["mutation"] == mutation and r["history"]:
             (line,) = axis.plot(np.arange(len(r["history"])), factor * np.array(r["history"]), label=f"run {r['run']}")
-            if r.get("polish"):  # where the polish took the run's best, drawn at its last iteration
-                axis.plot([len(r["history"]) - 1], [factor * r["best"][objective]], marker="v", ls="none",
-                          color=line.get_color())
+            if r.get("polish"):  # the polish after the last iteration, to the run's final best
+                _draw_polish(axis, np.array(r["history"]), r["best"][objective], lambda v: factor * v,
+                             line.get_color())
     if optimum is not None:
         axis.axhline(factor * optimum, color="k", ls="--", lw=1, label="certified optimum")
-    if any(r.get("polish") for r in results["runs"]):
-        axis.plot([], [], marker="v", ls="none", color="0.4", label="after the polish")
+    members = [r for r in results["runs"] if r["crossover"] == crossover and r["mutation"] == mutation and r["history"]]
+    _polish_ticks(axis, [("", np.array(r["history"]), 0.0 if r.get("polish") else None) for r in members])
     axis.set(xlabel="iteration", ylabel=f"best {label(objective, units)}",
              title=f"ACA convergence, crossover {crossover:g}, mutation {mutation:g}")
     axis.grid(alpha=0.3)
@@ -245,8 +264,9 @@ def overlay_figure(results: dict):
     optimum = (results.get("certified_optimum") or {}).get("value")
     means = _means(results)
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
-    for name, mean in means:
-        left.plot(np.arange(len(mean)), factor * mean, label=name)
+    for name, mean, polished in means:
+        (line,) = left.plot(np.arange(len(mean)), factor * mean, label=name)
+        _draw_polish(left, mean, polished, lambda v: factor * v, line.get_color())
     left.axhline(factor * results["unbalanced"][objective], color="tab:red", ls=":", lw=1.2,
                  label="unbalanced engine")
     if optimum is not None:
@@ -254,18 +274,25 @@ def overlay_figure(results: dict):
     left.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}", title="all combinations")
     left.set_ylim(bottom=0.0)
     left.grid(alpha=0.3)
+    _polish_ticks(left, means)
     left.legend(fontsize=7, ncol=2)
     if optimum is not None and optimum > 0:
-        for name, mean in means:
-            right.semilogy(np.arange(len(mean)), 100.0 * np.maximum(mean / optimum - 1.0, 1e-6), label=name)
+        def gap(v):
+            return 100.0 * np.maximum(np.asarray(v) / optimum - 1.0, 1e-6)
+
+        for name, mean, polished in means:
+            (line,) = right.semilogy(np.arange(len(mean)), gap(mean), label=name)
+            _draw_polish(right, mean, polished, gap, line.get_color())
         right.set(xlabel="iteration", ylabel="gap of the mean to the certified optimum [% of it]",
                   title="gap to the certified optimum (log)")
     else:
-        start = max(len(m) for _, m in means) // 2 if means else 0
-        for name, mean in means:
-            right.plot(np.arange(start, len(mean)), factor * mean[start:], label=name)
+        start = max(len(m) for _, m, _ in means) // 2 if means else 0
+        for name, mean, polished in means:
+            (line,) = right.plot(np.arange(start, len(mean)), factor * mean[start:], label=name)
+            _draw_polish(right, mean, polished, lambda v: factor * v, line.get_color())
         right.set(xlabel="iteration", ylabel=f"mean over runs of {axis_label}", title="zoom: the last half")
     right.grid(alpha=0.3, which="both")
+    _polish_ticks(right, means)
     right.legend(fontsize=7, ncol=2)
     figure.suptitle(f"ACA convergence, {objective}")
     return figure
@@ -404,7 +431,10 @@ def orders_summary(results: dict) -> list[str]:
     reference = amplitudes["unbalanced"]
     others = [k for k in range(len(analysis["orders"])) if k != first]
     spread = max(abs(values[k] - reference[k]) for values in amplitudes.values() for k in others)
-    order_one = ", ".join(f"{label} {1e3 * values[first]:.4f} mm" for label, values in amplitudes.items())
+    shown = {"optimum": "best found"}
+    order_one = ", ".join(f"{shown.get(label, label)} {1e3 * values[first]:.4f} mm (root-sum-square over x, y, z)"
+                          if label == "unbalanced" else f"{shown.get(label, label)} {1e3 * values[first]:.4f} mm"
+                          for label, values in amplitudes.items())
     figure = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
     return [f"Engine order 1 at mount {mount + 1}, {analysis['omega_rad_s']:g} rad/s ({figure}): {order_one}; "
             f"every other order differs by at most {1e3 * spread:.2g} mm between the designs "
@@ -412,7 +442,7 @@ def orders_summary(results: dict) -> list[str]:
 
 
 def order_figures(results: dict, out: Path) -> list[Path]:
-    """orders.png (orders_W_rad_s.png per speed with several) of results.json's order analysis."""
+    """orders.png and orders.csv (orders_W_rad_s.* per speed with several) of results.json's order analysis."""
     from . import orders
 
     analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
@@ -420,7 +450,8 @@ def order_figures(results: dict, out: Path) -> list[Path]:
     for analysis in analyses:
         name = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
         atomic_write_bytes(out / name, orders.orders_figure(analysis))
-        written.append(out / name)
+        atomic_write_text(out / name.replace(".png", ".csv"), orders.orders_csv(analysis))
+        written += [out / name, out / name.replace(".png", ".csv")]
     return written
 
 

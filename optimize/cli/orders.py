@@ -7,7 +7,7 @@ from pathlib import Path
 from .. import orders
 from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
 from ..fmu.description import SPEED_INPUT
-from ..io import atomic_write_bytes, atomic_write_json, file_sha256
+from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, file_sha256
 from .common import (
     UsageError,
     add_fmu_option,
@@ -34,7 +34,7 @@ def register(parser, command: str) -> None:
     add_speed_option(parser, "W", "engine speed (default: the study's, else the FMU's start value)", type=float)
     add_fmu_option(parser)
     add_set_option(parser, " (not omega, start_in_steady_state or settle_time)")
-    add_out_options(parser, "orders.json, orders.png")
+    add_out_options(parser, "orders.json, orders.png, orders.csv")
     parser.set_defaults(func=lambda args: report_errors("orders", run, args))
 
 
@@ -66,7 +66,8 @@ def run(args) -> int:
     analysis["study_design"] = study.record(space) if study is not None else None
     with output_directory(args.out, args.overwrite, "orders.json") as out:
         atomic_write_bytes(out / "orders.png", orders.orders_figure(analysis))
+        atomic_write_text(out / "orders.csv", orders.orders_csv(analysis))
         atomic_write_json(out / "orders.json", analysis)
     print(orders.orders_table(analysis, mount=2))
-    print(f"\nResults in {out}/: orders.json, orders.png")
+    print(f"\nResults in {out}/: orders.json, orders.png, orders.csv")
     return 0

@@ -104,55 +104,62 @@ def markdown(results: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def best_after(trace: list, evaluations: np.ndarray) -> np.ndarray:
-    """Best-so-far value after each number of ``evaluations`` (NaN before the first)."""
-    if not trace:
-        return np.full(len(evaluations), np.nan)
-    at = np.array([t[0] for t in trace])
-    best = np.array([t[1] for t in trace])
-    index = np.searchsorted(at, evaluations, side="right") - 1
-    return np.where(index >= 0, best[np.maximum(index, 0)], np.nan)
+def objective_words(objective: str) -> str:
+    """'peak dynamic mount displacement' for peak_dynamic_mount_displacement: a y label a reader reads."""
+    return objective.replace("_", " ")
 
 
 def figure(results: dict) -> bytes:
+    """PNG: every optimiser at every budget of the comparison. Left: the best value after the
+    budget (median over the seeds, interquartile range as error bars) with D*; right: its gap to
+    D* in % of D* on a log axis. Both panels have a legend; the x axis is the budget."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     d_star = results["reference"]["D_star"]
-    objective = results["settings"]["objective"]
-    factor, unit, decimals = shown(results["settings"]["unit"])
-    budget = max(results["settings"]["budgets"])
-    grid = np.unique(np.round(np.geomspace(1, budget, 400)).astype(int))
-    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 4.8))
-    for name in OPTIMIZERS:
-        runs = [r for r in results["runs"] if r["optimizer"] == name and r["budget"] == budget]
-        if not runs:
-            continue
-        curves = np.array([best_after(r["trace"], grid) for r in runs])
-        with np.errstate(all="ignore"):
-            q25, median, q75 = np.nanpercentile(curves, [25, 50, 75], axis=0)
-        line, = left.plot(grid, factor * median, label=LABELS[name])
-        left.fill_between(grid, factor * q25, factor * q75, color=line.get_color(), alpha=0.2)
-        gap = lambda v: 100.0 * (v - d_star) / d_star  # noqa: E731
-        right.plot(grid, gap(median), color=line.get_color(), label=LABELS[name])
-        right.fill_between(grid, gap(q25), gap(q75), color=line.get_color(), alpha=0.2)
-    left.axhline(factor * d_star, color="k", ls="--", lw=1, label=f"D* = {factor * d_star:.{decimals}f} {unit}")
-    left.set_xscale("log")
-    left.set_xlabel("evaluations")
-    left.set_ylabel(f"best {objective}{_speeds_text(results['settings'])} [{unit}]", fontsize=8)
-    left.set_title(f"best so far (runs with budget {budget}): median, IQR band")
-    left.legend(fontsize=8)
-    right.set_xscale("log")
+    settings = results["settings"]
+    objective = settings["objective"]
+    factor, unit, decimals = shown(settings["unit"])
+    budgets = sorted(settings["budgets"])
+    rows = {(s["optimizer"], s["budget"]): s for s in results["summary"]}
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 5.2))
+    markers = "osD^v<>"
+    for n, name in enumerate(name for name in OPTIMIZERS if any(k[0] == name for k in rows)):
+        shown_budgets = [b for b in budgets if (name, b) in rows]
+        cells = [rows[(name, b)] for b in shown_budgets]
+        median = factor * np.array([c["median"] for c in cells])
+        low, high = factor * np.array([c["q25"] for c in cells]), factor * np.array([c["q75"] for c in cells])
+        line = left.errorbar(shown_budgets, median, yerr=[median - low, high - median], marker=markers[n % 7],
+                             capsize=3, label=LABELS[name])
+        gap = np.array([c["median_gap_percent"] for c in cells])
+        gap_low = np.array([c["q25_gap_percent"] for c in cells])
+        gap_high = np.array([c["q75_gap_percent"] for c in cells])
+        floor = 1e-4  # % of D*: a gap at rounding is drawn on the axis floor
+        right.errorbar(shown_budgets, np.maximum(gap, floor),
+                       yerr=[np.maximum(gap, floor) - np.maximum(gap_low, floor),
+                             np.maximum(gap_high, floor) - np.maximum(gap, floor)],
+                       marker=markers[n % 7], capsize=3, color=line[0].get_color(), label=LABELS[name])
+    left.axhline(factor * d_star, color="k", ls="--", lw=1,
+                 label=f"certified optimum D* = {factor * d_star:.{decimals}f} {unit}")
+    for axis in (left, right):
+        axis.set_xscale("log")
+        axis.set_xticks(budgets, [str(b) for b in budgets])
+        axis.minorticks_off()
+        axis.set_xlabel("budget [FMU evaluations per run]")
+        axis.grid(True, which="both", alpha=0.3)
+    left.set_ylabel(f"best {objective_words(objective)} [{unit}]")
+    left.set_title(f"best value after the budget{_speeds_text(settings)}: median over "
+                   f"{len(settings['seeds'])} seeds, bars: interquartile range", fontsize=10)
     right.set_yscale("log")
-    right.set_xlabel("evaluations")
     right.set_ylabel("gap to D* [% of D*]")
-    right.set_title("gap to the global optimum D* (D* itself: 0)")
-    right.grid(True, which="both", alpha=0.3)
+    right.set_title("gap to the certified optimum D* (median, IQR; 1e-4 % = at D*)", fontsize=10)
+    left.legend(fontsize=8)
+    right.legend(fontsize=8)
     fig.tight_layout()
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=120)
+    fig.savefig(buffer, format="png", dpi=110)
     plt.close(fig)
     return buffer.getvalue()
 
