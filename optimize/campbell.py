@@ -326,14 +326,17 @@ FIGURES = ("campbell_displacement.png", "campbell_force.png", "campbell_diagram.
 
 
 def write_campbell(out: str | Path, result: CampbellMap, metadata: dict) -> list[Path]:
-    """The figures, campbell.json, then campbell.csv (last: its presence marks a complete map)."""
+    """The figures, campbell.json, campbell.csv (its presence marks a complete map), then report.html."""
+    from .html_report import write_campbell_report
+
     out = Path(out)
     atomic_write_bytes(out / FIGURES[0], tracks_figure(result, "displacement"))
     atomic_write_bytes(out / FIGURES[1], tracks_figure(result, "force"))
     atomic_write_bytes(out / FIGURES[2], diagram_figure(result))
     atomic_write_json(out / "campbell.json", metadata)
     atomic_write_text(out / "campbell.csv", campbell_csv(result))
-    return [out / name for name in FIGURES] + [out / "campbell.json", out / "campbell.csv"]
+    report = write_campbell_report(out, metadata, summary(result), FIGURES)
+    return [out / name for name in FIGURES] + [out / "campbell.json", out / "campbell.csv", report]
 
 
 def summary(result: CampbellMap) -> str:

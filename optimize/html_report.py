@@ -272,3 +272,68 @@ def write_study_report(results: dict, out: str | Path) -> Path:
     kind = "Study" if len(results["settings"].get("grid") or []) > 1 else "Run"
     return write(out, f"{kind}: ACA balancer optimisation of EngineMount.fmu ({results.get('status')})",
                  study_sections(results, out))
+
+
+# -- sweep, campbell, compare ------------------------------------------------------------------------
+def designs_section(designs: Mapping, study: Mapping | None) -> tuple[str, str, str]:
+    rows = [[label, ", ".join(f"{m:.4g}" for m in d.get("balancer_mass", [])),
+             ", ".join(f"{a:.4g}" for a in d.get("balancer_lead_angle", []))] for label, d in designs.items()]
+    body = table(["design", "balancer masses [kg]", "lead angles [deg]"], rows, raw=True)
+    if study:
+        body += note(f"The study's design comes from {study.get('results', study.get('path', 'its results.json'))}.")
+    return "Designs", body, ""
+
+
+def write_sweep_report(out: str | Path, metadata: Mapping) -> Path:
+    """report.html of ``engine-mount sweep`` (from sweep.json's content and sweep.png)."""
+    out = Path(out)
+    omega = metadata["omega_rad_s"]
+    natural = [w / (2.0 * math.pi) for w in metadata.get("undamped_natural_frequencies_rad_s") or []]
+    orders = metadata.get("resonance_orders") or []
+    crossings = [{"order": k, "mode": m + 1, "frequency_hz": f, "speed_rpm": 60.0 * f / k}
+                 for k in orders for m, f in enumerate(natural)
+                 if omega["low"] * RPM_PER_RAD_S <= 60.0 * f / k <= omega["high"] * RPM_PER_RAD_S]
+    sections = [
+        engine_section(metadata.get("fixed_parameters") or {}, metadata.get("preset"), metadata.get("fmu_sha256")),
+        ("Speeds", f"<p>{omega['count']} speeds from {omega['low'] * RPM_PER_RAD_S:.0f} to "
+                   f"{omega['high'] * RPM_PER_RAD_S:.0f} rpm ({omega['low']:g} to {omega['high']:g} rad/s); "
+                   f"{esc(metadata.get('evaluation', ''))}.</p>", ""),
+        designs_section(metadata.get("designs") or {}, metadata.get("study_design")),
+        figures_section("Steady-state peaks against engine speed", out, ["sweep.png"], "sweep.png is missing."),
+        modes_section(natural, crossings),
+        ("Data", "<p>Every value of the figure is in sweep.csv (rad/s and rpm per row), the settings in "
+                 "sweep.json.</p>", ""),
+    ]
+    return write(out, "Steady-state sweep of EngineMount.fmu", sections)
+
+
+def write_campbell_report(out: str | Path, metadata: Mapping, summary: str, figures: Sequence[str]) -> Path:
+    """report.html of ``engine-mount campbell`` (campbell.json's content, its figures and summary)."""
+    out = Path(out)
+    omega, rpm = metadata["omega_rad_s"], metadata["speed_rpm"]
+    sections = [
+        engine_section(metadata.get("fixed_parameters") or {}, metadata.get("preset"), metadata.get("fmu_sha256")),
+        ("Speeds and orders", f"<p>{omega['count']} speeds from {rpm['low']:.0f} to {rpm['high']:.0f} rpm "
+                              f"({omega['low']:g} to {omega['high']:g} rad/s). Orders shown: "
+                              f"{esc(', '.join(f'{o:g}' for o in metadata['orders']))} "
+                              f"({esc(metadata.get('orders_rule', ''))}).</p>", ""),
+        designs_section(metadata.get("designs") or {}, metadata.get("study_design")),
+        figures_section("Order tracks and Campbell diagram", out, figures, "The figures are missing."),
+        modes_section(metadata.get("modes_hz"), metadata.get("crossings")),
+        ("Largest amplitudes", f"<pre>{esc(summary)}</pre><p>Every amplitude per speed, design, order, mount and "
+                               "direction is in campbell.csv (rpm and rad/s per row).</p>", ""),
+    ]
+    return write(out, "Order tracking over engine speed (Campbell) of EngineMount.fmu", sections)
+
+
+def write_comparison_report(out: str | Path, results: Mapping, comparison_markdown: str) -> Path:
+    """report.html of ``engine-mount compare``: the comparison figure and comparison.md's tables."""
+    out = Path(out)
+    settings = results.get("settings") or {}
+    sections = [
+        engine_section(settings.get("fixed_parameters") or {}, settings.get("preset") or results.get("preset"),
+                       settings.get("fmu_sha256")),
+        figures_section("Best value against the budget", out, ["comparison.png"], "comparison.png is missing."),
+        ("Tables", markdown(comparison_markdown), ""),
+    ]
+    return write(out, "Optimiser comparison on EngineMount.fmu", sections)

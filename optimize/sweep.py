@@ -35,7 +35,9 @@ PEAK_OUTPUTS = ("peak_mount_displacement", "peak_dynamic_mount_displacement", "p
 # Evaluation settings a sweep fixes itself: the speed, the steady start, and the peak window
 # (the whole cycle), so --set must not change them.
 SWEEP_SETTINGS = EVALUATION_SETTINGS  # omega, start_in_steady_state, settle_time
-RESONANCE_ORDERS = (0.5, 1.0, 2.0)  # engine orders whose crossings with the mount modes are drawn
+# Engine orders whose crossings with the mount modes may be drawn: the low orders that meet the
+# rigid-body modes inside the usual speed range, each drawn only if the phasing has it.
+RESONANCE_ORDERS = (0.5, 1.0, 1.5, 2.0)
 LOG_SCALE_RATIO = 30.0  # a panel whose values span more than this factor gets a log axis
 
 
@@ -150,13 +152,22 @@ def natural_frequencies(fixed: Mapping[str, Any]) -> np.ndarray:
     return np.asarray(model_for(values).system.undamped_modes()[0], dtype=float)
 
 
+def resonance_orders(sweep: SweepResult, fixed: Mapping[str, Any]) -> tuple[float, ...]:
+    """The orders of RESONANCE_ORDERS present in the chosen phasing (optimize.campbell.present_orders,
+    at the middle speed of the sweep, with the sweep's designs)."""
+    from .campbell import present_orders
+
+    present = present_orders(fixed, float(sweep.omega[len(sweep.omega) // 2]), sweep.designs)
+    return tuple(order for order in RESONANCE_ORDERS if order in present)
+
+
 def resonance_speeds(natural: Sequence[float], orders: Sequence[float] = RESONANCE_ORDERS) -> dict[float, np.ndarray]:
     """Engine speed [rad/s] at which each engine order meets each natural frequency: omega_n / order."""
     return {float(order): np.asarray(natural, dtype=float) / order for order in orders}
 
 
 DESIGN_STYLES = {"unbalanced": {"color": "tab:red", "lw": 1.6}, "design": {"color": "tab:blue", "lw": 1.6}}
-DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", "design": "design (best of the study)"}
+DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", "design": "best found (the study's design)"}
 
 
 def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
@@ -189,14 +200,14 @@ def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
         else:
             axis.set_ylim(bottom=0.0)
     if natural is not None and len(natural):
-        styles = {0.5: ":", 1.0: "--", 2.0: "-."}
+        styles = {0.5: ":", 1.0: "--", 1.5: (0, (1, 1)), 2.0: "-."}
         low, high = rpm.min(), rpm.max()
         for order, crossing in resonance_speeds(natural, orders).items():
             shown = [w * RPM_PER_RAD_S for w in crossing if low <= w * RPM_PER_RAD_S <= high]
             for n, x in enumerate(shown):
                 for axis in axes:
                     axis.axvline(x, color="0.45", lw=0.9, ls=styles.get(order, "-"),
-                                 label=(f"undamped mount mode / order {order:g} (in-process model)"
+                                 label=(f"order {order:g} meets an undamped mount mode (in-process model)"
                                         if axis is axes[0] and n == 0 else None))
     axes[0].legend(fontsize=7.5, loc="best")
     axes[-1].set_xlabel("engine speed [rpm]")
@@ -210,8 +221,10 @@ def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
 
 def sweep_metadata(sweep: SweepResult, fmu: str | Path, fixed: Mapping[str, Any], natural: Sequence[float],
                    study: dict | None = None) -> dict:
-    """sweep.json: what was swept, with which FMU and parameters, and the mount modes."""
+    """sweep.json: what was swept, with which FMU and parameters, the mount modes and the orders
+    present in the phasing whose crossings with them are drawn."""
     space = ModelInterface.read(fmu).design
+    orders = resonance_orders(sweep, fixed)
     return {
         "schema": SCHEMA,
         "fmu": str(fmu), "fmu_sha256": file_sha256(fmu),
@@ -223,15 +236,19 @@ def sweep_metadata(sweep: SweepResult, fmu: str | Path, fixed: Mapping[str, Any]
         "study_design": study,
         "columns": csv_columns(list(sweep.peaks), sweep.units),
         "undamped_natural_frequencies_rad_s": [float(w) for w in natural],
+        "resonance_orders": list(orders),
         "resonance_speeds_rad_s": {f"{order:g}": [float(w) for w in speeds_]
-                                   for order, speeds_ in resonance_speeds(natural).items()},
+                                   for order, speeds_ in resonance_speeds(natural, orders).items()},
     }
 
 
 def write_sweep(out: str | Path, sweep: SweepResult, metadata: dict, natural: Sequence[float]) -> list[Path]:
-    """sweep.png, sweep.json, then sweep.csv (last: its presence marks a complete sweep)."""
+    """sweep.png, sweep.json, sweep.csv (its presence marks a complete sweep), then report.html."""
     out = Path(out)
-    atomic_write_bytes(out / "sweep.png", sweep_figure(sweep, natural))
+    atomic_write_bytes(out / "sweep.png", sweep_figure(sweep, natural, metadata.get("resonance_orders",
+                                                                                   RESONANCE_ORDERS)))
     atomic_write_json(out / "sweep.json", metadata)
     atomic_write_text(out / "sweep.csv", sweep_csv(sweep))
-    return [out / "sweep.png", out / "sweep.json", out / "sweep.csv"]
+    from .html_report import write_sweep_report
+
+    return [out / "sweep.png", out / "sweep.json", out / "sweep.csv", write_sweep_report(out, metadata)]

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 from .. import compare
+from ..html_report import write_comparison_report
 from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
 from .common import (
     UsageError,
@@ -86,11 +87,13 @@ def run_compare(args) -> int:
         atomic_write_bytes(out / "comparison.png", compare.figure(results))
         atomic_write_text(out / "comparison.md", compare.markdown(results))
         atomic_write_json(out / "comparison.json", results)
+        write_comparison_report(out, results, compare.markdown(results))
     print(compare.markdown(results))
     if results["below_reference"]:
         print(f"engine-mount compare: {len(results['below_reference'])} run(s) below D*: see comparison.json",
               file=sys.stderr)
-    print(f"Results in {out}/: comparison.json, comparison.md, comparison.png ({results['wall_time_s']:.0f} s)")
+    print(f"Results in {out}/: comparison.json, comparison.md, comparison.png, report.html "
+          f"({results['wall_time_s']:.0f} s)")
     return 0
 
 
