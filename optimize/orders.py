@@ -249,7 +249,8 @@ def orders_table(analysis: Mapping[str, Any], mount: int = 2) -> str:
     labels = list(analysis["designs"])
     width = max(14, *(len(label) + 7 for label in labels))
     header = f"{'order':>5}" + "".join(f"{label + ' [mm]':>{width}}{label + ' [N]':>{width}}" for label in labels)
-    lines = [f"Mount {mount} at {analysis['omega_rad_s']:g} rad/s: amplitude of each engine order", header]
+    lines = [f"Mount {mount} at {analysis['speed_rpm']:.0f} rpm ({analysis['omega_rad_s']:g} rad/s): amplitude of "
+             "each engine order (root-sum-square over x, y, z; orders.csv has each direction)", header]
     for k, order in enumerate(analysis["orders"]):
         cells = ""
         for label in labels:

@@ -71,13 +71,22 @@ def chosen_run(results: dict) -> dict:
 
 
 def settings_text(results: dict) -> str:
-    """'objective NAME, worst case over 100, 159, 250 rad/s; --set a=1, b=2' (or 'no --set overrides')."""
+    """'objective NAME, worst case over 955, 1518, 2387 rpm (100, 159, 250 rad/s); --set overrides: a=1, b=2'
+    (or 'none')."""
     settings = results["settings"]
-    speeds = ", ".join(f"{w:g}" for w in settings["speeds_rad_s"]) or "the FMU's start speed"
     fixed = settings["fixed_parameters"]
     overrides = ", ".join(f"{k}={v}" for k, v in fixed.items()) if fixed else "none"
     kind = "worst case over" if len(settings["speeds_rad_s"]) > 1 else "at"
-    return f"objective {settings['objective']}, {kind} {speeds} rad/s; --set overrides: {overrides}"
+    speeds = speeds_text(settings["speeds_rad_s"])
+    return f"objective {settings['objective']}, {kind} {speeds}; --set overrides: {overrides}"
+
+
+def speeds_text(omegas) -> str:
+    """'955, 1518, 2387 rpm (100, 159, 250 rad/s)': a person reads rpm, the FMU takes rad/s."""
+    if not omegas:
+        return "the FMU's start speed"
+    return (", ".join(f"{w * 30.0 / math.pi:.0f}" for w in omegas) + " rpm ("
+            + ", ".join(f"{w:g}" for w in omegas) + " rad/s)")
 
 
 def _value(record: dict, name: str, objective: str) -> float | None:

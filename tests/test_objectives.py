@@ -167,7 +167,7 @@ def test_robust_table2_lists_speeds_overrides_and_per_speed_values(robust_run):
     out, results = robust_run
     best = results["runs"][0]["best"]
     markdown = (out / "table2.md").read_text()
-    assert "objective peak_dynamic_mount_displacement, worst case over 100, 159, 250 rad/s; " \
+    assert "objective peak_dynamic_mount_displacement, worst case over 955, 1518, 2387 rpm (100, 159, 250 rad/s); " \
            "--set overrides: gas_pressure_scale=0.0" in markdown
     assert "| 1 | " + " | ".join(f"{1e3 * v:.4f}" for v in best[f"{DYNAMIC}_per_speed"]) + " |" in markdown
     rows = (out / "table2.csv").read_text().splitlines()

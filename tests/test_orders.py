@@ -144,7 +144,7 @@ def test_command_line_with_a_study_design(fmu_path, tmp_path, capsys, gas_on):
     assert written["designs"]["optimum"]["mounts"] == gas_on["designs"]["balanced"]["mounts"]
     assert written["study_design"]["run"] == 1
     assert (out / "orders.png").read_bytes()[:4] == b"\x89PNG"
-    assert "Mount 2 at 159 rad/s" in capsys.readouterr().out
+    assert "Mount 2 at 1518 rpm (159 rad/s)" in capsys.readouterr().out
     # the same directory again is refused; nothing is overwritten
     before = (out / "orders.json").read_bytes()
     assert main(["orders", "--fmu", str(fmu_path), "--out", str(out)]) == 2

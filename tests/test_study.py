@@ -71,7 +71,7 @@ def test_significance_takes_the_objective_of_the_study(short_study, tmp_path, ca
         values = [r["best"][OBJECTIVE] for r in results["runs"]
                   if (r["crossover"], r["mutation"]) == (combo["crossover"], combo["mutation"])]
         assert combo["median"] == pytest.approx(np.median(values), rel=1e-15)
-    assert f"Final best D = {OBJECTIVE} at 159 rad/s" in capsys.readouterr().out
+    assert f"Final best D = {OBJECTIVE} at 1518 rpm (159 rad/s)" in capsys.readouterr().out
 
 
 OBJECTIVE = "peak_dynamic_mount_displacement"  # the default
@@ -124,7 +124,7 @@ def test_table2_and_figures(short_study):
     markdown = (short_study / "table2.md").read_text()
     assert ("| Run | m1 | m2 | m3 | m4 | Δ1 | Δ2 | Δ3 | Δ4 | R [kg] | ∠R [deg] | D [mm] | **D_dyn [mm]** | F_dyn [N] |"
             in markdown)
-    assert "objective peak_dynamic_mount_displacement, at 159 rad/s; --set overrides: none" in markdown
+    assert "objective peak_dynamic_mount_displacement, at 1518 rpm (159 rad/s); --set overrides: none" in markdown
     for r in members:
         b = r["best"]
         peaks = peak_outputs(design_values(b))

@@ -71,5 +71,5 @@ def run(args) -> int:
         print(f"{label}: peak dynamic mount displacement {1e3 * peaks[:, dynamic].min():.4f} to "
               f"{1e3 * peaks[:, dynamic].max():.4f} mm over {low * sweep.RPM_PER_RAD_S:.0f} to "
               f"{high * sweep.RPM_PER_RAD_S:.0f} rpm ({low:g} to {high:g} rad/s, {count} speeds)")
-    print(f"Results in {out}/: sweep.csv, sweep.png, sweep.json")
+    print(f"Results in {out}/: sweep.csv, sweep.png, sweep.json, report.html")
     return 0

@@ -26,8 +26,8 @@ def shown(si_unit: str) -> tuple[float, str, int]:
 def _speeds_text(settings: dict) -> str:
     speeds = settings.get("speeds_rad_s") or []
     if len(speeds) > 1:
-        return f", worst case over {', '.join(f'{w:g}' for w in speeds)} rad/s"
-    return f" at {speeds[0]:g} rad/s" if speeds else ""
+        return f", worst case over {report.speeds_text(speeds)}"
+    return f" at {report.speeds_text(speeds)}" if speeds else ""
 
 
 def markdown(results: dict) -> str:
