@@ -207,7 +207,7 @@ def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]
         optimum = (results.get("certified_optimum") or {}).get("value")
         rows = [["unbalanced engine (all balancer masses 0)",
                  *(report._cell(n, report._value(unbalanced, n, objective), units) for n in names), "0 %", ""],
-                [f"best found (run {run['run']}, after the polish if any)",
+                [f"best found (run {run['run']}{', after the polish' if run.get('polish') else ''})",
                  *(report._cell(n, report._value(best, n, objective), units) for n in names),
                  report._change(best[objective], unbalanced[objective]),
                  report._change(best[objective], optimum, 2) if optimum else "–"]]

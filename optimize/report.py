@@ -445,7 +445,8 @@ def orders_summary(results: dict) -> list[str]:
                           if label == "unbalanced" else f"{shown.get(label, label)} {1e3 * values[first]:.4f} mm"
                           for label, values in amplitudes.items())
     figure = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
-    return [f"Engine order 1 at mount {mount + 1}, {analysis['omega_rad_s']:g} rad/s ({figure}): {order_one}; "
+    return [f"Engine order 1 at mount {mount + 1}, {analysis['omega_rad_s'] * 30.0 / math.pi:.0f} rpm "
+            f"({analysis['omega_rad_s']:g} rad/s; {figure}): {order_one}; "
             f"every other order differs by at most {1e3 * spread:.2g} mm between the designs "
             "(crank-speed balancers move order 1 only)"]
 
