@@ -253,6 +253,9 @@ def tracks_figure(result: CampbellMap, quantity: str, title: str | None = None) 
     return buffer.getvalue()
 
 
+RPM_TICKS = (100, 200, 300, 500, 800, 1000, 1500, 2000, 3000, 4000, 5000, 6000, 8000)
+
+
 def diagram_figure(result: CampbellMap, label: str | None = None) -> bytes:
     """PNG: the Campbell diagram, frequency [Hz] against rpm on log-log axes (so every order's ray
     f = k rpm / 60 is a straight line of slope 1 and the rays are parallel): a ray per present
@@ -263,6 +266,7 @@ def diagram_figure(result: CampbellMap, label: str | None = None) -> bytes:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     label = label or next(iter(result.displacement))
     rpm = result.rpm
@@ -287,6 +291,9 @@ def diagram_figure(result: CampbellMap, label: str | None = None) -> bytes:
     axis.set_yscale("log")
     axis.set_xlim(rpm.min(), rpm.max())
     axis.set_ylim(low_f, high_f)
+    ticks = [t for t in RPM_TICKS if rpm.min() * (1 - 1e-9) <= t <= rpm.max() * (1 + 1e-9)]
+    axis.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    axis.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     axis.set_xlabel("engine speed [rpm]")
     axis.set_ylabel("frequency [Hz]")
     axis.set_title(f"Campbell diagram, {DISPLAY_NAMES.get(label, label)}\ncircle size: largest dynamic displacement "

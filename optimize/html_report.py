@@ -280,7 +280,8 @@ def designs_section(designs: Mapping, study: Mapping | None) -> tuple[str, str, 
              ", ".join(f"{a:.4g}" for a in d.get("balancer_lead_angle", []))] for label, d in designs.items()]
     body = table(["design", "balancer masses [kg]", "lead angles [deg]"], rows, raw=True)
     if study:
-        body += note(f"The study's design comes from {study.get('results', study.get('path', 'its results.json'))}.")
+        where = ", ".join(f"{k} {study[k]}" for k in ("run", "crossover", "mutation", "objective") if k in study)
+        body += note(f"'design' is the best found of the study given with --design ({where}).")
     return "Designs", body, ""
 
 
