@@ -94,13 +94,15 @@ def forcing_orders(fixed: Mapping[str, Any], omega: float) -> np.ndarray:
 
 
 def present_orders(fixed: Mapping[str, Any], omega: float, designs: Mapping[str, Sequence[float]] = (),
-                   masses: int = 4) -> tuple[float, ...]:
+                   names: Sequence[str] = ("balancer_mass_1", "balancer_mass_2", "balancer_mass_3",
+                                           "balancer_mass_4")) -> tuple[float, ...]:
     """The orders of ORDERS present in the chosen phasing (module docstring): those of the engine's
-    forcing at ``omega`` above PRESENT_FRACTION of its largest, and order 1 if any design (its
-    first ``masses`` entries are the balancer masses) is not the unbalanced engine."""
+    forcing at ``omega`` above PRESENT_FRACTION of its largest, and order 1 if any design puts mass
+    on a crank-speed balancer (``names``: the design variables in the designs' order)."""
     amplitude = forcing_orders(fixed, omega)
     present = {order for order, a in zip(ORDERS, amplitude) if a > PRESENT_FRACTION * amplitude.max()}
-    if any(np.any(np.asarray(d, dtype=float)[:masses] != 0.0) for d in dict(designs).values()):
+    masses = [k for k, name in enumerate(names) if name.startswith("balancer_mass_")]
+    if any(np.any(np.asarray(d, dtype=float)[masses] != 0.0) for d in dict(designs).values()):
         present.add(1.0)
     return tuple(sorted(present))
 
@@ -135,7 +137,7 @@ def campbell_map(fmu: str | Path, fixed: Mapping[str, Any], omega: Sequence[floa
     with FMUDriver(fmu, instance_name="campbell") as driver:
         space = driver.interface.design
         checked = {label: check_design(design, space, label) for label, design in designs.items()}
-        present = present_orders(fixed, float(omega[len(omega) // 2]), checked)
+        present = present_orders(fixed, float(omega[len(omega) // 2]), checked, space.names)
         index = [ORDERS.index(order) for order in present]
         result = CampbellMap(omega, present, designs=checked)
         for label in checked:

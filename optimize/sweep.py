@@ -152,12 +152,12 @@ def natural_frequencies(fixed: Mapping[str, Any]) -> np.ndarray:
     return np.asarray(model_for(values).system.undamped_modes()[0], dtype=float)
 
 
-def resonance_orders(sweep: SweepResult, fixed: Mapping[str, Any]) -> tuple[float, ...]:
+def resonance_orders(sweep: SweepResult, fixed: Mapping[str, Any], names: Sequence[str]) -> tuple[float, ...]:
     """The orders of RESONANCE_ORDERS present in the chosen phasing (optimize.campbell.present_orders,
-    at the middle speed of the sweep, with the sweep's designs)."""
+    at the middle speed of the sweep, with the sweep's designs; ``names``: their design variables)."""
     from .campbell import present_orders
 
-    present = present_orders(fixed, float(sweep.omega[len(sweep.omega) // 2]), sweep.designs)
+    present = present_orders(fixed, float(sweep.omega[len(sweep.omega) // 2]), sweep.designs, names)
     return tuple(order for order in RESONANCE_ORDERS if order in present)
 
 
@@ -224,7 +224,7 @@ def sweep_metadata(sweep: SweepResult, fmu: str | Path, fixed: Mapping[str, Any]
     """sweep.json: what was swept, with which FMU and parameters, the mount modes and the orders
     present in the phasing whose crossings with them are drawn."""
     space = ModelInterface.read(fmu).design
-    orders = resonance_orders(sweep, fixed)
+    orders = resonance_orders(sweep, fixed, space.names)
     return {
         "schema": SCHEMA,
         "fmu": str(fmu), "fmu_sha256": file_sha256(fmu),
