@@ -14,6 +14,7 @@ import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from optimize.cli import COMMANDS, main
@@ -226,7 +227,11 @@ def test_the_convergence_overlay_shows_the_unbalanced_engine_the_optimum_and_the
     assert "unbalanced engine" in labels and "certified optimum" in labels
     unbalanced = next(line for line in left.lines if line.get_label() == "unbalanced engine")
     assert unbalanced.get_ydata()[0] == pytest.approx(1e3 * results["unbalanced"]["peak_dynamic_mount_displacement"])
-    assert right.get_yscale() == "log" and len(right.lines) == len(results["combinations"])
+    means = [line for line in right.lines if line.get_label().startswith("Pc ")]
+    assert right.get_yscale() == "log" and len(means) == len(results["combinations"])
+    if all(r.get("polish") for r in results["runs"]):  # the polish is drawn: a step to the polished mean
+        polished = np.mean([r["best"]["peak_dynamic_mount_displacement"] for r in results["runs"]])
+        assert any(line.get_ydata()[-1] == pytest.approx(1e3 * polished, rel=1e-12) for line in left.lines)
     assert (out / "convergence_overlay.png").read_bytes()[:4] == b"\x89PNG"
 
 
