@@ -65,17 +65,35 @@ def note(text: str) -> str:
     return f'<p class="note">{esc(text)}</p>'
 
 
+SCALAR = (str, int, float, bool, type(None))
+
+
+def _flat(record: Mapping) -> dict:
+    """One level of nested mappings as 'outer inner' keys (a mode's energy per coordinate)."""
+    out = {}
+    for key, value in record.items():
+        if isinstance(value, Mapping) and all(isinstance(v, SCALAR) for v in value.values()):
+            out.update({f"{key} {k}": v for k, v in value.items()})
+        else:
+            out[key] = value
+    return out
+
+
 def generic(value) -> str:
-    """Any JSON value as HTML: a mapping of scalars as a two-column table, a list of mappings as a
-    table over their keys, scalars as text, anything else as indented JSON."""
-    scalar = (str, int, float, bool, type(None))
-    if isinstance(value, Mapping) and all(isinstance(v, scalar) for v in value.values()):
-        return table(["name", "value"], value.items())
-    if (isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value)
-            and all(isinstance(x, scalar) for v in value for x in v.values())):
-        keys = list(dict.fromkeys(k for v in value for k in v))
-        return table(keys, [[v.get(k, "") for k in keys] for v in value])
-    if isinstance(value, scalar):
+    """Any JSON value as HTML: a mapping as a two-column table of its scalars followed by its other
+    fields, each under its name; a list of mappings as one table over their keys (nested mappings
+    flattened one level); scalars as text; anything else as indented JSON."""
+    if isinstance(value, Mapping):
+        scalars = {k: v for k, v in value.items() if isinstance(v, SCALAR)}
+        parts = [table(["name", "value"], scalars.items())] if scalars else []
+        parts += [f"<h3>{esc(k)}</h3>{generic(v)}" for k, v in value.items() if k not in scalars]
+        return "\n".join(parts)
+    if isinstance(value, list) and value and all(isinstance(v, Mapping) for v in value):
+        rows = [_flat(v) for v in value]
+        if all(isinstance(x, SCALAR) for r in rows for x in r.values()):
+            keys = list(dict.fromkeys(k for r in rows for k in r))
+            return table(keys, [[r.get(k, "") for k in keys] for r in rows])
+    if isinstance(value, SCALAR):
         return f"<p>{number(value)}</p>"
     return f"<pre>{esc(json.dumps(value, indent=1, default=str))}</pre>"
 
@@ -157,6 +175,8 @@ def modes_section(modes, crossings: Sequence[Mapping] | None = None) -> tuple[st
     absent = "No mode table in this result."
     if not modes:
         return "Rigid-body modes", None, absent
+    if isinstance(modes, Mapping):  # a modal table: {"coordinates": [...], "modes": [records]}
+        modes = modes.get("modes") or [modes]
     if all(isinstance(m, (int, float)) for m in modes):
         body = table(["mode", "frequency [Hz]", "order 1 meets it at [rpm]", "order 2 at [rpm]"],
                      [[k + 1, f, 60.0 * f, 30.0 * f] for k, f in enumerate(modes)])

@@ -244,3 +244,24 @@ def test_run_report_renders_in_chromium(polished_run, tmp_path):
     pngs = sorted(polished_run.glob("*.png"))
     assert len(images) == len(pngs) >= 3
     assert all(complete and width > 0 and height > 0 for complete, width, height in images)
+
+
+def test_report_renders_tables_and_later_fields():
+    """The Markdown of table2.md/comparison.md as HTML tables, and fields this version does not
+    know (a constraints record, a modal table) as tables rather than dropped."""
+    from optimize import html_report
+
+    text = html_report.markdown("# Title\n\n| a | **b** |\n|---|---|\n| 1 | 2 < 3 |\n\n- item\nplain")
+    assert "<h2>Title</h2>" in text and "<th>a</th><th><b>b</b></th>" in text
+    assert "<td>1</td><td>2 &lt; 3</td>" in text and "<li>item</li>" in text and "<p>plain</p>" in text
+    constraints = html_report.generic({"feasible": True, "at_best": [{"constraint": "mode_1_frequency>=6",
+                                                                      "value": 6.25}]})
+    assert "<td>feasible</td><td>True</td>" in constraints
+    assert "<td>mode_1_frequency&gt;=6</td><td>6.25</td>" in constraints
+    _, modes, _ = html_report.modes_section({"modes": [{"mode": 1, "frequency": 2.5, "energy": {"x": 0.75}}]})
+    assert "<th>energy x</th>" in modes and "<td>0.75</td>" in modes
+    _, frequencies, _ = html_report.modes_section([2.5])
+    assert "<td>150</td><td>75</td>" in frequencies  # order 1 meets 2.5 Hz at 150 rpm, order 2 at 75 rpm
+    page = html_report.page("t", [("present", "<p>x</p>", ""), ("absent", None, "not in this result")])
+    assert '<p class="note">not in this result</p>' in page
+    assert_self_contained(page)
