@@ -152,6 +152,11 @@ def test_rpm_gives_the_same_speeds_as_omega(fmu_path, tmp_path):
     table = read_sweep_csv(tmp_path / "s" / "sweep.csv")
     assert table["omega_rad_s"] == pytest.approx([1000 * RAD_S_PER_RPM, 2000 * RAD_S_PER_RPM], rel=1e-15)
     assert table["speed_rpm"] == pytest.approx([1000.0, 2000.0], rel=1e-14)
+    metadata = json.loads((tmp_path / "s" / "sweep.json").read_text())
+    assert metadata["resonance_orders"] == [1.0, 2.0]  # the paper formulation has no order 0.5 or 1.5
+    report = (tmp_path / "s" / "report.html").read_text()
+    assert_self_contained(report)
+    assert report.count("<img ") == 1 and "<h2>Rigid-body modes</h2>" in report
     from optimize.cli import build_parser
 
     args = build_parser("run").parse_args(["run", "--rpm", "1000,2000", "--out", "x"])

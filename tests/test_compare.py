@@ -280,6 +280,13 @@ def test_compare_outputs_are_consistent(short_comparison, default_reference):
     assert (short_comparison / "comparison.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_compare_writes_a_self_contained_report(short_comparison):
+    text = (short_comparison / "report.html").read_text()
+    assert text.count('<img src="data:image/png;base64,') == 1 and "http" not in text
+    assert "<h2>Best value against the budget</h2>" in text and "<h2>Tables</h2>" in text
+    assert "<th>40 evaluations</th><th>80 evaluations</th>" in text  # every budget, as comparison.md has it
+
+
 def test_compare_refuses_to_overwrite(fmu_path, short_comparison, capsys):
     before = (short_comparison / "comparison.json").read_bytes()
     assert main(["compare", "--fmu", str(fmu_path), "--out", str(short_comparison), "--budgets", "40",
