@@ -156,10 +156,6 @@ def write(out: str | Path, title: str, sections: Sequence[tuple[str, str | None,
 
 
 # -- shared sections ---------------------------------------------------------------------------------
-def speeds_text(omegas: Sequence[float]) -> str:
-    return ", ".join(f"{w * RPM_PER_RAD_S:.0f} rpm ({w:g} rad/s)" for w in omegas)
-
-
 def engine_section(fixed: Mapping, preset: str | None, fmu_sha256: str | None = None) -> tuple[str, str, str]:
     parts = [f"<p>Preset: <b>{esc(preset)}</b> (its values, then the --set overrides below).</p>" if preset else
              note("No preset recorded: the FMU's defaults (the paper formulation, docs/model.md) with the "
@@ -192,106 +188,6 @@ def modes_section(modes, crossings: Sequence[Mapping] | None = None) -> tuple[st
 def figures_section(heading: str, out: Path, names: Iterable[str], absent: str) -> tuple[str, str | None, str]:
     body = "".join(image(out / name, name) for name in names)
     return heading, body or None, absent
-
-
-# -- study and run -----------------------------------------------------------------------------------
-KNOWN_RESULT_FIELDS = {"schema", "status", "generation", "settings", "unbalanced", "certified_optimum",
-                       "best_combination", "combinations", "runs", "order_analysis", "preset", "modes",
-                       "constraints"}
-
-
-def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]]:
-    from . import report
-
-    settings = results["settings"]
-    objective = settings["objective"]
-    units = report.units_of(results)
-    preset = results.get("preset") or settings.get("preset")
-    sections = [engine_section(settings.get("fixed_parameters") or {}, preset, settings.get("fmu_sha256"))]
-
-    speeds = settings.get("speeds_rad_s") or []
-    space = settings.get("design_space")
-    body = (f"<p>Objective: <b>{esc(objective)}</b>, {esc(report.PEAK_MEANINGS.get(objective, objective))}; "
-            + (f"worst case over {esc(speeds_text(speeds))}" if len(speeds) > 1 else
-               f"at {esc(speeds_text(speeds))}" if speeds else "at the FMU's start speed")
-            + f". {settings.get('iterations')} iterations, {settings.get('runs')} runs per combination.</p>")
-    if space:
-        body += table(["design variable", "lower", "upper", "periodic", "unbalanced engine"],
-                      zip(space["names"], space["lower"], space["upper"], space["periodic"], space["unbalanced"]))
-    sections.append(("Objective and design space", body, ""))
-
-    if results.get("best_combination"):
-        run = report.chosen_run(results)
-        best, unbalanced = run["best"], results["unbalanced"]
-        names = report.peak_names(results)
-        optimum = (results.get("certified_optimum") or {}).get("value")
-        rows = [["unbalanced engine (all balancer masses 0)",
-                 *(report._cell(n, report._value(unbalanced, n, objective), units) for n in names), "0 %", ""],
-                [f"best found (run {run['run']}{', after the polish' if run.get('polish') else ''})",
-                 *(report._cell(n, report._value(best, n, objective), units) for n in names),
-                 report._change(best[objective], unbalanced[objective]),
-                 report._change(best[objective], optimum, 2) if optimum else "–"]]
-        if optimum is not None:
-            rows.append(["certified optimum (optimize.reduced)",
-                         *(report._cell(n, optimum, units) if n == objective else "–" for n in names),
-                         report._change(optimum, unbalanced[objective]), "0 %"])
-        header = ["design", *(report.label(n, units) for n in names), "objective against unbalanced",
-                  "above the certified optimum"]
-        body = table(header, rows, raw=True)
-        reference = results.get("certified_optimum") or {}
-        if optimum is None and reference.get("note"):
-            body += note(f"Certified optimum: {reference['note']}")
-        body += f"<pre>{esc(report.summary(results))}</pre>"
-        sections.append(("Result", body, ""))
-        sections.append(("Table 2", markdown(report.table2_markdown(results)), ""))
-    else:
-        sections.append(("Result", None, "The study has no complete combination yet (status "
-                         f"{results.get('status')!r}): no result and no Table 2."))
-
-    convergence = sorted(p.name for p in out.glob("convergence_*.png"))
-    convergence.sort(key=lambda n: n != "convergence_overlay.png")
-    sections.append(figures_section("Convergence", out, convergence, "No convergence figures in this directory."))
-    analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
-    if analyses:
-        names = ["orders.png"] if len(analyses) == 1 else [f"orders_{a['omega_rad_s']:g}_rad_s.png" for a in analyses]
-        body = figures_section("", out, names, "")[1] or ""
-        body += orders_table(analyses[0])
-        sections.append(("Engine orders", body, ""))
-    else:
-        notes = [a.get("note") for a in results.get("order_analysis") or [] if "note" in a]
-        sections.append(("Engine orders", None, notes[0] if notes else "No order analysis in results.json."))
-    modes = results.get("modes") or settings.get("modes")
-    sections.append(modes_section(modes) if modes else (
-        "Rigid-body modes", None, "results.json holds no mode table (this FMU version does not record its modal "
-        "outputs in the study); engine-mount campbell and sweep list the in-process model's modes."))
-    constraints = results.get("constraints")
-    sections.append(("Constraints", generic(constraints) if constraints else None,
-                     "results.json holds no constraint values (this study is unconstrained)."))
-    for key in results:
-        if key not in KNOWN_RESULT_FIELDS:
-            sections.append((f"results.json: {key}", generic(results[key]), ""))
-    return sections
-
-
-def orders_table(analysis: Mapping) -> str:
-    """Per design, order 1 and 2 at each mount and direction [mm], single-sided amplitude per axis."""
-    orders = analysis["orders"]
-    picks = [k for k, o in enumerate(orders) if o in (1.0, 2.0)]
-    rows = []
-    for label, record in analysis["designs"].items():
-        for m in record["mounts"]:
-            axes = m["dynamic_displacement_axis_amplitude_m"]
-            rows.append([label, m["mount"], *(f"{1e3 * axes[a][k]:.4g}" for k in picks for a in "xyz")])
-    header = ["design", "mount", *(f"order {orders[k]:g} {a} [mm]" for k in picks for a in "xyz")]
-    return (f"<p>Dynamic displacement amplitude per direction at {analysis['speed_rpm']:.0f} rpm "
-            f"({analysis['omega_rad_s']:g} rad/s), single-sided per axis:</p>" + table(header, rows, raw=True))
-
-
-def write_study_report(results: dict, out: str | Path) -> Path:
-    out = Path(out)
-    kind = "Study" if len(results["settings"].get("grid") or []) > 1 else "Run"
-    return write(out, f"{kind}: ACA balancer optimisation of EngineMount.fmu ({results.get('status')})",
-                 study_sections(results, out))
 
 
 # -- sweep, campbell, compare ------------------------------------------------------------------------

@@ -468,8 +468,6 @@ def order_figures(results: dict, out: Path) -> list[Path]:
 def write_outputs(results: dict, out: Path) -> list[Path]:
     """Table 2, the figures and report.html, which embeds them (results.json is written by the
     study itself)."""
-    from .html_report import write_study_report
-
     out = Path(out)
     written = []
     if results["best_combination"] is not None:
@@ -480,3 +478,109 @@ def write_outputs(results: dict, out: Path) -> list[Path]:
     written += order_figures(results, out)
     written.append(write_study_report(results, out))
     return written
+
+
+# -- html -------------------------------------------------------------------------------------
+KNOWN_RESULT_FIELDS = {"schema", "status", "generation", "settings", "unbalanced", "certified_optimum",
+                       "best_combination", "combinations", "runs", "order_analysis", "preset", "modes",
+                       "constraints"}
+
+
+def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]]:
+    """The sections of a study's html (optimize.html_report), from results.json and the
+    figures beside it; a section results.json does not hold is kept with a note."""
+    from .html_report import engine_section, esc, figures_section, generic, markdown, modes_section, note, table
+
+    settings = results["settings"]
+    objective = settings["objective"]
+    units = units_of(results)
+    preset = results.get("preset") or settings.get("preset")
+    sections = [engine_section(settings.get("fixed_parameters") or {}, preset, settings.get("fmu_sha256"))]
+
+    speeds = settings.get("speeds_rad_s") or []
+    space = settings.get("design_space")
+    body = (f"<p>Objective: <b>{esc(objective)}</b>, {esc(PEAK_MEANINGS.get(objective, objective))}; "
+            + (f"worst case over {esc(speeds_text(speeds))}" if len(speeds) > 1 else
+               f"at {esc(speeds_text(speeds))}" if speeds else "at the FMU's start speed")
+            + f". {settings.get('iterations')} iterations, {settings.get('runs')} runs per combination.</p>")
+    if space:
+        body += table(["design variable", "lower", "upper", "periodic", "unbalanced engine"],
+                      zip(space["names"], space["lower"], space["upper"], space["periodic"], space["unbalanced"]))
+    sections.append(("Objective and design space", body, ""))
+
+    if results.get("best_combination"):
+        run = chosen_run(results)
+        best, unbalanced = run["best"], results["unbalanced"]
+        names = peak_names(results)
+        optimum = (results.get("certified_optimum") or {}).get("value")
+        rows = [["unbalanced engine (all balancer masses 0)",
+                 *(_cell(n, _value(unbalanced, n, objective), units) for n in names), "0 %", ""],
+                [f"best found (run {run['run']}{', after the polish' if run.get('polish') else ''})",
+                 *(_cell(n, _value(best, n, objective), units) for n in names),
+                 _change(best[objective], unbalanced[objective]),
+                 _change(best[objective], optimum, 2) if optimum else "–"]]
+        if optimum is not None:
+            rows.append(["certified optimum (optimize.reduced)",
+                         *(_cell(n, optimum, units) if n == objective else "–" for n in names),
+                         _change(optimum, unbalanced[objective]), "0 %"])
+        header = ["design", *(label(n, units) for n in names), "objective against unbalanced",
+                  "above the certified optimum"]
+        body = table(header, rows, raw=True)
+        reference = results.get("certified_optimum") or {}
+        if optimum is None and reference.get("note"):
+            body += note(f"Certified optimum: {reference['note']}")
+        body += f"<pre>{esc(summary(results))}</pre>"
+        sections.append(("Result", body, ""))
+        sections.append(("Table 2", markdown(table2_markdown(results)), ""))
+    else:
+        sections.append(("Result", None, "The study has no complete combination yet (status "
+                         f"{results.get('status')!r}): no result and no Table 2."))
+
+    convergence = sorted(p.name for p in out.glob("convergence_*.png"))
+    convergence.sort(key=lambda n: n != "convergence_overlay.png")
+    sections.append(figures_section("Convergence", out, convergence, "No convergence figures in this directory."))
+    analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
+    if analyses:
+        names = ["orders.png"] if len(analyses) == 1 else [f"orders_{a['omega_rad_s']:g}_rad_s.png" for a in analyses]
+        body = figures_section("", out, names, "")[1] or ""
+        body += orders_html(analyses[0])
+        sections.append(("Engine orders", body, ""))
+    else:
+        notes = [a.get("note") for a in results.get("order_analysis") or [] if "note" in a]
+        sections.append(("Engine orders", None, notes[0] if notes else "No order analysis in results.json."))
+    modes = results.get("modes") or settings.get("modes")
+    sections.append(modes_section(modes) if modes else (
+        "Rigid-body modes", None, "results.json holds no mode table (this FMU version does not record its modal "
+        "outputs in the study); engine-mount campbell and sweep list the in-process model's modes."))
+    constraints = results.get("constraints")
+    sections.append(("Constraints", generic(constraints) if constraints else None,
+                     "results.json holds no constraint values (this study is unconstrained)."))
+    for key in results:
+        if key not in KNOWN_RESULT_FIELDS:
+            sections.append((f"results.json: {key}", generic(results[key]), ""))
+    return sections
+
+
+def orders_html(analysis: Mapping) -> str:
+    """Per design, order 1 and 2 at each mount and direction [mm], single-sided amplitude per axis."""
+    from .html_report import table
+
+    orders = analysis["orders"]
+    picks = [k for k, o in enumerate(orders) if o in (1.0, 2.0)]
+    rows = []
+    for label, record in analysis["designs"].items():
+        for m in record["mounts"]:
+            axes = m["dynamic_displacement_axis_amplitude_m"]
+            rows.append([label, m["mount"], *(f"{1e3 * axes[a][k]:.4g}" for k in picks for a in "xyz")])
+    header = ["design", "mount", *(f"order {orders[k]:g} {a} [mm]" for k in picks for a in "xyz")]
+    return (f"<p>Dynamic displacement amplitude per direction at {analysis['speed_rpm']:.0f} rpm "
+            f"({analysis['omega_rad_s']:g} rad/s), single-sided per axis:</p>" + table(header, rows, raw=True))
+
+
+def write_study_report(results: dict, out: str | Path) -> Path:
+    from .html_report import write
+
+    out = Path(out)
+    kind = "Study" if len(results["settings"].get("grid") or []) > 1 else "Run"
+    return write(out, f"{kind}: ACA balancer optimisation of EngineMount.fmu ({results.get('status')})",
+                 study_sections(results, out))

@@ -19,7 +19,7 @@ LAYERS = [
     ("command line", ("optimize.cli", "optimize.__main__")),
     ("studies and analyses", ("optimize.study", "optimize.report", "optimize.compare", "optimize.sweep",
                               "optimize.orders", "optimize.runup", "optimize.designs", "optimize.reduced",
-                              "optimize.doctor")),
+                              "optimize.doctor", "optimize.campbell", "optimize.html_report")),
     ("execution", ("optimize.execution",)),
     ("ACA and FMU interface", ("optimize.aca", "optimize.fmu")),
     ("FMU (the slave)", ("fmu_src.EngineMount",)),
