@@ -119,7 +119,8 @@ def add_speed_option(parser: argparse.ArgumentParser, metavar: str, help_text: s
     group = parser.add_mutually_exclusive_group(required=required)
     group.add_argument("--omega", type=type, default=None, metavar=metavar, help=f"{help_text} [rad/s]")
     group.add_argument("--rpm", dest="omega" if rpm_type else "rpm", type=rpm_type or type, default=None,
-                       metavar=metavar, help="the same in rpm instead of rad/s (1 rpm = pi/30 rad/s)")
+                       metavar={"W": "R", "W1,W2,...": "R1,R2,..."}.get(metavar, metavar),
+                       help="the same in rpm instead of rad/s (1 rpm = pi/30 rad/s)")
 
 
 def speed_option(args) -> tuple[str, object, float]:
