@@ -220,14 +220,14 @@ def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
 
 
 def sweep_metadata(sweep: SweepResult, fmu: str | Path, fixed: Mapping[str, Any], natural: Sequence[float],
-                   study: dict | None = None) -> dict:
+                   study: dict | None = None, preset: str | None = None) -> dict:
     """sweep.json: what was swept, with which FMU and parameters, the mount modes and the orders
     present in the phasing whose crossings with them are drawn."""
     space = ModelInterface.read(fmu).design
     orders = resonance_orders(sweep, fixed, space.names)
     return {
         "schema": SCHEMA,
-        "fmu": str(fmu), "fmu_sha256": file_sha256(fmu),
+        "fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "preset": preset,
         "omega_rad_s": {"low": float(sweep.omega[0]), "high": float(sweep.omega[-1]), "count": int(len(sweep.omega))},
         "fixed_parameters": dict(fixed),
         "evaluation": "per speed and design: start value of omega = the speed, start_in_steady_state = true, "

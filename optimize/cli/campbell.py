@@ -42,7 +42,9 @@ def run(args) -> int:
     interface = read_interface(fmu)
     space = interface.design
     study, fixed = study_design(args.design, interface)
-    fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
+    # --preset arrives with --set (add_set_option) in an installation that has presets
+    preset = getattr(args, "preset", None)
+    fixed.update(fixed_parameters(interface, args.fixed, RESERVED, **({"preset": preset} if preset else {})))
     designs = {"unbalanced": space.unbalanced}
     if study is not None:
         designs["design"] = study.design
@@ -50,8 +52,7 @@ def run(args) -> int:
         result = campbell.campbell_map(fmu, fixed, sweep.speeds(low, high, count), designs)
     except campbell.CampbellError as error:
         raise UsageError(f"the FMU rejects these settings: {error}") from None
-    metadata = campbell.campbell_metadata(result, fmu, fixed, study.record(space) if study else None,
-                                          getattr(args, "preset", None))
+    metadata = campbell.campbell_metadata(result, fmu, fixed, study.record(space) if study else None, preset)
     with output_directory(args.out, args.overwrite, "campbell.csv") as out:
         campbell.write_campbell(out, result, metadata)
     print(campbell.summary(result))

@@ -63,7 +63,8 @@ def run(args) -> int:
     except sweep.SweepError as error:  # the message names the speed
         raise UsageError(f"the FMU rejects these settings: {error.message}") from None
     natural = sweep.natural_frequencies(fixed)
-    metadata = sweep.sweep_metadata(result, fmu, fixed, natural, study.record(space) if study else None)
+    metadata = sweep.sweep_metadata(result, fmu, fixed, natural, study.record(space) if study else None,
+                                    getattr(args, "preset", None))
     with output_directory(args.out, args.overwrite, "sweep.csv") as out:
         sweep.write_sweep(out, result, metadata, natural)
     dynamic = sweep.PEAK_OUTPUTS.index("peak_dynamic_mount_displacement")
