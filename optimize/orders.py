@@ -247,8 +247,10 @@ def orders_csv(analysis: Mapping[str, Any]) -> str:
 def orders_table(analysis: Mapping[str, Any], mount: int = 2) -> str:
     """A text table of one mount's amplitudes: per order and design, displacement [mm] and force [N]."""
     labels = list(analysis["designs"])
-    width = max(14, *(len(label) + 7 for label in labels))
-    header = f"{'order':>5}" + "".join(f"{label + ' [mm]':>{width}}{label + ' [N]':>{width}}" for label in labels)
+    shown = {label: "best_found" if label == "optimum" else label for label in labels}  # not the certified optimum
+    width = max(14, *(len(shown[label]) + 7 for label in labels))
+    header = f"{'order':>5}" + "".join(f"{shown[label] + ' [mm]':>{width}}{shown[label] + ' [N]':>{width}}"
+                                       for label in labels)
     lines = [f"Mount {mount} at {analysis['speed_rpm']:.0f} rpm ({analysis['omega_rad_s']:g} rad/s): amplitude of "
              "each engine order (root-sum-square over x, y, z; orders.csv has each direction)", header]
     for k, order in enumerate(analysis["orders"]):
