@@ -11,7 +11,8 @@ with  P  = I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24
 
 (expand k1..k4 of the textbook scheme). All four are polynomials in A, so in the eigenbasis of A
 they are diagonal and the recurrence splits into one first-order filter per mode,
-``z_{n+1} = rho z_n + s_n``, which ``scipy.signal.lfilter`` runs in compiled code. A real system's
+``z_{n+1} = rho z_n + s_n``, run as a blocked parallel prefix (:func:`first_order_recurrence`: a few
+vectorised passes over the whole trajectory, no per-step Python). A real system's
 modes come in complex-conjugate pairs; only one of each pair is propagated and the real state is
 ``Re(V_eff z)`` with the pair's weight 2 folded into ``V_eff``.
 
@@ -22,11 +23,46 @@ matrices instead: slower, same answer.
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
+
+SCAN_BLOCK = 32  # points per block of the prefix scan: log2 of it passes over the data, plus two
 
 # Above this condition number of the (scaled) eigenvector matrix, rounding in the modal
 # transform could exceed ~1e-10 relative, so the dense recurrence is used instead.
 MAX_MODAL_CONDITION = 1.0e6
+
+
+def _inclusive_scan(y: np.ndarray, rho: np.ndarray) -> None:
+    """In place along the last axis: y_k <- sum_{j <= k} rho^(k - j) y_j (Hillis-Steele doubling;
+    ``rho`` broadcasts against y's leading axes). Only powers |rho|^d <= 1 multiply data, so it is
+    as stable as the recurrence itself."""
+    power, d = rho, 1
+    while d < y.shape[-1]:
+        y[..., d:] += power * y[..., :-d]
+        power, d = power * power, 2 * d
+
+
+def first_order_recurrence(z0: np.ndarray, increments: np.ndarray, rho: np.ndarray) -> np.ndarray:
+    """x_0 = z0, x_{k+1} = rho x_k + increments_k along the last axis; returns (..., n + 1).
+
+    ``z0`` (modes, cols), ``increments`` (modes, cols, n), ``rho`` (modes,). The trajectory is cut
+    into blocks of SCAN_BLOCK points: a prefix scan within every block, a scan of the blocks' last
+    values (the carries), and one fix-up adding each carry's decay into the next block. This is
+    what scipy.signal.lfilter computed here, without importing scipy.signal (0.7 s at start-up)."""
+    modes, cols, n = increments.shape
+    length = SCAN_BLOCK
+    blocks = -(-(n + 1) // length)
+    y = np.zeros((modes, cols, blocks * length), dtype=complex)
+    y[..., 0] = z0
+    y[..., 1:n + 1] = increments
+    y = y.reshape(modes, cols, blocks, length)
+    _inclusive_scan(y, rho[:, None, None, None])
+    if blocks > 1:
+        carries = np.ascontiguousarray(y[..., -1])  # (modes, cols, blocks)
+        _inclusive_scan(carries, (rho ** length)[:, None, None])
+        decay = rho[:, None] ** np.arange(1, length + 1)[None, :]  # rho^(i + 1)
+        y[:, :, 1:, :] += carries[:, :, :-1, None] * decay[:, None, None, :]
+    y = y.reshape(modes, cols, blocks * length)
+    return y[..., :n + 1] if blocks * length == n + 1 else np.ascontiguousarray(y[..., :n + 1])
 
 
 def rk4_step_polynomials(x):
@@ -53,7 +89,7 @@ def rk4_step_matrices(a: np.ndarray, h: float):
 
 
 class ModalRK4:
-    """RK4 recurrence in the eigenbasis of A (one lfilter per retained mode)."""
+    """RK4 recurrence in the eigenbasis of A (one first-order recurrence per retained mode)."""
 
     def __init__(self, a: np.ndarray, b: np.ndarray, state_scale: np.ndarray):
         # Similarity scaling (q by sqrt(mass), q' additionally by a frequency) so that the
@@ -107,14 +143,7 @@ class ModalRK4:
         n = (w.shape[-1] - 1) // 2
         increments = (g0[:, None, None] * w[..., 0:2 * n:2] + gh[:, None, None] * w[..., 1:2 * n:2]
                       + g1[:, None, None] * w[..., 2:2 * n + 1:2])
-        out = np.empty(z0.shape + (n + 1,), dtype=complex)
-        out[..., 0] = z0
-        if n:
-            for mode in range(self.modes):
-                a = np.array([1.0, -rho[mode]])
-                out[mode, :, 1:] = lfilter([1.0], a, increments[mode], axis=-1,
-                                           zi=(rho[mode] * z0[mode])[:, None])[0]
-        return out
+        return first_order_recurrence(z0, increments, rho)
 
     def single_step(self, z0: np.ndarray, force3: np.ndarray, h: float) -> np.ndarray:
         """One RK4 step of any size h from z0 (modes, cols); force3 (6, cols, 3) at t0, t0+h/2, t0+h."""
@@ -130,9 +159,14 @@ class ModalRK4:
         """
         rho = self.coefficients(h)[0]
         n = forced.shape[-1] - 1
-        start = forced[..., -1] / (1.0 - rho ** n)[:, None]
+        start = self.periodic_start(forced[..., -1], h, n)
         powers = np.exp(np.log(rho)[:, None] * np.arange(n + 1)[None, :])  # rho^k; complex ** is 20x slower
         return forced + powers[:, None, :] * start[:, :, None]
+
+    def periodic_start(self, forced_end: np.ndarray, h: float, n: int) -> np.ndarray:
+        """The start z0 of the periodic orbit of the n-step map, from the forced response from rest
+        after n steps: z0 = z_forced(n) / (1 - rho^n), mode by mode."""
+        return forced_end / (1.0 - self.coefficients(h)[0] ** n)[:, None]
 
     def state(self, z: np.ndarray) -> np.ndarray:
         """Physical state (12, ...) from modal coordinates."""
@@ -180,12 +214,16 @@ class DenseRK4:
     def periodic_orbit(self, forced: np.ndarray, h: float) -> np.ndarray:
         p = self.matrices(h)[0]
         n = forced.shape[-1] - 1
-        start = np.linalg.solve(np.eye(self.modes) - np.linalg.matrix_power(p, n), forced[..., -1])
+        start = self.periodic_start(forced[..., -1], h, n)
         homogeneous = np.empty_like(forced)
         homogeneous[..., 0] = start
         for k in range(n):
             homogeneous[..., k + 1] = p @ homogeneous[..., k]
         return forced + homogeneous
+
+    def periodic_start(self, forced_end: np.ndarray, h: float, n: int) -> np.ndarray:
+        p = self.matrices(h)[0]
+        return np.linalg.solve(np.eye(self.modes) - np.linalg.matrix_power(p, n), forced_end)
 
     def state(self, z: np.ndarray) -> np.ndarray:
         return np.asarray(z).real
