@@ -30,6 +30,16 @@ MIN_STEPS_PER_PERIOD = 20    # of the highest harmonic the solver must resolve
 MAX_STIFFNESS_CONDITION = 1.0e12
 SEGMENT_CACHE_SIZE = 8
 SEGMENT_CACHE_MAX_STEPS = 20_000  # longer segments are not kept (memory)
+# A step longer than this is computed chunk by chunk, its peaks folded as it goes: memory is
+# O(CHUNK_STEPS) whatever the horizon (about 1 kB per grid step of a chunk).
+CHUNK_STEPS = SEGMENT_CACHE_MAX_STEPS
+# A periodic orbit is stored (and design evaluations recombine it) up to this many grid steps
+# per cycle; a longer cycle (low speed, tiny solver_step) only has its start state computed, in
+# chunks, and the run steps from it like any other (docs/performance.md, "Memory").
+ORBIT_MAX_STEPS = 50_000
+# The largest cycle whose periodic start is computed at all: 2^22 steps (about 11 s of
+# computation); below the speed this implies the steady-state start is refused.
+PERIODIC_START_MAX_STEPS = 1 << 22
 MODEL_CACHE_SIZE = 16
 
 NON_DESIGN_PARAMETERS: tuple[str, ...] = tuple(s.name for s in P.PARAMETERS if not s.design)
@@ -64,6 +74,32 @@ def check_cross_rules(values: Mapping[str, Any]) -> None:
 def _congruent(a: float, b: float, period: float, tolerance: float = 1e-6) -> bool:
     difference = math.fmod(a - b, period)
     return min(abs(difference), period - abs(difference)) <= tolerance
+
+
+def non_finite_error(values: Mapping[str, Any], what: str) -> ParameterError:
+    """The error for a response that overflowed (inf or NaN), naming the parameter most likely to
+    have caused it: the one furthest from its default in orders of magnitude (every parameter is
+    finite and in range by then, so only an extreme value can overflow the arithmetic)."""
+    def distance(name):
+        value, default = values.get(name), P.DEFAULTS[name]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not isinstance(default, (int, float)):
+            return -1.0
+        value, default = abs(float(value)), abs(float(default))
+        if value == default:
+            return -1.0
+        if value == 0.0 or default == 0.0:
+            return abs(math.log10(max(value, default))) if max(value, default) > 0.0 else -1.0
+        return abs(math.log10(value) - math.log10(default))
+
+    name = max(NON_DESIGN_PARAMETERS, key=distance)
+    spec = P.SPECS[name]
+    return ParameterError(name, values.get(name), f"a value for which the model's response is finite ({what} "
+                          "overflowed to inf or NaN; it was the parameter furthest from its default)", spec.unit)
+
+
+def check_finite(array: np.ndarray, values: Mapping[str, Any], what: str) -> None:
+    if not np.isfinite(array).all():
+        raise non_finite_error(values, what)
 
 
 def validate(values: Mapping[str, Any]) -> dict[str, Any]:
@@ -117,6 +153,10 @@ class Orbit(Trajectory):
     evaluation at this speed reuses it, so the bases of the peak quantities are kept."""
 
     keeps_bases = True
+
+    def __init__(self, *args):
+        super().__init__(*args)
+        self.peak_tables: dict = {}  # quantity -> the pruned peak's table (fmu_src.simulation)
 
 
 class Segment(Trajectory):
@@ -247,6 +287,7 @@ class EngineMountModel:
             return found
         z = self.solver.propagate(z0, self.half_step_forcing(theta0, omega, h, n), h)
         result = Segment(self, omega, z, self.mount_basis(z))
+        check_finite(result.mount_displacement[..., -1], self.values, "the mount deflections")
         if n <= SEGMENT_CACHE_MAX_STEPS:
             self._segments[key] = result
             if len(self._segments) > SEGMENT_CACHE_SIZE:
@@ -255,20 +296,49 @@ class EngineMountModel:
 
     def partial_step(self, z0: np.ndarray, theta0: float, omega: float, h: float) -> np.ndarray:
         theta = theta0 + omega * h * np.array([0.0, 0.5, 1.0])
-        return self.solver.single_step(z0, self.excitation.columns(theta, omega), h)
+        state = self.solver.single_step(z0, self.excitation.columns(theta, omega), h)
+        check_finite(state, self.values, "the block's state")
+        return state
+
+    def cycle_steps(self, omega: float, h: float) -> int:
+        return int(round(CYCLE_ANGLE / (omega * h)))
+
+    def periodic_start(self, theta0: float, omega: float, h: float) -> np.ndarray:
+        """(modes, 5) start state of the periodic orbit over one 720 deg cycle (cached), from the
+        forced response from rest computed CHUNK_STEPS at a time: O(1) memory in the cycle's
+        length. The orbit itself (:meth:`orbit`) is stored only up to ORBIT_MAX_STEPS."""
+        key = ("start", theta0, omega, h)
+        found = self._periodic.get(key)
+        if found is None:
+            n = self.cycle_steps(omega, h)
+            z, done = self.zero_state(), 0
+            while done < n:
+                chunk = min(CHUNK_STEPS, n - done)
+                z = self.solver.propagate(z, self.half_step_forcing(theta0 + omega * h * done, omega, h, chunk),
+                                          h)[..., -1]
+                done += chunk
+            found = self.solver.periodic_start(z, h, n)
+            check_finite(found, self.values, "the periodic start state")
+            self._periodic[key] = found
+            self._trim_periodic()
+        return found
+
+    def _trim_periodic(self) -> None:
+        while len(self._periodic) > SEGMENT_CACHE_SIZE:
+            self._periodic.popitem(last=False)
 
     def orbit(self, theta0: float, omega: float, h: float) -> Orbit:
         """The periodic orbit of the RK4 map over one 720 deg cycle at constant speed (cached)."""
         key = (theta0, omega, h)
         found = self._periodic.get(key)
         if found is None:
-            n = int(round(CYCLE_ANGLE / (omega * h)))
+            n = self.cycle_steps(omega, h)
             forced = self.solver.propagate(self.zero_state(), self.half_step_forcing(theta0, omega, h, n), h)
             modal = self.solver.periodic_orbit(forced, h)
             found = Orbit(self, omega, modal, self.mount_basis(modal))
+            check_finite(found.mount_displacement, self.values, "the mount deflections")
             self._periodic[key] = found
-            if len(self._periodic) > SEGMENT_CACHE_SIZE:
-                self._periodic.popitem(last=False)
+            self._trim_periodic()
         return found
 
     def static_deflection(self, omega: float) -> np.ndarray:
@@ -278,6 +348,8 @@ class EngineMountModel:
             gas, inertia = self.excitation.mean_force_parts
             solve = np.linalg.solve(self.system.stiffness_matrix, np.stack([gas, inertia], axis=1))
             self._static_parts = tuple((self.mount_output @ solve[:, k]).reshape(3, 3) for k in (0, 1))
+            for part in self._static_parts:
+                check_finite(part, self.values, "the static mount deflections")
         gas, inertia = self._static_parts
         return (gas if omega != 0.0 else 0.0) + omega * omega * inertia
 
@@ -292,14 +364,26 @@ _MODELS: OrderedDict = OrderedDict()
 _NON_DESIGN_GETTER = operator.itemgetter(*NON_DESIGN_PARAMETERS)
 
 
+_NON_DESIGN_SET = frozenset(NON_DESIGN_PARAMETERS)
+
+
 def model_key(values: Mapping[str, Any]) -> tuple:
+    """The cache key of the model for these values: ``("defaults",)`` when no non-design parameter
+    is given (a design evaluation's usual case: no look-up of the 73 defaults)."""
+    if values.keys().isdisjoint(_NON_DESIGN_SET):
+        return ("defaults",)
     try:
-        key = _NON_DESIGN_GETTER(values)  # every parameter given (the FMU's case): one C call
+        key = _NON_DESIGN_GETTER(values)  # every parameter given: one C call
     except KeyError:
         key = tuple(values.get(name, P.DEFAULTS[name]) for name in NON_DESIGN_PARAMETERS)
-    trace = values.get("pressure_trace_file", "")
+    return key + trace_stamp(values.get("pressure_trace_file", ""))
+
+
+def trace_stamp(trace) -> tuple:
+    """(mtime, size) of a pressure-trace file, so that a file edited in place is not served from the cache."""
+    key = ()
     if trace:
-        try:  # a trace file edited in place must not be served from the cache
+        try:
             status = os.stat(trace)
             key += (status.st_mtime_ns, status.st_size)
         except (OSError, TypeError, ValueError):
@@ -307,9 +391,12 @@ def model_key(values: Mapping[str, Any]) -> tuple:
     return key
 
 
-def model_for(values: Mapping[str, Any]) -> EngineMountModel:
-    """The (cached) model for these parameter values; design parameters are ignored."""
-    key = model_key(values)
+def model_for(values: Mapping[str, Any], key: tuple | None = None) -> EngineMountModel:
+    """The (cached) model for these parameter values; design parameters are ignored. ``key``, if
+    given, stands for the non-design values (the FMU's: the parameters set since its instance was
+    created, with a version counter, see fmu_src/EngineMount.py), so they need not be read."""
+    if key is None:
+        key = model_key(values)
     try:
         model = _MODELS[key]
     except (KeyError, TypeError):

@@ -19,8 +19,17 @@ from typing import Any
 import numpy as np
 
 from . import parameters as P
-from .forces import N_COLUMNS, balancer_coefficients
-from .model import MIN_STEPS_PER_PERIOD, EngineMountModel, Trajectory, model_for
+from .forces import balancer_coefficients
+from .model import (
+    CHUNK_STEPS,
+    MIN_STEPS_PER_PERIOD,
+    ORBIT_MAX_STEPS,
+    PERIODIC_START_MAX_STEPS,
+    EngineMountModel,
+    Orbit,
+    Trajectory,
+    model_for,
+)
 from .parameters import ParameterError
 
 # name -> (unit, description) of every output, in the order the FMU registers them.
@@ -71,9 +80,11 @@ def _design(values: Mapping[str, Any]) -> tuple[tuple[float, ...], tuple[float, 
             tuple(P.SPECS[n].check(a) for n, a in zip(_ANGLE_NAMES, angles)))
 
 
-def _configure(values: Mapping[str, Any]) -> tuple[EngineMountModel, tuple, tuple, np.ndarray]:
-    """Model, balancer masses, lead angles and balancer coefficients for these parameter values."""
-    model = model_for(values)
+def _configure(values: Mapping[str, Any], model: EngineMountModel | None = None
+               ) -> tuple[EngineMountModel, tuple, tuple, np.ndarray]:
+    """Model, balancer masses, lead angles and balancer coefficients for these parameter values
+    (``model``, if given, is the one for their non-design values)."""
+    model = model_for(values) if model is None else model
     masses, angles = _design(values)
     return model, masses, angles, balancer_coefficients(masses, angles, model.balancer_z)
 
@@ -96,25 +107,83 @@ class _StatePoint(Trajectory):
         super().__init__(model, omega, state[..., None], model.mount_basis(state[..., None]))
 
 
-def _window_peak(window: _Window, quantity: int) -> float:
-    """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points."""
-    basis = window.source.basis(quantity)[..., window.index]
+PEAK_BLOCK = 4  # grid points per block of the pruned peak
+PEAK_SLACK = 1e-9  # relative margin of its bound: rounding is ~1e-15 of the same sums
+
+
+class _PeakTable:
+    """The largest mount norm of one peak quantity over a stored orbit, for any design, without
+    computing every point.
+
+    The points are cut into blocks of PEAK_BLOCK consecutive points per mount. For each block and
+    column j the table holds how far any point's 3-vector lies from the block's centre point, d_j.
+    For a design c, every point p of the block has |u_p| <= |u_centre| + sum_j |c_j| d_j (triangle
+    inequality), so a block whose bound lies below the largest centre norm cannot hold the
+    maximum. Only the remaining blocks are computed; the margin PEAK_SLACK covers rounding, so the
+    result is the full maximum to rounding (the same matrix product on fewer points)."""
+
+    def __init__(self, basis: np.ndarray):  # (columns, 3 mounts, 3 axes, points)
+        columns, points = basis.shape[0], basis.shape[-1]
+        blocks = -(-points // PEAK_BLOCK)
+        t = basis.transpose(0, 1, 3, 2)  # column, mount, point, axis
+        # the last block is filled up with copies of the last point, which change no maximum
+        t = np.concatenate([t, np.repeat(t[:, :, -1:, :], blocks * PEAK_BLOCK - points, axis=2)], axis=2)
+        grouped = t.reshape(columns, 3 * blocks, PEAK_BLOCK, 3)  # column, (mount, block), point, axis
+        # column, (mount, block), axis, point: a gathered block's squared norms are three rows added
+        self.blocks = np.ascontiguousarray(grouped.transpose(0, 1, 3, 2))
+        centre = grouped[:, :, PEAK_BLOCK // 2, :]
+        # axis first, so that the squared norms are three rows added
+        self.centres = np.ascontiguousarray(centre.transpose(0, 2, 1)).reshape(columns, -1)
+        spread = np.sqrt(((grouped - centre[:, :, None, :]) ** 2).sum(axis=-1)).max(axis=-1)
+        size = np.sqrt((grouped ** 2).sum(axis=-1)).max(axis=-1)
+        self.slack = np.ascontiguousarray(spread + PEAK_SLACK * size)  # (columns, mount-blocks)
+        self.columns = columns
+
+    def peak(self, coefficients: np.ndarray) -> float:
+        u = coefficients @ self.centres
+        u *= u
+        centre = u.reshape(3, -1).sum(axis=0)
+        bound = np.sqrt(centre)
+        bound += np.abs(coefficients) @ self.slack
+        keep = (bound >= math.sqrt(centre.max())).nonzero()[0]
+        u = (coefficients @ self.blocks[:, keep].reshape(self.columns, -1)).reshape(-1, 3, PEAK_BLOCK)
+        u *= u
+        return math.sqrt(float((u[:, 0] + u[:, 1] + u[:, 2]).max()))
+
+
+def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
+    """The same maximum computed at every point of a (columns, 3, 3, m) basis."""
     m = basis.shape[-1]
     if m == 0:
         return 0.0
-    u = (window.coefficients @ basis.reshape(N_COLUMNS, -1)).reshape(3, 3, m)
+    u = (coefficients @ basis.reshape(basis.shape[0], -1)).reshape(3, 3, m)
     squared = u * u
     return math.sqrt(float((squared[:, 0] + squared[:, 1] + squared[:, 2]).max()))
+
+
+def _window_peak(window: _Window, quantity: int) -> float:
+    """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points."""
+    source = window.source
+    whole = isinstance(window.index, slice) and window.index == slice(None)
+    if isinstance(source, Orbit) and whole:  # a whole cycle: the optimiser's case
+        table = source.peak_tables.get(quantity)
+        if table is None:
+            table = source.peak_tables[quantity] = _PeakTable(source.basis(quantity))
+        return table.peak(window.coefficients)
+    return _full_peak(source.basis(quantity)[..., window.index], window.coefficients)
 
 
 class Simulation:
     """A running simulation: create it (initialisation), then :meth:`advance` it step by step."""
 
-    def __init__(self, values: Mapping[str, Any], omega: float = P.OMEGA_START, start_time: float = 0.0):
+    def __init__(self, values: Mapping[str, Any], omega: float = P.OMEGA_START, start_time: float = 0.0,
+                 model: EngineMountModel | None = None):
+        """``model``, if given, is the (validated) model of the non-design values: ``values`` then
+        needs to hold only the design parameters."""
         P.check_names(values)
         if not math.isfinite(start_time):
             raise ParameterError("start_time", start_time, "a finite time", "s")
-        self.model, self.masses, self.lead_angles, self.coefficients = _configure(values)
+        self.model, self.masses, self.lead_angles, self.coefficients = _configure(values, model)
         v = self.model.values
         self.steady_start = bool(v["start_in_steady_state"])
         self.omega = self.model.check_omega(omega)
@@ -134,8 +203,7 @@ class Simulation:
         self.grid_index = 0
         # On the periodic orbit the trajectory is known: steps are slices of it until the forcing
         # changes (a new speed or tunable parameter), after which the RK4 recurrence takes over.
-        self._orbit = self.model.orbit(self.anchor_theta, self.omega, self.step) if on_orbit else None
-        self.state = self._orbit.modal[..., 0] if on_orbit else self.model.zero_state()
+        self._orbit, self.state = self._steady_start() if on_orbit else (None, self.model.zero_state())
         self.time = self.start_time
         self._peaks = [0.0] * len(PEAK_OUTPUTS)
         # Points are folded into a peak when it is read, so a peak nobody reads costs nothing.
@@ -146,6 +214,24 @@ class Simulation:
         self._counted = False  # has the current grid point entered the peaks yet?
         self._output_state = self.state
         self._output_theta = self.anchor_theta
+
+    def _steady_start(self) -> tuple[Orbit | None, np.ndarray]:
+        """The stored orbit and its first state; for a cycle longer than ORBIT_MAX_STEPS steps, no
+        orbit and its start state only (the run then steps from it, in bounded memory)."""
+        steps = self.model.cycle_steps(self.omega, self.step)
+        if steps <= ORBIT_MAX_STEPS:
+            orbit = self.model.orbit(self.anchor_theta, self.omega, self.step)
+            return orbit, orbit.modal[..., 0]
+        if steps > PERIODIC_START_MAX_STEPS:
+            h = self.model.values["solver_step"]
+            name, value, unit = (("solver_step", h, "s") if h < P.DEFAULTS["solver_step"]
+                                 else ("omega", self.omega, "rad/s"))
+            raise ParameterError(name, value, (
+                f"with start_in_steady_state = true, a 720 deg cycle of at most {PERIODIC_START_MAX_STEPS:,} "
+                f"solver steps: omega >= {4.0 * math.pi / (PERIODIC_START_MAX_STEPS * h):.4g} rad/s at solver_step "
+                f"= {h:g} s (this cycle has {steps:,}); for lower speeds or smaller steps set "
+                "start_in_steady_state = false"), unit)
+        return None, self.model.periodic_start(self.anchor_theta, self.omega, self.step)
 
     # -- stepping ------------------------------------------------------------------------------
     @property
@@ -177,12 +263,10 @@ class Simulation:
             if self._orbit is not None:
                 source = self._orbit
                 index, self.state = self._orbit_points(self.grid_index + first, target)
+                self._add_window(source, index, target - self.grid_index + 1 - first)
+                self.grid_index = target
             else:
-                source = self.model.segment(self.state, self.grid_theta, self.omega, self.step,
-                                            target - self.grid_index)
-                index, self.state = slice(first, None), source.end_state
-            self._add_window(source, index, target - self.grid_index + 1 - first)
-            self.grid_index = target
+                self._step_segments(target, first)
             self._counted = True
         self.time = float(end_time)
         if remainder > 0.0:
@@ -191,6 +275,20 @@ class Simulation:
         else:
             self._output_state = self.state
             self._output_theta = self.grid_theta
+
+    def _step_segments(self, target: int, first: int) -> None:
+        """RK4 steps to grid point ``target``, at most CHUNK_STEPS at a time (memory O(1) in the
+        step's length: the pending-points limit folds the peaks of the chunks as they come);
+        ``first``: the first point from the current one that enters the peaks."""
+        offset = 0  # points from the grid point the step started at
+        while self.grid_index < target:
+            n = min(CHUNK_STEPS, target - self.grid_index)
+            segment = self.model.segment(self.state, self.grid_theta, self.omega, self.step, n)
+            start = max(first - offset, 0 if offset == 0 else 1)  # point 0 of a later chunk is counted
+            self._add_window(segment, slice(start, None), n + 1 - start)
+            self.state = segment.end_state
+            self.grid_index += n
+            offset += n
 
     def _orbit_points(self, first: int, last: int) -> tuple[slice | np.ndarray, np.ndarray]:
         """Index of grid points first..last into the periodic orbit, and the state at last."""
@@ -293,7 +391,18 @@ class Simulation:
         self._windows.append(_Window(source, index, self.coefficients, points))
         self._pending_points += points
         if self._pending_points > self._window_limit:  # a long run nobody reads: bound the memory
-            self.peaks()
+            self._fold_all()
+
+    def _fold_all(self) -> None:
+        """Every pending window into every peak (a loop, not through peak_value: this runs while a
+        step is being added and must not count the current point again)."""
+        windows = self._windows
+        for quantity in range(len(PEAK_OUTPUTS)):
+            peak = self._peaks[quantity]
+            for window in windows[self._folded[quantity]:]:
+                peak = max(peak, _window_peak(window, quantity))
+            self._peaks[quantity] = peak
+        self._drop_windows()
 
     def _first_index_in_window(self, count: int) -> int:
         """Index of the first of ``count`` grid points from the current one that lies in the peak window."""
