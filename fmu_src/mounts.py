@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 
 def point_transform(p) -> np.ndarray:
@@ -61,8 +60,14 @@ class MountSystem:
 
     def undamped_modes(self) -> tuple[np.ndarray, np.ndarray]:
         """Natural frequencies [rad/s], ascending, and mass-normalised mode shapes (columns)."""
-        eigenvalues, shapes = scipy.linalg.eigh(self.stiffness_matrix, self.mass_matrix)
-        return np.sqrt(np.clip(eigenvalues, 0.0, None)), shapes
+        eigenvalues, vectors = np.linalg.eigh(self._mass_weighted_stiffness())
+        return np.sqrt(np.clip(eigenvalues, 0.0, None)), vectors / np.sqrt(self.mass_diagonal)[:, None]
+
+    def _mass_weighted_stiffness(self) -> np.ndarray:
+        """M^-1/2 K M^-1/2: the mass matrix is diagonal, so K v = w^2 M v is this ordinary symmetric
+        eigenproblem (numpy's, not scipy.linalg's generalised one, whose import costs 0.3 s)."""
+        scale = 1.0 / np.sqrt(self.mass_diagonal)
+        return scale[:, None] * self.stiffness_matrix * scale[None, :]
 
     def damped_modes(self) -> tuple[np.ndarray, np.ndarray]:
         """Damped natural frequencies [rad/s] and damping ratios of the six modes, by frequency.
@@ -85,7 +90,7 @@ class MountSystem:
         Mass-weighted, so that translations [m] and rotations [rad] are compared fairly: it is the
         squared ratio of the highest to the lowest natural frequency.
         """
-        eigenvalues = scipy.linalg.eigh(self.stiffness_matrix, self.mass_matrix, eigvals_only=True)
+        eigenvalues = np.linalg.eigvalsh(self._mass_weighted_stiffness())
         if eigenvalues[0] <= 0.0:
             return float("inf")
         return float(eigenvalues[-1] / eigenvalues[0])
