@@ -32,6 +32,7 @@ from collections import OrderedDict
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
+from . import model as _model
 from . import parameters as _parameters
 from . import simulation as _simulation
 
@@ -65,6 +66,9 @@ _PARAMETER_VRS = range(len(_parameters.PARAMETERS))
 _OMEGA_VR = _VR["omega"]
 _OUTPUT_VRS = [_VR[name] for name in _simulation.OUTPUT_NAMES]
 _TUNABLE = frozenset(_VR[s.name] for s in _parameters.PARAMETERS if s.tunable)
+_DESIGN_ITEMS = tuple((name, _VR[name]) for name in _parameters.DESIGN_PARAMETERS)
+_NON_DESIGN_VRS = frozenset(_VR[name] for name in _model.NON_DESIGN_PARAMETERS)
+_TRACE_NAME = "pressure_trace_file"
 _SETTABLE = frozenset(_PARAMETER_VRS) | {_OMEGA_VR}
 
 
@@ -127,6 +131,13 @@ class EngineMount(Fmi2Slave):
         self._error = None  # message while the instance cannot step (until reset)
         self._start_time = 0.0
         self._pending = {}  # tunable parameters set since the last step
+        # The model of the non-design parameters is cached by what was set since this object was
+        # made (pythonfmu makes a new one at every fmi2Reset, with the defaults): the setters bump
+        # a version, and the cache key is rebuilt only when it moved, so an initialisation after
+        # the usual reset and design set neither reads nor validates the ~73 other parameters.
+        self._overrides = {}
+        self._version = 0
+        self._key_version, self._key = 0, _model.DEFAULTS_KEY
 
     # -- variable access by value reference ------------------------------------------------------
     def _get(self, vrs, kind):
@@ -165,6 +176,9 @@ class EngineMount(Fmi2Slave):
                     refused = True
                     continue
                 self._pending[_NAMES[vr]] = value
+            if vr in _NON_DESIGN_VRS:
+                self._overrides[_NAMES[vr]] = value
+                self._version += 1
             self._values[vr] = value
         return Fmi2Status.error if refused else None
 
@@ -203,10 +217,24 @@ class EngineMount(Fmi2Slave):
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         self._start_time = float(start_time)
 
+    def _model_key(self) -> tuple:
+        if self._key_version != self._version:
+            overrides = self._overrides
+            self._key = ("set", *sorted(overrides.items())) if overrides else _model.DEFAULTS_KEY
+            self._key_version = self._version
+        trace = self._overrides.get(_TRACE_NAME)
+        return self._key + _model.trace_stamp(trace) if trace else self._key
+
     def exit_initialization_mode(self):
-        parameters = dict(zip(_PARAMETER_NAMES, self._values[:_N_PARAMETERS]))
+        values = self._values
         try:
-            self._simulation = Simulation(parameters, omega=self._values[_OMEGA_VR], start_time=self._start_time)
+            key = self._model_key()
+            model = _model.cached_model(key)
+            if model is None:  # new non-design values: every parameter is validated once
+                model = _model.model_for(dict(zip(_PARAMETER_NAMES, values[:_N_PARAMETERS])), key)
+            design = {name: values[vr] for name, vr in _DESIGN_ITEMS}
+            self._simulation = Simulation(design, omega=values[_OMEGA_VR], start_time=self._start_time,
+                                          model=model)
         except ParameterError as error:
             self._fail(f"Initialisation failed: {error}")
             return Fmi2Status.error
@@ -285,6 +313,9 @@ class EngineMount(Fmi2Slave):
 
     def _set_fmu_state(self, state):
         self._values = list(state["values"])
+        self._overrides = {_NAMES[vr]: self._values[vr] for vr in sorted(_NON_DESIGN_VRS)
+                           if self._values[vr] != _DEFAULTS[vr]}
+        self._version += 1
         snapshot = state["simulation"]
         self._simulation = None if snapshot is None else Simulation.restore(snapshot)
         self._error = state["error"]

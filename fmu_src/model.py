@@ -371,7 +371,7 @@ def model_key(values: Mapping[str, Any]) -> tuple:
     """The cache key of the model for these values: ``("defaults",)`` when no non-design parameter
     is given (a design evaluation's usual case: no look-up of the 73 defaults)."""
     if values.keys().isdisjoint(_NON_DESIGN_SET):
-        return ("defaults",)
+        return DEFAULTS_KEY
     try:
         key = _NON_DESIGN_GETTER(values)  # every parameter given: one C call
     except KeyError:
@@ -389,6 +389,17 @@ def trace_stamp(trace) -> tuple:
         except (OSError, TypeError, ValueError):
             pass
     return key
+
+
+def cached_model(key: tuple) -> EngineMountModel | None:
+    """The cached model of this key (:func:`model_key`, or a caller's own), or None."""
+    model = _MODELS.get(key)
+    if model is not None:
+        _MODELS.move_to_end(key)
+    return model
+
+
+DEFAULTS_KEY = ("defaults",)
 
 
 def model_for(values: Mapping[str, Any], key: tuple | None = None) -> EngineMountModel:

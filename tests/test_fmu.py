@@ -48,7 +48,7 @@ class Instance:
     def set(self, **values):
         for name, value in values.items():
             setter = {"Real": self.slave.setReal, "Boolean": self.slave.setBoolean,
-                      "String": self.slave.setString}[self.types[name]]
+                      "String": self.slave.setString, "Integer": self.slave.setInteger}[self.types[name]]
             setter([self.vr[name]], [value])
 
     def initialise(self, start_time=0.0, **values):
@@ -333,6 +333,9 @@ def test_saved_state_restores_the_trajectory_exactly(fmu_path):
     ("rod_length", math.nan, "finite"),
     ("crank_radius", 0.2, "below rod_length"),
     ("solver_step", 0.01, "at most"),
+    ("crank_mass", 1e308, "overflowed"),  # in range, but the inertia forces overflow to inf
+    ("gas_pressure_scale", 1e308, "overflowed"),
+    ("solver_step", 1e-9, "start_in_steady_state = false"),  # a cycle of 79 million steps
 ])
 def test_invalid_parameter_is_reported_and_the_instance_recovers_after_reset(fmu_path, name, value, fragment):
     instance = Instance(fmu_path)
@@ -385,3 +388,18 @@ def _peak(values):
     simulation = Simulation(values)
     simulation.advance(CYCLE)
     return simulation.peak
+
+
+def test_the_model_cache_follows_every_parameter_set_across_resets(fmu_path):
+    """The slave keys its model on the parameters set since fmi2Reset (a version the setters
+    bump), not on all of them: a sequence of resets with changing non-design parameters must give
+    the in-process value of each set, including a return to the defaults."""
+    instance = Instance(fmu_path)
+    cases = [{}, {"side_force_model": 1}, {"mount_2_kx": 3.1e4}, {"mount_2_kx": 3.1e4, "side_force_model": 1},
+             {}, {"mount_2_kx": 3.1e4}, {"side_force_model": 0}]
+    for k, fixed in enumerate(cases):
+        design = {"balancer_mass_2": 0.1 + 0.1 * k, "balancer_lead_angle_3": 30.0 * k}
+        instance.slave.reset()
+        instance.initialise(**fixed, **design)
+        got = instance.run([CYCLE])[0]["peak_mount_displacement"]
+        assert got == pytest.approx(_peak({**fixed, **design}), rel=1e-12), fixed

@@ -1,0 +1,137 @@
+"""The hot path and its limits: the pruned peak against the full one, long steps in bounded
+memory without recursion, long cycles from their periodic start, overflow refused by name, and
+a physics import without scipy."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from fmu_src import parameters as P
+from fmu_src import simulation as S
+from fmu_src.model import ORBIT_MAX_STEPS, model_for
+from fmu_src.parameters import ParameterError
+from fmu_src.simulation import PEAK_OUTPUTS, Simulation, cycle_duration
+
+INLINE_FOUR = {**{f"crank_phase_{i}": p for i, p in enumerate(P.INLINE_FOUR_CRANK_PHASES, 1)},
+               **{f"firing_angle_{i}": a for i, a in enumerate(P.INLINE_FOUR_FIRING_ANGLES, 1)}}
+
+
+def _designs(n, seed):
+    rng = np.random.default_rng(seed)
+    return [{**{f"balancer_mass_{j}": float(m) for j, m in enumerate(rng.uniform(0, 1, 4), 1)},
+             **{f"balancer_lead_angle_{j}": float(a) for j, a in enumerate(rng.uniform(0, 360, 4), 1)}}
+            for _ in range(n)]
+
+
+@pytest.mark.parametrize("phasing", [{}, INLINE_FOUR], ids=["paper", "inline-four"])
+@pytest.mark.parametrize("side_force_model", [P.SIDE_FORCE_PRINTED, P.SIDE_FORCE_COUPLE])
+def test_pruned_peak_is_the_full_maximum(phasing, side_force_model):
+    """On a whole stored cycle the peak skips blocks of points its bound rules out; it must be
+    the maximum over every point, and that maximum the norm of the basis contracted by einsum."""
+    fixed = {**phasing, "side_force_model": side_force_model}
+    designs = _designs(100, seed=side_force_model + 2 * bool(phasing))
+    designs.append({"balancer_mass_1": 0.0})  # no balancer at all
+    for design in designs:
+        simulation = Simulation({**fixed, **design})
+        simulation.advance(cycle_duration())
+        (window,) = simulation._windows
+        assert isinstance(window.source, S.Orbit) and window.index == slice(None)
+        for quantity in range(len(PEAK_OUTPUTS)):
+            basis = window.source.basis(quantity)
+            pruned = S._window_peak(window, quantity)
+            full = S._full_peak(basis, window.coefficients)
+            assert pruned == full
+            reference = np.sqrt((np.einsum("j,jiap->iap", window.coefficients, basis) ** 2).sum(axis=1)).max()
+            assert pruned == pytest.approx(reference, rel=1e-13)
+
+
+def test_a_step_of_more_than_100000_solver_steps_runs_in_bounded_memory():
+    """One doStep of 120,000 solver steps from rest (was a RecursionError past 100,000 points):
+    the same peaks as the run taken in 12 steps that read them in between, at O(1) memory."""
+    values = {"start_in_steady_state": False, "balancer_mass_2": 0.4, "settle_time": 0.5}
+    horizon = 120_000 * P.DEFAULTS["solver_step"]
+    tracemalloc.start()
+    long = Simulation(values)
+    long.advance(horizon)
+    peaks = long.peaks()
+    _, peak_bytes = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    stepped = Simulation(values)
+    for k in range(1, 13):
+        stepped.advance(horizon * k / 12)
+        stepped.peaks()
+    assert peaks == pytest.approx(stepped.peaks(), rel=1e-9)
+    assert all(p > 0.0 for p in peaks)
+    assert peak_bytes < 150e6  # a 120,000-step trajectory of the five columns alone is about 100 MB
+
+
+def test_a_cycle_longer_than_the_stored_orbits_starts_on_its_periodic_state():
+    """At 1 rad/s a cycle has 125,664 steps: only its start is computed (in chunks). It must be
+    periodic: one cycle from it comes back to it."""
+    omega = 1.0
+    simulation = Simulation({"balancer_mass_1": 0.5}, omega=omega)
+    assert simulation.model.cycle_steps(omega, simulation.step) > ORBIT_MAX_STEPS
+    assert simulation._orbit is None
+    start = simulation.state.copy()
+    simulation.advance(cycle_duration(omega))
+    assert simulation.grid_index == simulation.model.cycle_steps(omega, simulation.step)
+    scale = np.abs(start).max()
+    assert np.abs(simulation.state - start).max() <= 1e-9 * scale
+
+
+@pytest.mark.parametrize("values, omega, name", [
+    ({}, 0.01, "omega"),                   # 12.6 million steps per cycle
+    ({"solver_step": 1e-9}, 159.0, "solver_step"),
+])
+def test_a_cycle_too_long_to_compute_is_refused_by_name(values, omega, name):
+    with pytest.raises(ParameterError) as refused:
+        Simulation(values, omega=omega)
+    assert refused.value.name == name and "start_in_steady_state = false" in str(refused.value)
+    Simulation({**values, "start_in_steady_state": False}, omega=omega).advance(1e-3)  # from rest it runs
+
+
+@pytest.mark.parametrize("name", ["crank_mass", "gas_pressure_scale"])
+def test_an_overflowing_response_is_refused_naming_its_parameter(name):
+    with pytest.raises(ParameterError) as refused:  # the steady-state orbit is computed at initialisation
+        Simulation({name: 1e308})
+    assert refused.value.name == name and "overflowed" in str(refused.value)
+    with pytest.raises(ParameterError) as refused:  # from rest, the first step overflows
+        Simulation({name: 1e308, "start_in_steady_state": False}).advance(1e-3)
+    assert refused.value.name == name
+
+
+def test_the_model_cache_key_of_a_design_alone_is_the_defaults():
+    model = model_for({"balancer_mass_1": 0.3})
+    assert model is model_for({"balancer_mass_2": 0.1})
+    assert {k: v for k, v in model.values.items()} == {k: P.DEFAULTS[k] for k in model.values}
+    assert model_for({"crank_mass": 3.0}).values["crank_mass"] == 3.0
+
+
+def test_importing_the_physics_and_the_slave_imports_no_scipy():
+    code = ("import sys; import fmu_src.simulation, fmu_src.EngineMount; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'scipy'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_the_scan_is_the_recurrence():
+    """The blocked prefix scan against the recurrence run step by step."""
+    from fmu_src.rk4 import first_order_recurrence
+
+    rng = np.random.default_rng(5)
+    rho = np.exp(complex(-0.02, 0.3) * np.arange(1, 7))
+    for n in (0, 1, 31, 32, 33, 1000):
+        z0 = rng.normal(size=(6, 5)) + 1j * rng.normal(size=(6, 5))
+        increments = rng.normal(size=(6, 5, n)) + 1j * rng.normal(size=(6, 5, n))
+        expected = np.empty((6, 5, n + 1), dtype=complex)
+        expected[..., 0] = z0
+        for k in range(n):
+            expected[..., k + 1] = rho[:, None] * expected[..., k] + increments[..., k]
+        got = first_order_recurrence(z0, increments, rho)
+        assert np.abs(got - expected).max() <= 1e-13 * max(1.0, np.abs(expected).max()), n
+    assert math.isfinite(rho.real.sum())
