@@ -15,6 +15,8 @@ Sections (issue numbers of the project):
   d       #5   study throughput with 2 workers against 1 (target >= 1.7x)
   e       #5   cost of one evaluation against horizon (from rest) and against solver_step
   f       #12  throughput of a 5-speed study (worst case over 5 speeds) with 2 workers against 1
+  g       #23  importing the physics and instantiating the FMU in a fresh process, against the
+               same from a baseline revision (--baseline, default main) built in the same run
 
 This machine is shared and noisy: every time is the median of several repeats, and each
 section's ratio is taken between numbers measured side by side.
@@ -134,7 +136,8 @@ def section_solver(args, out):
 
     cold = median_seconds(cold_once, repeats=args.repeats, number=5)
     out.append(("solver", "textbook per-step RK4 loop, one cycle", fmt(textbook), ""))
-    out.append(("solver", "in-process, new design (cycle basis cached)", fmt(warm), f"{textbook / warm:.0f}x faster"))
+    out.append(("solver", "in-process, new design (cycle basis cached)", fmt(warm),
+                f"{textbook / warm:.0f}x faster (target >= 20,000x)"))
     out.append(("solver", "in-process, new speed (cycle computed from scratch)", fmt(cold),
                 f"{textbook / cold:.0f}x faster (target >= 50x)"))
     out.append(("solver", "relative difference of the two peaks", f"{check:.1e}", ""))
@@ -177,13 +180,13 @@ def section_a_b(args, out, fmu: Path, solver_times):
         process_cold.append(median_seconds(lambda: in_process(values[0], omega=next(speeds)), 1, 10))
     fmu_cold, process_cold = statistics.median(fmu_cold), statistics.median(process_cold)
     out.append(("a", "textbook per-step RK4 loop, one cycle", fmt(textbook), ""))
-    out.append(("a", "FMU through fmpy, new design (reset, set, init, one do_step, get)", fmt(fmu_warm),
-                f"{textbook / fmu_warm:.0f}x faster (target >= 100x)"))
+    out.append(("a", "FMU through the driver, new design (reset, set, init, one do_step, get)", fmt(fmu_warm),
+                f"{textbook / fmu_warm:.0f}x faster (target >= 10,000x)"))
     out.append(("a", "FMU through fmpy, new speed (cycle computed from scratch)", fmt(fmu_cold),
                 f"{textbook / fmu_cold:.0f}x faster"))
     out.append(("b", "in-process, new design", fmt(process_warm), ""))
     out.append(("b", "FMU / in-process, new design", f"{fmu_warm / process_warm:.2f}x",
-                f"FMI layer +{fmt(fmu_warm - process_warm)} per evaluation (target <= 1.3x)"))
+                f"FMI layer +{fmt(fmu_warm - process_warm)} per evaluation (target <= 1.5x)"))
     out.append(("b", "in-process, new speed", fmt(process_cold), ""))
     out.append(("b", "FMU / in-process, new speed", f"{fmu_cold / process_cold:.2f}x", "(target <= 1.3x)"))
     return {"fmu_warm": fmu_warm, "process_warm": process_warm, "fmu_cold": fmu_cold, "process_cold": process_cold}
@@ -338,10 +341,118 @@ def section_f(args, out, fmu: Path):
     return {"one": t1, "two": t2, "single": ts, "ratio": statistics.median(ratios)}
 
 
+FRESH_IMPORT = """
+import time
+start = time.perf_counter()
+import fmu_src.EngineMount
+print(time.perf_counter() - start)
+"""
+
+FRESH_INSTANTIATE = """
+import sys, time
+import fmpy
+from fmpy.fmi2 import FMU2Slave
+directory = sys.argv[1]
+description = fmpy.read_model_description(directory)
+slave = FMU2Slave(guid=description.guid, unzipDirectory=directory, modelIdentifier="EngineMount",
+                  instanceName="fresh")
+start = time.perf_counter()
+slave.instantiate()
+instantiated = time.perf_counter() - start
+slave.setupExperiment(startTime=0.0)
+slave.enterInitializationMode()
+slave.exitInitializationMode()
+slave.doStep(0.0, 1e-3)
+first = time.perf_counter() - start
+slave.terminate()
+slave.freeInstance()
+print(instantiated, first)
+"""
+
+
+def _fresh(code: str, *args, cwd=None) -> list[float]:
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": str(cwd)} if cwd else None
+    result = subprocess.run([sys.executable, "-c", code, *map(str, args)], capture_output=True, text=True,
+                            check=True, cwd=cwd, env=env)
+    return [float(x) for x in result.stdout.split()]
+
+
+def baseline_tree(revision: str, directory: Path) -> Path:
+    """The sources of ``revision`` (git archive), to build and import the baseline from."""
+    import subprocess
+    import tarfile
+
+    archive = directory / "baseline.tar"
+    subprocess.run(["git", "-C", str(HERE.parent), "archive", "-o", str(archive), revision], check=True)
+    with tarfile.open(archive) as tar:
+        tar.extractall(directory / "tree", filter="data")
+    return directory / "tree"
+
+
+def section_g(args, out, fmu: Path):
+    """Start-up in a fresh process: ``import fmu_src.EngineMount`` (the physics and the slave) and
+    fmi2Instantiate of the FMU through fmpy (then the first initialisation and step), here and
+    at a baseline revision, alternating, median of repeats."""
+    import tempfile
+
+    import fmpy
+
+    with tempfile.TemporaryDirectory(prefix="engine_mount_bench_") as directory:
+        directory = Path(directory)
+        tree = baseline_tree(args.baseline, directory)
+        subprocess_build = ("import sys; from optimize.fmu.build import build; "
+                            "build(sys.argv[1], binary=sys.argv[2])")
+        baseline_fmu = directory / "baseline.fmu"
+        _fresh(subprocess_build, baseline_fmu, args.binary, cwd=tree)
+        extracted = {"now": fmpy.extract(str(fmu), str(directory / "now")),
+                     "baseline": fmpy.extract(str(baseline_fmu), str(directory / "baseline"))}
+        imports = {"now": [], "baseline": []}
+        instantiate = {"now": [], "baseline": []}
+        first = {"now": [], "baseline": []}
+        for _ in range(args.repeats_slow):
+            for key, cwd in (("now", HERE.parent), ("baseline", tree)):
+                imports[key].append(_fresh(FRESH_IMPORT, cwd=cwd)[0])
+                a, b = _fresh(FRESH_INSTANTIATE, extracted[key])
+                instantiate[key].append(a)
+                first[key].append(b)
+    figures = {}
+    for label, times in (("import fmu_src.EngineMount", imports), ("fmi2Instantiate (fmpy)", instantiate),
+                         ("fmi2Instantiate to the first fmi2DoStep", first)):
+        now, base = statistics.median(times["now"]), statistics.median(times["baseline"])
+        out.append(("g", f"{label}, fresh process, {args.baseline}", fmt(base), ""))
+        out.append(("g", f"{label}, fresh process, this tree", fmt(now),
+                    f"{base / now:.2f}x faster" + (" (target <= 0.3 s)" if label.startswith("import") else "")))
+        figures[label] = (base, now)
+    return figures
+
+
+def section_study(args, out, fmu: Path):
+    """The default study (``engine-mount study --fmu FMU --out DIR``: the ACA runs, the certified
+    optimum and the order analysis), wall time of the command in a fresh process, median of repeats."""
+    import subprocess
+    import tempfile
+
+    engine_mount = Path(sys.executable).with_name("engine-mount")
+    times = []
+    for _ in range(args.repeats_study):
+        with tempfile.TemporaryDirectory(prefix="engine_mount_study_") as directory:
+            start = time.perf_counter()
+            subprocess.run([str(engine_mount), "study", "--fmu", str(fmu), "--no-progress", "--out",
+                            str(Path(directory) / "study")], check=True, capture_output=True)
+            times.append(time.perf_counter() - start)
+    out.append(("study", "the default study, `engine-mount study --out DIR`, fresh process",
+                fmt(statistics.median(times)), f"range {fmt(min(times))}-{fmt(max(times))} (target <= 5 s)"))
+    return {"study": statistics.median(times)}
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer repeats (noisier)")
-    parser.add_argument("--only", nargs="+", choices=["solver", "a", "b", "c", "d", "e", "f"], default=None)
+    parser.add_argument("--only", nargs="+", choices=["solver", "a", "b", "c", "d", "e", "f", "g", "study"],
+                        default=None)
+    parser.add_argument("--baseline", default="main", help="git revision section g compares start-up against")
     parser.add_argument("--binary", choices=["native", "stock"], default="native",
                         help="the FMU's Linux binary: its own (default, what build_fmu.py ships) or pythonfmu's")
     args = parser.parse_args(argv)
@@ -349,10 +460,10 @@ def main(argv=None) -> int:
     args.repeats_slow = 3 if args.quick else 5
     args.repeats_study = 3 if args.quick else 7
     args.study_iterations = 10 if args.quick else 20
-    wanted = set(args.only or ["solver", "a", "b", "c", "d", "e", "f"])
+    wanted = set(args.only or ["solver", "a", "b", "c", "d", "e", "f", "g", "study"])
     os.environ.setdefault("ENGINE_MOUNT_FMU_QUIET", "1")
     rows: list[tuple[str, str, str, str]] = []
-    fmu = build_fmu(args.binary) if wanted & {"a", "b", "d", "f"} else None
+    fmu = build_fmu(args.binary) if wanted & {"a", "b", "d", "f", "g", "study"} else None
     print(f"machine: {platform.platform()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
           f"numpy {np.__version__}, FMU binary: {args.binary}", flush=True)
     solver = section_solver(args, rows) if "solver" in wanted else None
@@ -366,6 +477,10 @@ def main(argv=None) -> int:
         section_e(args, rows)
     if "f" in wanted:
         section_f(args, rows, fmu)
+    if "g" in wanted:
+        section_g(args, rows, fmu)
+    if "study" in wanted:
+        section_study(args, rows, fmu)
     print("\n| section | measurement | median | ratio |\n|---|---|---|---|")
     for row in rows:
         print("| " + " | ".join(row) + " |")

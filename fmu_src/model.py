@@ -154,10 +154,6 @@ class Orbit(Trajectory):
 
     keeps_bases = True
 
-    def __init__(self, *args):
-        super().__init__(*args)
-        self.peak_tables: dict = {}  # quantity -> the pruned peak's table (fmu_src.simulation)
-
 
 class Segment(Trajectory):
     """Response of the five forcing columns over ``n`` grid steps from a modal start state."""

@@ -107,52 +107,11 @@ class _StatePoint(Trajectory):
         super().__init__(model, omega, state[..., None], model.mount_basis(state[..., None]))
 
 
-PEAK_BLOCK = 4  # grid points per block of the pruned peak
-PEAK_SLACK = 1e-9  # relative margin of its bound: rounding is ~1e-15 of the same sums
-
-
-class _PeakTable:
-    """The largest mount norm of one peak quantity over a stored orbit, for any design, without
-    computing every point.
-
-    The points are cut into blocks of PEAK_BLOCK consecutive points per mount. For each block and
-    column j the table holds how far any point's 3-vector lies from the block's centre point, d_j.
-    For a design c, every point p of the block has |u_p| <= |u_centre| + sum_j |c_j| d_j (triangle
-    inequality), so a block whose bound lies below the largest centre norm cannot hold the
-    maximum. Only the remaining blocks are computed; the margin PEAK_SLACK covers rounding, so the
-    result is the full maximum to rounding (the same matrix product on fewer points)."""
-
-    def __init__(self, basis: np.ndarray):  # (columns, 3 mounts, 3 axes, points)
-        columns, points = basis.shape[0], basis.shape[-1]
-        blocks = -(-points // PEAK_BLOCK)
-        t = basis.transpose(0, 1, 3, 2)  # column, mount, point, axis
-        # the last block is filled up with copies of the last point, which change no maximum
-        t = np.concatenate([t, np.repeat(t[:, :, -1:, :], blocks * PEAK_BLOCK - points, axis=2)], axis=2)
-        grouped = t.reshape(columns, 3 * blocks, PEAK_BLOCK, 3)  # column, (mount, block), point, axis
-        # column, (mount, block), axis, point: a gathered block's squared norms are three rows added
-        self.blocks = np.ascontiguousarray(grouped.transpose(0, 1, 3, 2))
-        centre = grouped[:, :, PEAK_BLOCK // 2, :]
-        # axis first, so that the squared norms are three rows added
-        self.centres = np.ascontiguousarray(centre.transpose(0, 2, 1)).reshape(columns, -1)
-        spread = np.sqrt(((grouped - centre[:, :, None, :]) ** 2).sum(axis=-1)).max(axis=-1)
-        size = np.sqrt((grouped ** 2).sum(axis=-1)).max(axis=-1)
-        self.slack = np.ascontiguousarray(spread + PEAK_SLACK * size)  # (columns, mount-blocks)
-        self.columns = columns
-
-    def peak(self, coefficients: np.ndarray) -> float:
-        u = coefficients @ self.centres
-        u *= u
-        centre = u.reshape(3, -1).sum(axis=0)
-        bound = np.sqrt(centre)
-        bound += np.abs(coefficients) @ self.slack
-        keep = (bound >= math.sqrt(centre.max())).nonzero()[0]
-        u = (coefficients @ self.blocks[:, keep].reshape(self.columns, -1)).reshape(-1, 3, PEAK_BLOCK)
-        u *= u
-        return math.sqrt(float((u[:, 0] + u[:, 1] + u[:, 2]).max()))
-
-
 def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
-    """The same maximum computed at every point of a (columns, 3, 3, m) basis."""
+    """Largest mount norm of a (columns, 3, 3, m) basis contracted with a design's coefficients.
+
+    Every point is computed: one matrix product and three squares. A bound that skips blocks of
+    points was measured slower here (docs/performance.md, "The peak: why every point")."""
     m = basis.shape[-1]
     if m == 0:
         return 0.0
@@ -163,14 +122,7 @@ def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
 
 def _window_peak(window: _Window, quantity: int) -> float:
     """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points."""
-    source = window.source
-    whole = isinstance(window.index, slice) and window.index == slice(None)
-    if isinstance(source, Orbit) and whole:  # a whole cycle: the optimiser's case
-        table = source.peak_tables.get(quantity)
-        if table is None:
-            table = source.peak_tables[quantity] = _PeakTable(source.basis(quantity))
-        return table.peak(window.coefficients)
-    return _full_peak(source.basis(quantity)[..., window.index], window.coefficients)
+    return _full_peak(window.source.basis(quantity)[..., window.index], window.coefficients)
 
 
 class Simulation:

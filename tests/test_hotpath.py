@@ -1,4 +1,4 @@
-"""The hot path and its limits: the pruned peak against the full one, long steps in bounded
+"""The hot path and its limits: the peak of a design against its cycle, long steps in bounded
 memory without recursion, long cycles from their periodic start, overflow refused by name, and
 a physics import without scipy."""
 from __future__ import annotations
@@ -30,9 +30,9 @@ def _designs(n, seed):
 
 @pytest.mark.parametrize("phasing", [{}, INLINE_FOUR], ids=["paper", "inline-four"])
 @pytest.mark.parametrize("side_force_model", [P.SIDE_FORCE_PRINTED, P.SIDE_FORCE_COUPLE])
-def test_pruned_peak_is_the_full_maximum(phasing, side_force_model):
-    """On a whole stored cycle the peak skips blocks of points its bound rules out; it must be
-    the maximum over every point, and that maximum the norm of the basis contracted by einsum."""
+def test_the_peak_of_a_design_is_the_maximum_over_its_cycle(phasing, side_force_model):
+    """Each peak output of a design on the stored cycle against the norm of the basis contracted
+    by einsum at every point, and against the physical outputs stepped point by point."""
     fixed = {**phasing, "side_force_model": side_force_model}
     designs = _designs(100, seed=side_force_model + 2 * bool(phasing))
     designs.append({"balancer_mass_1": 0.0})  # no balancer at all
@@ -43,11 +43,16 @@ def test_pruned_peak_is_the_full_maximum(phasing, side_force_model):
         assert isinstance(window.source, S.Orbit) and window.index == slice(None)
         for quantity in range(len(PEAK_OUTPUTS)):
             basis = window.source.basis(quantity)
-            pruned = S._window_peak(window, quantity)
-            full = S._full_peak(basis, window.coefficients)
-            assert pruned == full
             reference = np.sqrt((np.einsum("j,jiap->iap", window.coefficients, basis) ** 2).sum(axis=1)).max()
-            assert pruned == pytest.approx(reference, rel=1e-13)
+            assert simulation.peak_value(quantity) == pytest.approx(reference, rel=1e-13)
+    stepped = Simulation({**fixed, **designs[0]})
+    largest = 0.0
+    while stepped.grid_index < simulation.grid_index:
+        stepped.advance(stepped.time + stepped.step)
+        largest = max(largest, float(np.linalg.norm(stepped.mount_displacement(), axis=1).max()))
+    first = Simulation({**fixed, **designs[0]})
+    first.advance(cycle_duration())
+    assert first.peak == pytest.approx(largest, rel=1e-12)
 
 
 def test_a_step_of_more_than_100000_solver_steps_runs_in_bounded_memory():
