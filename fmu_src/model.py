@@ -154,6 +154,21 @@ class Orbit(Trajectory):
 
     keeps_bases = True
 
+    def __init__(self, *args):
+        super().__init__(*args)
+        self._axis_major: dict[int, np.ndarray] = {}
+
+    def axis_major_basis(self, quantity: int) -> np.ndarray:
+        """(5, 9 (n + 1)) basis of a peak quantity ordered (column, axis, mount, point), kept: a
+        design's squared norms over the whole cycle are then three contiguous rows added."""
+        found = self._axis_major.get(quantity)
+        if found is None:
+            basis = self.basis(quantity)
+            found = np.ascontiguousarray(basis.transpose(0, 2, 1, 3)).reshape(basis.shape[0], -1)
+            found.setflags(write=False)
+            self._axis_major[quantity] = found
+        return found
+
 
 class Segment(Trajectory):
     """Response of the five forcing columns over ``n`` grid steps from a modal start state."""

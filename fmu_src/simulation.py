@@ -111,7 +111,7 @@ def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
     """Largest mount norm of a (columns, 3, 3, m) basis contracted with a design's coefficients.
 
     Every point is computed: one matrix product and three squares. A bound that skips blocks of
-    points was measured slower here (docs/performance.md, "The peak: why every point")."""
+    points was measured slower here (docs/performance.md, "The peak of a design")."""
     m = basis.shape[-1]
     if m == 0:
         return 0.0
@@ -120,9 +120,23 @@ def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
     return math.sqrt(float((squared[:, 0] + squared[:, 1] + squared[:, 2]).max()))
 
 
+def _cycle_peak(orbit: Orbit, quantity: int, coefficients: np.ndarray) -> float:
+    """_full_peak over a whole stored cycle (the optimiser's case), on the basis kept in the
+    axis-major order: one product and three contiguous rows, no temporary of the strided sum."""
+    u = coefficients @ orbit.axis_major_basis(quantity)
+    u *= u
+    rows = u.reshape(3, -1)
+    squared = rows[0] + rows[1]
+    squared += rows[2]
+    return math.sqrt(float(squared.max()))
+
+
 def _window_peak(window: _Window, quantity: int) -> float:
     """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points."""
-    return _full_peak(window.source.basis(quantity)[..., window.index], window.coefficients)
+    index = window.index
+    if isinstance(window.source, Orbit) and isinstance(index, slice) and index == slice(None):
+        return _cycle_peak(window.source, quantity, window.coefficients)
+    return _full_peak(window.source.basis(quantity)[..., index], window.coefficients)
 
 
 class Simulation:
