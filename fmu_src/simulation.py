@@ -190,13 +190,17 @@ class Simulation:
             return orbit, orbit.modal[..., 0]
         if steps > PERIODIC_START_MAX_STEPS:
             h = self.model.values["solver_step"]
-            name, value, unit = (("solver_step", h, "s") if h < P.DEFAULTS["solver_step"]
-                                 else ("omega", self.omega, "rad/s"))
+            limit = PERIODIC_START_MAX_STEPS
+            if h < P.DEFAULTS["solver_step"]:  # the step made the cycle long: say how small it may be
+                name, value, unit = "solver_step", h, "s"
+                bound = f"solver_step >= {4.0 * math.pi / (limit * self.omega):.4g} s at omega = {self.omega:g} rad/s"
+            else:
+                name, value, unit = "omega", self.omega, "rad/s"
+                bound = f"omega >= {4.0 * math.pi / (limit * h):.4g} rad/s at solver_step = {h:g} s"
             raise ParameterError(name, value, (
-                f"with start_in_steady_state = true, a 720 deg cycle of at most {PERIODIC_START_MAX_STEPS:,} "
-                f"solver steps: omega >= {4.0 * math.pi / (PERIODIC_START_MAX_STEPS * h):.4g} rad/s at solver_step "
-                f"= {h:g} s (this cycle has {steps:,}); for lower speeds or smaller steps set "
-                "start_in_steady_state = false"), unit)
+                f"with start_in_steady_state = true, a 720 deg cycle of at most {limit:,} solver steps: {bound} "
+                f"(this cycle has {steps:,}); for lower speeds or smaller steps set start_in_steady_state = false"),
+                unit)
         return None, self.model.periodic_start(self.anchor_theta, self.omega, self.step)
 
     # -- stepping ------------------------------------------------------------------------------
