@@ -15,8 +15,10 @@ Sections (issue numbers of the project):
   d       #5   study throughput with 2 workers against 1 (target >= 1.7x)
   e       #5   cost of one evaluation against horizon (from rest) and against solver_step
   f       #12  throughput of a 5-speed study (worst case over 5 speeds) with 2 workers against 1
-  g       #23  importing the physics and instantiating the FMU in a fresh process, against the
-               same from a baseline revision (--baseline, default main) built in the same run
+  g       #23  importing the physics and instantiating the FMU in a fresh process, and one new
+               design in-process and through the FMU, against the same from a baseline revision
+               (--baseline, default main) built in the same run
+  study   #24  the default study's wall time (engine-mount study), fresh process
 
 This machine is shared and noisy: every time is the median of several repeats, and each
 section's ratio is taken between numbers measured side by side.
@@ -370,6 +372,39 @@ print(instantiated, first)
 """
 
 
+FRESH_DESIGNS = """
+import math, os, statistics, sys, time
+os.environ["OPENBLAS_NUM_THREADS"] = "1"
+os.environ["ENGINE_MOUNT_FMU_QUIET"] = "1"
+import numpy as np
+from fmu_src.simulation import PEAK_OUTPUTS, Simulation
+from optimize.fmu.description import DEFAULT_OBJECTIVE
+from optimize.fmu.driver import FMUDriver
+rng = np.random.default_rng(0)
+designs = np.column_stack([rng.uniform(0, 1, (500, 4)), rng.uniform(0, 360, (500, 4))])
+names = [f"balancer_mass_{j}" for j in range(1, 5)] + [f"balancer_lead_angle_{j}" for j in range(1, 5)]
+values = [dict(zip(names, map(float, d))) for d in designs]
+quantity = PEAK_OUTPUTS.index(DEFAULT_OBJECTIVE)
+cycle = 4 * math.pi / 159.0
+def in_process(v):
+    simulation = Simulation(v)
+    simulation.advance(cycle)
+    return simulation.peak_value(quantity)
+driver = FMUDriver(sys.argv[1])
+references = driver.references([DEFAULT_OBJECTIVE])
+def timed(function, items):
+    function(items[0])
+    times = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for item in items:
+            function(item)
+        times.append((time.perf_counter() - start) / len(items))
+    return statistics.median(times)
+print(timed(in_process, values), timed(lambda d: driver.peak(d, cycle, None, references), designs))
+"""
+
+
 def _fresh(code: str, *args, cwd=None) -> list[float]:
     import subprocess
 
@@ -411,15 +446,23 @@ def section_g(args, out, fmu: Path):
         imports = {"now": [], "baseline": []}
         instantiate = {"now": [], "baseline": []}
         first = {"now": [], "baseline": []}
+        design = {"now": [], "baseline": []}
+        driven = {"now": [], "baseline": []}
+        fmus = {"now": fmu, "baseline": baseline_fmu}
         for _ in range(args.repeats_slow):
             for key, cwd in (("now", HERE.parent), ("baseline", tree)):
                 imports[key].append(_fresh(FRESH_IMPORT, cwd=cwd)[0])
                 a, b = _fresh(FRESH_INSTANTIATE, extracted[key])
                 instantiate[key].append(a)
                 first[key].append(b)
+                a, b = _fresh(FRESH_DESIGNS, fmus[key], cwd=cwd)
+                design[key].append(a)
+                driven[key].append(b)
     figures = {}
     for label, times in (("import fmu_src.EngineMount", imports), ("fmi2Instantiate (fmpy)", instantiate),
-                         ("fmi2Instantiate to the first fmi2DoStep", first)):
+                         ("fmi2Instantiate to the first fmi2DoStep", first),
+                         ("one new design in-process (500 designs, median of 5)", design),
+                         ("one new design through the FMU and FMUDriver.peak", driven)):
         now, base = statistics.median(times["now"]), statistics.median(times["baseline"])
         out.append(("g", f"{label}, fresh process, {args.baseline}", fmt(base), ""))
         out.append(("g", f"{label}, fresh process, this tree", fmt(now),
