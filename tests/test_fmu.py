@@ -163,7 +163,7 @@ def test_model_structure_default_experiment_and_capabilities(fmu_path):
     assert cosim.get("canGetAndSetFMUstate") == "true" and cosim.get("canSerializeFMUstate") == "true"
     with zipfile.ZipFile(fmu_path) as archive:
         requirements = archive.read("resources/requirements.txt").decode()
-        assert "numpy" in requirements and "scipy" in requirements
+        assert "numpy" in requirements and "scipy" not in requirements  # the physics imports numpy only
         names = archive.namelist()
     # no generic module names that could collide with a host's modules
     top_level = {n.split("/")[1].removesuffix(".py") for n in names if n.startswith("resources/") and n.count("/") >= 1}

@@ -240,9 +240,6 @@ UNUSABLE_PYTHON = {
     "no numpy": (lambda tmp: {"ENGINE_MOUNT_PYTHON_PATH": str(tmp)},
                  ["EngineMount needs numpy, which the Python", "cannot import (No module named 'numpy'",
                   "-m pip install 'numpy>=1.26,<3'", "ENGINE_MOUNT_PYTHON_PATH"]),
-    "no scipy": (lambda tmp: {"ENGINE_MOUNT_PYTHON_PATH": str(_numpy_only(tmp / "packages"))},
-                 ["EngineMount needs scipy, which the Python", "cannot import (No module named 'scipy'",
-                  "-m pip install 'scipy>=1.11,<2'"]),
     "no libpython": (lambda tmp: {"ENGINE_MOUNT_PYTHON_LIBRARY": str(tmp / "libpython3.11.so")},
                      ["EngineMount cannot start Python: cannot load libpython", "(from ENGINE_MOUNT_PYTHON_LIBRARY)",
                       "cannot open shared object file"]),
@@ -255,6 +252,16 @@ UNUSABLE_PYTHON = {
                                                           str(_broken_standard_library(tmp))},
                                              ["failed to start: init_fs_encoding: failed to get the Python codec"]),
 }
+
+
+def test_a_python_with_numpy_alone_runs_the_fmu(host, extracted, tmp_path):
+    """The physics imports numpy only: with a package directory holding numpy and no scipy the
+    C host gets the same outputs as with the full environment."""
+    packages = {"ENGINE_MOUNT_PYTHON_PATH": str(_numpy_only(tmp_path / "packages"))}
+    alone = native_host.run(host, extracted, step=STEP, steps=3, env=native_host.bare_environment(packages))
+    assert alone.returncode == 0, alone.explain() + "\n" + alone.stderr
+    full = native_host.run(host, extracted, step=STEP, steps=3)
+    assert full.returncode == 0 and alone.rows and alone.rows == full.rows
 
 
 @pytest.mark.parametrize("case", list(UNUSABLE_PYTHON))

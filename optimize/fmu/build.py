@@ -52,7 +52,7 @@ NATIVE_FILES = ("loader.c", "bridge.c", "engine_mount_bridge.h")
 PYTHON_ENVIRONMENT = "resources/python-environment.txt"  # read by the loader (loader.c)
 BINARY_CHOICES = ("auto", "native", "stock")
 # What the FMU's Python code imports: shipped as resources/requirements.txt for `pythonfmu deploy`.
-REQUIREMENTS = "numpy>=1.26,<3\nscipy>=1.11,<2\n"
+REQUIREMENTS = "numpy>=1.26,<3\n"  # the physics needs no scipy (docs/performance.md, start-up)
 
 # SI base-unit exponents (and factor) of every unit the FMU uses.
 UNITS = {
