@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from .aca import ACAOptions, AntColonyOptimizer
+from .checkpoint import CHECKPOINT_SCHEMA, CheckpointError, config_digest, read_checkpoint
 from .execution.backend import Backend
 from .execution.generation import Advanced, split_evenly
 from .fmu.description import DEFAULT_OBJECTIVE, DesignSpace
@@ -29,7 +30,6 @@ from .io import atomic_write_text, dumps
 
 PAPER_CROSSOVER = (0.6, 0.7, 0.8)
 PAPER_MUTATION = (0.03, 0.04, 0.05)
-CHECKPOINT_SCHEMA = "engine-mount-aca/checkpoint/4"  # 3: the design space in the configuration; 4: the polish
 RESULTS_SCHEMA = "engine-mount-aca/study-results/3"  # 3: design space, units, certified optimum, orders
 
 
@@ -103,6 +103,13 @@ def run_seed(base_seed: int, run_index: int) -> int:
     return base_seed + run_index
 
 
+def run_identities(config: dict) -> list[tuple[float, float, int, int]]:
+    """(crossover, mutation, run, seed) of every run of the settings ``config`` (StudyConfig.to_dict),
+    in the study's order."""
+    return [(crossover, mutation, r, run_seed(config["seed"], r - 1)) for crossover, mutation in config["grid"]
+            for r in range(1, config["runs"] + 1)]
+
+
 class Study:
     def __init__(self, config: StudyConfig, out: Path, unbalanced: float, unbalanced_peaks: dict | None = None):
         """``unbalanced``: the objective of the engine without balancers; ``unbalanced_peaks``:
@@ -111,9 +118,12 @@ class Study:
         self.out = Path(out)
         self.unbalanced = unbalanced
         self.unbalanced_peaks = unbalanced_peaks
-        # what the command adds once the runs are done: "certified_optimum" (optimize.reduced),
-        # "order_analysis" (optimize.orders); part of results.json
+        # what the finishing phase adds once the runs are done: "certified_optimum"
+        # (optimize.reduced), "order_analysis" (optimize.orders); part of results.json
         self.annotations: dict = {}
+        # the finishing phase is done: annotations, Table 2, the figures and run_info are written.
+        # Set only in the last save, so that a study stopped anywhere before it resumes to them.
+        self.finished = False
         self.runs: list[Run] = []
         for crossover, mutation in config.grid:
             for r in range(1, config.runs + 1):
@@ -132,8 +142,9 @@ class Study:
         """Write checkpoint.json and results.json atomically. The optimisers' states arrive
         already serialised from wherever the runs advanced (in parallel on the workers), so this
         serial step is mostly string assembly."""
-        head = json.dumps({"schema": CHECKPOINT_SCHEMA, "config": self.config.to_dict(),
-                           "generation": self.generation, "unbalanced": self.unbalanced,
+        config = self.config.to_dict()
+        head = json.dumps({"schema": CHECKPOINT_SCHEMA, "config": config, "config_sha256": config_digest(config),
+                           "finished": self.finished, "generation": self.generation, "unbalanced": self.unbalanced,
                            "unbalanced_peaks": self.unbalanced_peaks, "annotations": self.annotations})
         runs = []
         for r in self.runs:
@@ -147,32 +158,48 @@ class Study:
 
     @classmethod
     def load(cls, out: Path) -> Study:
-        path = Path(out) / "checkpoint.json"
+        """The study saved in ``out``; StudyError, one line, for a checkpoint that is missing,
+        of another version, of the wrong shape, or whose settings were edited."""
         try:
-            checkpoint = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise StudyError(f"--resume {str(out)!r}: no checkpoint.json there (was a study started in it?)") from None
-        except (OSError, ValueError) as error:
-            raise StudyError(f"--resume {str(out)!r}: checkpoint.json is unreadable: {error}") from None
-        if checkpoint.get("schema") != CHECKPOINT_SCHEMA:
-            raise StudyError(f"--resume {str(out)!r}: checkpoint schema {checkpoint.get('schema')!r} is not "
-                             f"{CHECKPOINT_SCHEMA!r} (a study of another version of this tool; start it again)")
+            checkpoint = read_checkpoint(Path(out), run_identities)
+            config = StudyConfig.from_dict(checkpoint["config"])
+            optimizers = []
+            for index, r in enumerate(checkpoint["runs"]):
+                try:
+                    optimizers.append(AntColonyOptimizer.from_state_dict(r["optimizer"]))
+                except (KeyError, TypeError, ValueError, IndexError) as error:
+                    raise CheckpointError(f"--resume {str(out)!r}: checkpoint.json run {index + 1}: the optimiser's "
+                                          f"state is not valid ({type(error).__name__}: {error})") from None
+        except CheckpointError as error:
+            raise StudyError(str(error)) from None
         study = cls.__new__(cls)
-        study.config = StudyConfig.from_dict(checkpoint["config"])
+        study.config = config
         study.out = Path(out)
         study.unbalanced = checkpoint["unbalanced"]
         study.unbalanced_peaks = checkpoint["unbalanced_peaks"]
-        study.annotations = checkpoint.get("annotations", {})
-        study.runs = [Run(r["crossover"], r["mutation"], r["run"], r["seed"],
-                          AntColonyOptimizer.from_state_dict(r["optimizer"]), r["failures"],
+        study.annotations = checkpoint["annotations"]
+        study.finished = checkpoint["finished"]
+        study.runs = [Run(r["crossover"], r["mutation"], r["run"], r["seed"], optimizer, r["failures"],
                           generation=r["generation"], best_peaks=r["best_peaks"])
-                      for r in checkpoint["runs"]]
+                      for r, optimizer in zip(checkpoint["runs"], optimizers)]
         return study
 
     # -- stepping ------------------------------------------------------------------------------
     @property
     def done(self) -> bool:
+        """Every run has stopped (the finishing phase may still be to do)."""
         return all(r.done for r in self.runs)
+
+    @property
+    def complete(self) -> bool:
+        """Every run has stopped and the finishing phase is written."""
+        return self.done and self.finished
+
+    @property
+    def status(self) -> str:
+        """"running" (runs to advance), "finishing" (runs done, the certified optimum, order
+        analysis, Table 2, figures or run_info still to write) or "complete"."""
+        return "complete" if self.complete else "finishing" if self.done else "running"
 
     def step(self, backend: Backend) -> int:
         """One generation of every unfinished run; returns the number of evaluations.
@@ -239,7 +266,7 @@ class Study:
             c["mean"] is not None for c in combinations) else None
         return {
             "schema": RESULTS_SCHEMA,
-            "status": "complete" if self.done else "running",
+            "status": self.status,
             "generation": self.generation,
             "settings": {
                 "objective": objective,

@@ -17,7 +17,8 @@ PACKAGES = ("optimize", "fmu_src")
 # Layer of each module, top (0) to bottom: a module may import its own layer and those below.
 LAYERS = [
     ("command line", ("optimize.cli", "optimize.__main__")),
-    ("studies and analyses", ("optimize.study", "optimize.report", "optimize.compare", "optimize.sweep",
+    ("studies and analyses", ("optimize.workflow", "optimize.study", "optimize.checkpoint", "optimize.report",
+                              "optimize.compare", "optimize.sweep",
                               "optimize.orders", "optimize.runup", "optimize.designs", "optimize.reduced",
                               "optimize.doctor", "optimize.campbell", "optimize.html_report")),
     ("execution", ("optimize.execution",)),

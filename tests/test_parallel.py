@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from optimize.cli import main
-from optimize.cli.optimise import certified_optimum, order_analyses
 from optimize.execution.local import EvaluationSettings, LocalEvaluator
 from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
 from optimize.study import Study, StudyConfig, run_study
+from optimize.workflow import certified_optimum, order_analyses
 
 # with a short polish: its generations go through every backend too
 SHORT = ["--iterations", "4", "--polish", "48", "--runs", "2", "--crossover", "0.6", "0.8", "--mutation", "0.03",

@@ -4,9 +4,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .. import compare
+from .. import compare, workflow
 from ..html_report import write_comparison_report
 from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
+from ..study import StudyError
 from .common import (
     UsageError,
     add_fmu_option,
@@ -23,7 +24,6 @@ from .common import (
     report_errors,
     resolve_fmu,
 )
-from .optimise import speeds_for
 
 
 def register(parser, command: str) -> None:
@@ -58,7 +58,10 @@ def run_compare(args) -> int:
     interface = read_interface(fmu)
     fixed = fixed_parameters(interface, args.fixed)
     objective = objective_of(interface, args.objective)
-    speeds, horizons = speeds_for(args.omega, None, fixed, interface)
+    try:
+        speeds, horizons = workflow.speeds_for(args.omega, None, fixed, interface)
+    except StudyError as error:
+        raise UsageError(str(error)) from None
     budgets = sorted(set(args.budgets))
     seeds = list(range(args.seed, args.seed + args.seeds))
     optimizers = [n for n in compare.OPTIMIZERS if n in args.optimizers]

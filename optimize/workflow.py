@@ -1,0 +1,200 @@
+"""A study from its settings to its last file: what ``engine-mount run`` and ``study`` do.
+
+:func:`study_config` turns the options of a command into a study's settings; :func:`execute`
+opens the backend, starts the study (or continues one that :func:`resume` loaded), advances it
+to the end and runs the finishing phase: the certified optimum (checked on the FMU), the order
+analysis, Table 2, the figures and run_info.json. Each step of the finishing phase is
+checkpointed, and the study is marked complete only by its very last write, so a study stopped
+anywhere (Ctrl-C, SIGTERM, kill -9, a full disk) is continued by ``--resume`` to exactly what
+is missing, never reported "complete" without its outputs.
+
+Bad settings raise :class:`~optimize.study.StudyError` with a one-line message; the command
+line prints it.
+"""
+from __future__ import annotations
+
+import math
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+
+from . import orders, report
+from .designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
+from .execution.local import EvaluationSettings, LocalEvaluator
+from .fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
+from .io import atomic_write_bytes, atomic_write_json, file_sha256
+from .study import Study, StudyConfig, StudyError, run_study
+
+REFERENCE_STARTS = 20  # local solves behind the certified optimum drawn in the convergence figures
+
+
+# -- the settings ----------------------------------------------------------------------------------
+def start_speed(fixed: dict, interface: ModelInterface) -> float:
+    """The single start speed [rad/s]: --set omega=W, else the FMU's start value."""
+    return float(fixed.get(SPEED_INPUT, interface.start_speed()))
+
+
+def horizon_for(horizon: float | None, fixed: dict, interface: ModelInterface) -> float:
+    """--horizon, else one 720 deg cycle at the single start speed [s]."""
+    if horizon is not None:
+        if not (math.isfinite(horizon) and horizon > 0):
+            raise StudyError(f"--horizon {horizon}: must be a finite time > 0 s")
+        return horizon
+    omega = start_speed(fixed, interface)
+    if not (math.isfinite(omega) and omega > 0):
+        raise StudyError(f"--set omega={omega:g}: a steady-state cycle needs a start speed > 0 rad/s (or give "
+                         "--horizon)")
+    return cycle_duration(omega)
+
+
+def speeds_for(omega: Sequence[float] | None, horizon: float | None, fixed: dict,
+               interface: ModelInterface) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """(speeds [rad/s], horizon of each [s]) from --omega (one 720 deg cycle at each speed unless
+    --horizon), else the single start speed with horizon_for's horizon."""
+    if omega is None:
+        return (start_speed(fixed, interface),), (horizon_for(horizon, fixed, interface),)
+    if SPEED_INPUT in fixed:
+        raise StudyError(f"--omega {','.join(f'{w:g}' for w in omega)} and --set omega={fixed[SPEED_INPUT]:g} "
+                         "both give the speed: use --omega alone (--set omega=W is the single start speed)")
+    if horizon is not None:
+        return tuple(omega), (horizon_for(horizon, fixed, interface),) * len(omega)
+    return tuple(omega), tuple(cycle_duration(w) for w in omega)
+
+
+def study_config(interface: ModelInterface, sha256: str, *, fixed: dict, objective: str,
+                 omega: Sequence[float] | None, horizon: float | None, iterations: int, runs: int, seed: int,
+                 grid: Sequence[tuple[float, float]], polish: int) -> StudyConfig:
+    """A new study's settings: ``fixed`` parameters already checked against the FMU, the speeds
+    of ``omega`` (or the single start speed), the (crossover, mutation) ``grid``, ``polish``
+    evaluations of the pattern search after each run (0: the paper's ACA alone)."""
+    omegas, horizons = speeds_for(omega, horizon, fixed, interface)
+    units = {name: interface.variables[name].unit for name in interface.peak_outputs()}
+    aca = {"polish_evaluations": polish} if polish else {}
+    return StudyConfig(sha256, interface.design, horizons[0], iterations, runs, seed, tuple(grid), fixed, aca=aca,
+                       objective=objective, speeds=omegas, horizons=horizons, units=units)
+
+
+def resume(fmu: Path, out: Path) -> Study:
+    """The study saved in ``out``, to be continued with ``fmu`` (which must be the FMU it started with)."""
+    study = Study.load(out)
+    if study.config.fmu_sha256 != file_sha256(fmu):
+        raise StudyError(f"--fmu {fmu} is not the FMU this study was started with (sha256 differs); "
+                         "rebuild the same sources or start a new study")
+    return study
+
+
+def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str | None = None,
+                 interface: ModelInterface | None = None):
+    """Where the study's designs are evaluated: the Dask cluster of ``scheduler``, else ``workers``
+    local processes (1: this process)."""
+    if scheduler:
+        from .execution.dask import DaskEvaluator
+
+        try:
+            return DaskEvaluator(settings, scheduler)
+        except RuntimeError as error:
+            raise StudyError(str(error)) from None
+    try:
+        return LocalEvaluator(settings, workers=workers)
+    except FMUError as error:  # e.g. fmi2Instantiate refused: the FMU's own words
+        raise StudyError(str(error)) from None
+
+
+# -- the finishing phase ---------------------------------------------------------------------------
+def certified_optimum(study: Study, evaluator) -> dict:
+    """The certified global optimum of the study's objective (optimize.reduced), checked against
+    the FMU: its design, evaluated by the FMU, must give D*. An FMU that is not this
+    installation's model gives a record saying so instead."""
+    from .reduced import reduced_problem, solve_reference
+
+    config = study.config
+    try:
+        # one BLAS thread whatever the backend, so that D* is the same bits with any --workers
+        with threadpool_limits(limits=1, user_api="blas"):
+            problem = reduced_problem({k: v for k, v in config.fixed.items() if k != SPEED_INPUT},
+                                      list(config.horizons_s), objective=config.objective,
+                                      speeds=list(config.speeds) or None)
+            reference = solve_reference(problem, starts=REFERENCE_STARTS, grid=False)
+    except (ValueError, RuntimeError) as error:
+        return {"value": None, "note": f"not computed: {error}"}
+    fmu_value = float(evaluator.evaluate(reference.design[None, :]).values[0])
+    if not abs(fmu_value - reference.value) <= 1e-9 * reference.value:
+        return {"value": None, "note": f"the FMU gives {fmu_value!r} for the in-process model's optimal design, "
+                                     f"not {reference.value!r}: it is not this installation's model"}
+    return {"value": reference.value, "lower_bound": reference.lower_bound, "design": config.design.record(
+        reference.design), "method": "optimize.reduced: convex reduced problem, agreeing local solves and a dual "
+                                     f"lower bound ({REFERENCE_STARTS} starts)"}
+
+
+def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
+    """The engine orders of the unbalanced engine, the paper's Table 2 design and the study's best
+    design over the steady cycle at each speed of the study (optimize.orders)."""
+    best = report.chosen_run(results)["best"]
+    designs = {"unbalanced": config.design.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1,
+               "optimum": config.design.from_record(best)}
+    fixed = {k: v for k, v in config.fixed.items() if k not in EVALUATION_SETTINGS}
+    try:
+        return [orders.order_analysis(fmu, fixed, omega, designs) for omega in config.speeds]
+    except orders.OrderAnalysisError as error:
+        return [{"note": f"not computed: {error}"}]
+
+
+def write_outputs(study: Study, run_info: dict) -> dict:
+    """What the finishing phase writes beside results.json; the study is marked complete by the
+    last write, after every other file is in place (so that an interrupted finish is redone)."""
+    out = study.out
+    study.finished = True
+    results = study.results()
+    report.write_outputs(results, out)
+    analyses = study.annotations["order_analysis"]
+    for analysis in (a for a in analyses if "designs" in a):
+        name = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
+        atomic_write_bytes(out / name, orders.orders_figure(analysis))
+    atomic_write_json(out / "run_info.json", run_info)
+    study.save()
+    return results
+
+
+# -- the study from start to finish ------------------------------------------------------------------
+def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: Study | None = None,
+            workers: int = 1, scheduler: str | None = None, progress: Callable[[Study], Callable] | None = None,
+            command: Sequence[str] = (), started: float | None = None) -> tuple[dict, float]:
+    """Run a new study of ``config`` in ``out``, or continue ``study`` (see :func:`resume`), to its
+    end; returns (results, wall time [s] since ``started``, a ``time.perf_counter()``).
+
+    ``progress(study)`` makes a progress display: called with ``(study, evaluations)`` after each
+    saved generation, ``close()``d when the runs stop. ``command`` is recorded in run_info.json.
+    """
+    started = time.perf_counter() if started is None else started
+    config = study.config if study is not None else config
+    settings = EvaluationSettings(str(fmu), config.horizon, dict(config.fixed), objective=config.objective,
+                                  speeds=config.speeds, horizons=config.horizons)
+    with open_backend(settings, workers, scheduler) as evaluator:
+        if study is None:
+            unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
+            if message is not None:
+                raise StudyError(f"the FMU rejects these settings: {message}")
+            study = Study(config, out, max(unbalanced_peaks[config.objective]), unbalanced_peaks)
+        if not study.done:
+            display = progress(study) if progress is not None else None
+            try:
+                run_study(study, evaluator, display)
+            finally:
+                if display is not None:
+                    display.close()
+        if "certified_optimum" not in study.annotations:
+            study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
+            study.save()
+    if "order_analysis" not in study.annotations:
+        study.annotations["order_analysis"] = order_analyses(fmu, study.config, study.results())
+        study.save()
+    wall = time.perf_counter() - started
+    results = write_outputs(study, {
+        "wall_time_s": wall, "workers": workers, "command": list(command), "python": sys.version,
+        "machine": platform.platform(), "cpus": os.cpu_count()})
+    return results, wall
