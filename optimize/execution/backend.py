@@ -1,27 +1,49 @@
-"""The interface every execution backend implements, and the in-process one.
+"""The interface every execution backend implements, and the base they share.
 
 A study drives a :class:`Backend`: it hands it the optimisers of its unfinished runs and gets
 back one :class:`~.generation.Advanced` per run. Where the generation runs (this process, worker
-processes, a Dask cluster) is the backend's business and never changes the results. Three
-implementations: :class:`SerialBackend` (this process, any batch evaluator),
-:class:`optimize.execution.local.LocalEvaluator` (this process or worker processes, on the FMU)
-and :class:`optimize.execution.dask.DaskEvaluator`.
+processes, a Dask cluster) is the backend's business and never changes the results.
+
+Every backend is a :class:`MapBackend`: evaluating a batch, describing designs and advancing
+runs are all written once, over one primitive, ``_map(task, chunks)``, which starts ``task`` on
+each chunk wherever the backend runs its work and returns one :class:`Future` of the results in
+order. The backends: :class:`SerialBackend` (this process, any batch evaluator),
+:mod:`.local`'s in-process and process-pool backends over the FMU, and :mod:`.dask`'s cluster.
 """
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+import concurrent.futures
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from .generation import Advanced, advance_runs
-from .objective import BatchResult
+from .generation import Advanced, Describe, Evaluate, advance_runs, split_evenly
+from .objective import BatchResult, combine, combine_descriptions, pair_chunks
+
+# the tasks a backend maps over chunks (see run_task): chunks of (designs, point indices) pairs,
+# or of optimisers
+EVALUATE_PAIRS, DESCRIBE_PAIRS, ADVANCE = "evaluate_pairs", "describe_pairs", "advance"
 
 
-class Result(Protocol):
-    """A generation in progress; ``result()`` waits for it."""
+class Future:
+    """Work under way (or to be done here when asked for): ``result()`` waits for it, once.
 
-    def result(self) -> list[Advanced]: ...
+    ``waitables`` gives the concurrent.futures behind it, if any, so that a caller can wait for
+    the first of several to finish (:meth:`MapBackend.next_completed`)."""
+
+    def __init__(self, collect: Callable[[], Any], waitables: Callable[[], Iterable] = tuple):
+        self._collect, self.waitables = collect, waitables
+        self._value, self._done = None, False
+
+    def result(self):
+        if not self._done:
+            self._value, self._done, self._collect = self._collect(), True, None
+        return self._value
+
+    def then(self, function: Callable[[Any], Any]) -> Future:
+        """A Future of ``function(result)``, waiting on the same work."""
+        return Future(lambda: function(self.result()), self.waitables)
 
 
 @runtime_checkable
@@ -41,51 +63,119 @@ class Backend(Protocol):
     def advance(self, optimizers: Sequence) -> list[Advanced]:
         """One generation of each optimiser, results in order."""
 
-    def submit(self, optimizers: Sequence) -> Result:
+    def submit(self, optimizers: Sequence) -> Future:
         """Start one generation of each optimiser; the result comes when asked for."""
 
-    def submit_group(self, optimizers: Sequence) -> Result:
+    def submit_group(self, optimizers: Sequence) -> Future:
         """One generation of a group of optimisers as one unit of work (stream_groups > 0)."""
 
-    def next_completed(self, in_flight: Mapping[Any, Any]) -> Result:
+    def next_completed(self, in_flight: Mapping[Future, Any]) -> Future:
         """The first of the in-flight groups (keys of ``in_flight``) to finish."""
 
     def close(self) -> None: ...
 
 
-class Done:
-    """A result that is already there (work done in this process)."""
-
-    def __init__(self, value):
-        self.value = value
-
-    def result(self):
-        return self.value
+def run_task(evaluator, task: str, chunk):
+    """``task`` on one chunk, where the work runs, with ``evaluator`` (a DesignEvaluator)."""
+    if task == ADVANCE:
+        return advance_runs(chunk, evaluator.evaluate, evaluator.describe)
+    designs, point_index = chunk
+    return getattr(evaluator, task)(designs, point_index)
 
 
-class Deferred:
-    """Work done when its result is asked for (in this process, which may hand the evaluations
-    to workers): the optimisers must not advance before the caller has taken in the previous
-    generation."""
-
-    def __init__(self, work: Callable[[], Any]):
-        self.work, self.value, self.done = work, None, False
-
-    def result(self):
-        if not self.done:
-            self.value, self.done, self.work = self.work(), True, None
-        return self.value
+def _flatten(chunks: list[list]) -> list:
+    return [item for chunk in chunks for item in chunk]
 
 
-class SerialBackend:
+class MapBackend:
+    """The execution base: everything a study needs, over ``_map``.
+
+    A subclass sets ``workers`` (evaluations at the same time), ``points`` (operating points
+    per design) and ``peak_names``, and implements ``_map(task, chunks) -> Future`` (a list of
+    per-chunk results, in order). ``parts`` is the number of chunks a batch is cut into."""
+
+    workers: int = 1
+    overlaps = False
+    stream_groups = 0
+    points: int = 1
+    peak_names: Sequence[str] = ()
+
+    def _map(self, task: str, chunks: list) -> Future:
+        raise NotImplementedError
+
+    @property
+    def parts(self) -> int:
+        return self.workers
+
+    # -- designs -------------------------------------------------------------------------------
+    def _map_pairs(self, task: str, designs: np.ndarray):
+        """``task`` over the (design, speed) pairs of ``designs``, in ``parts`` chunks."""
+        design_index, point_index, chunks = pair_chunks(designs, self.points, self.parts)
+        results = self._map(task, chunks).result()
+        return design_index, point_index, np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]]
+
+    def evaluate(self, designs) -> BatchResult:
+        """The objective of each design (k, 8), worst case over the speeds; the (design, speed)
+        evaluations are spread over the backend's workers."""
+        designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        if len(designs) == 0:
+            return BatchResult(np.zeros(0), [], np.zeros((0, self.points)))
+        design_index, point_index, values, errors = self._map_pairs(EVALUATE_PAIRS, designs)
+        return combine(values, errors, design_index, point_index, len(designs), self.points)
+
+    def describe(self, designs) -> list:
+        """Every peak output at every speed of each design (see DesignEvaluator.describe)."""
+        designs = np.atleast_2d(np.asarray(designs, dtype=float))
+        design_index, point_index, values, errors = self._map_pairs(DESCRIBE_PAIRS, designs)
+        return combine_descriptions(values, errors, design_index, point_index, len(designs), self.points,
+                                    self.peak_names)
+
+    # -- runs ----------------------------------------------------------------------------------
+    def advance(self, optimizers: Sequence) -> list[Advanced]:
+        """One generation (ask, evaluate, tell) of each optimiser; see :meth:`submit`."""
+        return self.submit(optimizers).result()
+
+    def submit(self, optimizers: Sequence) -> Future:
+        """Start one generation of each optimiser, the optimisers split over the workers (so that
+        the ACA's own bookkeeping runs in parallel too); ``.result()`` waits for it. In between,
+        the caller can do its own work (the study writes its checkpoint) while the workers compute."""
+        optimizers = list(optimizers)
+        if 0 < len(optimizers) < self.workers:
+            # fewer runs than workers: ask and tell here when asked for (the optimisers must not
+            # advance before the caller has taken in the previous generation), and spread the
+            # runs' (design, speed) evaluations instead, so that every worker has work
+            return Future(lambda: advance_runs(optimizers, self.evaluate, self.describe))
+        return self._map(ADVANCE, split_evenly(optimizers, self.parts)).then(_flatten)
+
+    def submit_group(self, optimizers: Sequence) -> Future:
+        """One generation of these optimisers as a single task."""
+        return self._map(ADVANCE, [list(optimizers)]).then(_flatten)
+
+    @staticmethod
+    def next_completed(in_flight: Mapping[Future, Any]) -> Future:
+        """The first of the in-flight Futures to finish (the first submitted, if none has
+        concurrent.futures behind it)."""
+        by_future = {waitable: future for future in in_flight for waitable in future.waitables()}
+        if not by_future:
+            return next(iter(in_flight))
+        done, _ = concurrent.futures.wait(by_future, return_when=concurrent.futures.FIRST_COMPLETED)
+        return by_future[next(iter(done))]
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class SerialBackend(MapBackend):
     """Advance runs in this process with any batch evaluator (``evaluate(designs) -> BatchResult``);
     ``describe``, if given, gives the final best designs' peak outputs (see advance_runs)."""
 
-    workers = 1
-    overlaps = False
-    stream_groups = 0
-
-    def __init__(self, evaluate: Callable[[np.ndarray], BatchResult], describe: Callable | None = None):
+    def __init__(self, evaluate: Evaluate, describe: Describe | None = None):
         self._evaluate = evaluate
         self._describe = describe
 
@@ -97,27 +187,7 @@ class SerialBackend:
             raise NotImplementedError("this SerialBackend was made without describe")
         return self._describe(designs)
 
-    def _values_and_errors(self, designs) -> tuple[np.ndarray, list]:
-        result = self.evaluate(designs)
-        return result.values, result.errors
-
-    def advance(self, optimizers) -> list[Advanced]:
-        return advance_runs(optimizers, self._values_and_errors, self._describe)
-
-    def submit(self, optimizers) -> Result:
-        return Deferred(lambda: self.advance(optimizers))
-
-    submit_group = submit
-
-    @staticmethod
-    def next_completed(in_flight) -> Result:
-        return next(iter(in_flight))
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self) -> SerialBackend:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+    def _map(self, task: str, chunks: list) -> Future:
+        if task != ADVANCE:  # evaluate and describe are the given functions, never mapped
+            raise NotImplementedError(task)
+        return Future(lambda: [advance_runs(chunk, self.evaluate, self._describe) for chunk in chunks])

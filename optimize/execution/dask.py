@@ -16,13 +16,10 @@ import threading
 import uuid
 from pathlib import Path
 
-import numpy as np
-
 from ..fmu.description import ModelInterface
-from .backend import Deferred
-from .generation import advance_runs, split_evenly
-from .local import EvaluationSettings, design_evaluator, evaluate_batch
-from .objective import BatchResult, DesignEvaluator, combine, combine_descriptions, pair_chunks
+from .backend import Future, MapBackend, run_task
+from .local import EvaluationSettings, design_evaluator
+from .objective import DesignEvaluator
 
 PLUGIN_NAME = "engine-mount-fmu"
 TASKS_PER_THREAD = 4
@@ -61,9 +58,9 @@ class FMUPlugin(WorkerPlugin):
     def instance(self) -> DesignEvaluator:
         instance = getattr(self._local, "instance", None)
         if instance is None:
-            settings = dataclasses.replace(
-                self.settings, fmu=str(self.fmu_file), unzip_directory=str(self.unzip_directory)
-            )
+            interface = dataclasses.replace(self.settings.interface, path=self.fmu_file)
+            settings = dataclasses.replace(self.settings, fmu=str(self.fmu_file),
+                                           unzip_directory=str(self.unzip_directory), interface=interface)
             instance = design_evaluator(settings, instance_name=f"dask-{threading.get_ident()}")
             self._local.instance = instance
             with self._lock:
@@ -75,117 +72,52 @@ class FMUPlugin(WorkerPlugin):
             instance.close()
 
 
-def _plugin(plugin_name: str) -> FMUPlugin:
+def _task_on_worker(chunk, task: str, plugin_name: str):
     from distributed import get_worker
 
-    return get_worker().plugins[plugin_name]
+    return run_task(get_worker().plugins[plugin_name].instance(), task, chunk)
 
 
-def _evaluate_pairs_on_worker(task: tuple[np.ndarray, np.ndarray], plugin_name: str) -> tuple[np.ndarray, list]:
-    designs, point_index = task
-    return _plugin(plugin_name).instance().evaluate_pairs(designs, point_index)
-
-
-def _describe_pairs_on_worker(task: tuple[np.ndarray, np.ndarray], plugin_name: str) -> tuple[np.ndarray, list]:
-    designs, point_index = task
-    return _plugin(plugin_name).instance().describe_pairs(designs, point_index)
-
-
-def _advance_on_worker(optimizers: list, plugin_name: str) -> list:
-    instance = _plugin(plugin_name).instance()
-    return advance_runs(optimizers, lambda designs: evaluate_batch(instance, designs), instance.describe)
-
-
-class _Gathering:
-    def __init__(self, client, futures):
-        self.client, self.futures = client, futures
-
-    def result(self) -> list:
-        return [item for chunk in self.client.gather(self.futures) for item in chunk]
-
-
-class DaskEvaluator:
+class DaskEvaluator(MapBackend):
     """Evaluates batches on the Dask cluster whose scheduler is at ``address``."""
+
+    overlaps = True      # the work runs on the cluster: the study writes its checkpoint meanwhile
+    stream_groups = 0    # all runs advance together, generation by generation
 
     def __init__(self, settings: EvaluationSettings, address: str, client=None):
         try:
             from distributed import Client
         except ImportError:
             raise RuntimeError("--scheduler needs dask: pip install 'engine-mount-aca[dask]'") from None
-        self.settings = settings
+        interface = settings.interface or ModelInterface.read(settings.fmu)
+        self.settings = dataclasses.replace(settings, interface=interface)
+        self.points = len(settings.points)
+        self.peak_names = interface.peak_outputs()
         self._owns_client = client is None
         try:
             self.client = client or Client(address, timeout=30)
         except OSError as error:
             raise RuntimeError(f"--scheduler {address}: cannot reach the Dask scheduler ({error})") from None
         self.plugin_name = f"{PLUGIN_NAME}-{uuid.uuid4().hex[:8]}"
-        plugin = FMUPlugin(Path(settings.fmu).read_bytes(), settings)
+        plugin = FMUPlugin(Path(settings.fmu).read_bytes(), self.settings)
         self.client.register_plugin(plugin, name=self.plugin_name)
-        self.peak_names = ModelInterface.read(settings.fmu).peak_outputs()
-
-    def _threads(self) -> int:
-        workers = self.client.scheduler_info(n_workers=-1)["workers"]
-        return max(1, sum(w.get("nthreads", 1) for w in workers.values()))
-
-    def evaluate(self, designs) -> BatchResult:
-        """The objective of each design, worst case over the speeds; the (design, speed)
-        evaluations are spread over the cluster."""
-        designs = np.atleast_2d(np.asarray(designs, dtype=float))
-        points = len(self.settings.points)
-        if len(designs) == 0:
-            return BatchResult(np.zeros(0), [], np.zeros((0, points)))
-        design_index, point_index, values, errors = self._map_pairs(_evaluate_pairs_on_worker, designs)
-        return combine(values, errors, design_index, point_index, len(designs), points)
-
-    def describe(self, designs) -> list:
-        """Every peak output at every speed of each design (see DesignEvaluator.describe)."""
-        designs = np.atleast_2d(np.asarray(designs, dtype=float))
-        design_index, point_index, values, errors = self._map_pairs(_describe_pairs_on_worker, designs)
-        return combine_descriptions(values, errors, design_index, point_index, len(designs),
-                                    len(self.settings.points), self.peak_names)
-
-    def _map_pairs(self, task, designs: np.ndarray):
-        """``task`` over the (design, speed) pairs of ``designs``, a few tasks per worker thread."""
-        tasks = min(len(designs) * len(self.settings.points), TASKS_PER_THREAD * self._threads())
-        design_index, point_index, chunks = pair_chunks(designs, len(self.settings.points), tasks)
-        results = self.client.gather(self.client.map(task, chunks, plugin_name=self.plugin_name,
-                                                     pure=False, retries=TASK_RETRIES))
-        return design_index, point_index, np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]]
-
-    overlaps = True      # the work runs on the cluster: the study writes its checkpoint meanwhile
-    stream_groups = 0    # all runs advance together, generation by generation
 
     @property
     def workers(self) -> int:
-        return self._threads()
+        """Worker threads of the cluster (read each time: workers come and go)."""
+        workers = self.client.scheduler_info(n_workers=-1)["workers"]
+        return max(1, sum(w.get("nthreads", 1) for w in workers.values()))
 
-    def submit_group(self, optimizers: list):
-        return self.submit(optimizers)
+    @property
+    def parts(self) -> int:
+        return TASKS_PER_THREAD * self.workers
 
-    @staticmethod
-    def next_completed(in_flight):
-        return next(iter(in_flight))
-
-    def advance(self, optimizers: list) -> list:
-        return self.submit(optimizers).result()
-
-    def _values_and_errors(self, designs) -> tuple[np.ndarray, list]:
-        result = self.evaluate(designs)
-        return result.values, result.errors
-
-    def submit(self, optimizers: list) -> _Gathering:
-        """Start one generation of each optimiser, the runs spread over the cluster in a few tasks
-        per worker thread (each task carries whole runs: their ask/tell and their evaluations).
-        With fewer runs than worker threads the runs advance here and their (design, speed)
-        evaluations are spread over the cluster instead."""
-        if not optimizers:
-            return _Gathering(self.client, [])
-        if len(optimizers) < self._threads():
-            return Deferred(lambda: advance_runs(optimizers, self._values_and_errors, self.describe))
-        tasks = min(len(optimizers), TASKS_PER_THREAD * self._threads())
-        chunks = split_evenly(list(optimizers), tasks)
-        return _Gathering(self.client, self.client.map(_advance_on_worker, chunks, plugin_name=self.plugin_name,
-                                                       pure=False, retries=TASK_RETRIES))
+    def _map(self, task: str, chunks: list) -> Future:
+        """``task`` on each chunk on the cluster; a task that raised is retried, a lost worker's
+        tasks rescheduled by Dask."""
+        futures = self.client.map(_task_on_worker, chunks, task=task, plugin_name=self.plugin_name, pure=False,
+                                  retries=TASK_RETRIES)
+        return Future(lambda: self.client.gather(futures))
 
     def close(self) -> None:
         try:
@@ -194,9 +126,3 @@ class DaskEvaluator:
             pass
         if self._owns_client:
             self.client.close()
-
-    def __enter__(self) -> DaskEvaluator:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()

@@ -9,9 +9,10 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from ..aca import AntColonyOptimizer
+from .objective import BatchResult
 
-# evaluate(designs) -> (values, errors): NaN and the FMU's message for a failed candidate
-Evaluate = Callable[[np.ndarray], tuple[np.ndarray, list]]
+# evaluate(designs) -> BatchResult: NaN and the FMU's message for a failed candidate
+Evaluate = Callable[[np.ndarray], BatchResult]
 # describe(designs) -> [({peak output: [value per speed]} or None, message or None)]
 Describe = Callable[[np.ndarray], list]
 
@@ -34,10 +35,10 @@ def advance_runs(optimizers, evaluate: Evaluate, describe: Describe | None = Non
     out = []
     for optimizer in optimizers:
         designs = optimizer.ask()
-        values, errors = evaluate(designs)
-        optimizer.tell(designs, values)
+        result = evaluate(designs)
+        optimizer.tell(designs, result.values)
         failures = [{"design": [float(v) for v in designs[i]], "message": message}
-                    for i, message in enumerate(errors) if message is not None]
+                    for i, message in enumerate(result.errors) if message is not None]
         best_peaks = None
         if describe is not None and optimizer.stop():
             peaks, message = describe(optimizer.result().x[None, :])[0]

@@ -1,20 +1,21 @@
-"""Evaluating designs on the FMU, in this process or in worker processes (a Backend).
+"""Evaluating designs on the FMU, in this process or in worker processes (two Backends).
 
-Each worker process holds one :class:`~optimize.fmu.driver.FMUDriver` for its life (created by the pool's
-initialiser from an FMU extracted once by the parent), which evaluates a design at every speed
-of the settings (:class:`optimize.execution.objective.DesignEvaluator`). ``evaluate`` splits the
-(design, speed) evaluations of a batch into one contiguous chunk per worker; ``submit``/
-``submit_group`` send whole ACA runs, whose ask/tell then runs in the workers too (with fewer
-runs than workers, the runs' (design, speed) evaluations are split instead). Results come back
-in order, so they do not depend on the number of workers. A worker that dies is replaced and its
-chunk evaluated again (evaluation is deterministic, so nothing changes).
+:class:`InProcessBackend` holds one :class:`~optimize.fmu.driver.FMUDriver` in this process.
+:class:`ProcessPoolBackend` has worker processes that each hold one for their life (created by
+the pool's initialiser from an FMU extracted once by the parent), which evaluates a design at
+every speed of the settings (:class:`optimize.execution.objective.DesignEvaluator`). Both are
+subclasses of :class:`~.backend.MapBackend`: a batch's (design, speed) evaluations are cut into one
+contiguous chunk per worker; ``submit``/``submit_group`` send whole ACA runs, whose ask/tell
+then runs in the workers too (with fewer runs than workers, the runs' (design, speed)
+evaluations are split instead). Results come back in order, so they do not depend on the number
+of workers. A worker that dies is replaced and its chunk evaluated again (evaluation is
+deterministic, so nothing changes). :func:`LocalEvaluator` picks one of the two.
 
 A failed candidate is returned as NaN with the FMU's message beside it; it is never scored as
 +inf. The optimiser treats NaN as "not an improvement" and the study records the message.
 """
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import multiprocessing.context
 import os
@@ -30,22 +31,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import fmpy
-import numpy as np
 from threadpoolctl import threadpool_limits
 
 from ..fmu.description import DEFAULT_OBJECTIVE, ModelInterface
 from ..fmu.driver import FMUDriver
-from .backend import Deferred, Done
-from .generation import advance_runs, split_evenly
-from .objective import (
-    BatchResult,
-    DesignEvaluator,
-    OperatingPoint,
-    combine,
-    combine_descriptions,
-    operating_points,
-    pair_chunks,
-)
+from .backend import Future, MapBackend, run_task
+from .objective import DesignEvaluator, OperatingPoint, operating_points
 
 # Worker processes must not fight over the cores with BLAS threads, and single-threaded BLAS
 # keeps results bit-identical between one process and several (this process is limited with
@@ -66,6 +57,7 @@ class EvaluationSettings:
     objective: str = DEFAULT_OBJECTIVE      # the peak output minimised (worst case over the speeds)
     speeds: tuple[float, ...] = ()          # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()        # simulated time at each speed [s]; () = horizon at each
+    interface: ModelInterface | None = None  # the FMU's model description, read once and handed down
 
     @property
     def points(self) -> tuple[OperatingPoint, ...]:
@@ -75,14 +67,8 @@ class EvaluationSettings:
 def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
     """One FMU driver, set up once, for every design and speed of these settings."""
     driver = FMUDriver(settings.fmu, settings.fixed, instance_name=instance_name,
-                       unzip_directory=settings.unzip_directory)
+                       unzip_directory=settings.unzip_directory, interface=settings.interface)
     return DesignEvaluator(driver, settings.points, settings.objective)
-
-
-def evaluate_batch(evaluator: DesignEvaluator, designs: np.ndarray) -> tuple[np.ndarray, list]:
-    """(worst-case values, errors) of designs (k, 8): what an optimiser is told."""
-    result = evaluator.evaluate(designs)
-    return result.values, result.errors
 
 
 _WORKER: dict[str, Any] = {}
@@ -96,19 +82,8 @@ def _worker_start(settings: EvaluationSettings) -> None:
     _WORKER["evaluator"] = design_evaluator(settings, instance_name=f"worker-{os.getpid()}")
 
 
-def _worker_evaluate_pairs(task: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, list]:
-    designs, point_index = task
-    return _WORKER["evaluator"].evaluate_pairs(designs, point_index)
-
-
-def _worker_describe_pairs(task: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, list]:
-    designs, point_index = task
-    return _WORKER["evaluator"].describe_pairs(designs, point_index)
-
-
-def _worker_advance(optimizers: list) -> list:
-    evaluator = _WORKER["evaluator"]
-    return advance_runs(optimizers, lambda designs: evaluate_batch(evaluator, designs), evaluator.describe)
+def _worker_task(task: str, chunk):
+    return run_task(_WORKER["evaluator"], task, chunk)
 
 
 def _worker_pid(hold: float) -> int:
@@ -139,7 +114,7 @@ class _WorkerContext(multiprocessing.context.SpawnContext):
 
 class WorkerPool:
     """The worker processes of a LocalEvaluator: started on first use (all at once, not
-    mid-study), replaced when one dies. Several Pending may share it: the first to see the broken
+    mid-study), replaced when one dies. Several PoolTasks may share it: the first to see the broken
     executor replaces it, the others resubmit to the new one."""
 
     def __init__(self, workers: int, settings: EvaluationSettings):
@@ -180,146 +155,119 @@ class WorkerPool:
             self._executor = None
 
 
-class LocalEvaluator:
-    """Evaluates batches on this machine with ``workers`` processes (1 = in this process)."""
+class _LocalBackend(MapBackend):
+    """What both local backends share: the FMU extracted once into a directory of their own
+    and its model description read once."""
 
-    def __init__(self, settings: EvaluationSettings, workers: int = 1):
+    def __init__(self, settings: EvaluationSettings, workers: int):
         if workers < 1:
             raise ValueError(f"--workers = {workers}: must be >= 1")
         self.workers = workers
         self._directory = tempfile.mkdtemp(prefix="engine_mount_fmu_")
-        fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
-        self.settings = dataclasses.replace(settings, fixed=dict(settings.fixed), unzip_directory=self._directory)
-        self.peak_names = ModelInterface.read(settings.fmu).peak_outputs()
-        self._evaluator: DesignEvaluator | None = None
-        self._pool = WorkerPool(workers, self.settings) if workers > 1 else None
-        self._quiet_before = os.environ.get("ENGINE_MOUNT_FMU_QUIET")
-        self._blas_limit = None
-        if workers == 1:
-            # the FMU's messages are captured through its logger: no copy on stderr (until close)
-            os.environ["ENGINE_MOUNT_FMU_QUIET"] = "1"
-            # one BLAS thread, as in the workers: one worker is one core, and the arithmetic is
-            # the same whatever the number of workers (until close)
-            self._blas_limit = threadpool_limits(limits=1, user_api="blas")
-            try:
-                self._evaluator = design_evaluator(self.settings)
-            except BaseException:
-                self.close()
-                raise
-
-    @property
-    def pool_rebuilds(self) -> int:
-        return 0 if self._pool is None else self._pool.rebuilds
-
-    def worker_pids(self) -> list[int]:
-        """Process ids of the live workers (for tests that kill one)."""
-        return [] if self._pool is None else self._pool.pids()
-
-    def _map_pairs(self, task, designs: np.ndarray):
-        """``task`` over the (design, speed) pairs of ``designs``, one chunk per worker."""
-        design_index, point_index, chunks = pair_chunks(designs, len(self.settings.points), self.workers)
-        results = Pending(self._pool, task, chunks).result()
-        return design_index, point_index, np.concatenate([r[0] for r in results]), [e for r in results for e in r[1]]
-
-    def evaluate(self, designs) -> BatchResult:
-        """The objective of each design (k, 8), worst case over the speeds; the (design, speed)
-        evaluations are split over the workers."""
-        designs = np.atleast_2d(np.asarray(designs, dtype=float))
-        points = len(self.settings.points)
-        if len(designs) == 0:
-            return BatchResult(np.zeros(0), [], np.zeros((0, points)))
-        if self._evaluator is not None:
-            return self._evaluator.evaluate(designs)
-        design_index, point_index, values, errors = self._map_pairs(_worker_evaluate_pairs, designs)
-        return combine(values, errors, design_index, point_index, len(designs), points)
-
-    def _values_and_errors(self, designs) -> tuple[np.ndarray, list]:
-        result = self.evaluate(designs)
-        return result.values, result.errors
-
-    def describe(self, designs) -> list:
-        """Every peak output at every speed of each design (see DesignEvaluator.describe); the
-        (design, speed) evaluations are split over the workers."""
-        designs = np.atleast_2d(np.asarray(designs, dtype=float))
-        if self._evaluator is not None:
-            return self._evaluator.describe(designs)
-        design_index, point_index, values, errors = self._map_pairs(_worker_describe_pairs, designs)
-        return combine_descriptions(values, errors, design_index, point_index, len(designs),
-                                    len(self.settings.points), self.peak_names)
-
-    @property
-    def overlaps(self) -> bool:
-        """True when generations run in worker processes, so the caller can work meanwhile."""
-        return self._evaluator is None
-
-    @property
-    def stream_groups(self) -> int:
-        """Groups of runs the study keeps in flight (0: advance all runs together). Two per
-        worker, so that a worker finishing one group finds the next waiting, and no worker
-        waits for the slowest group of a generation."""
-        return 0 if self._evaluator is not None else 2 * self.workers
-
-    def submit_group(self, optimizers: list) -> Pending:
-        """One generation of these optimisers as a single task."""
-        return Pending(self._pool, _worker_advance, [list(optimizers)], flatten=True)
-
-    @staticmethod
-    def next_completed(in_flight: dict) -> Pending:
-        """Wait for the first of the in-flight groups to finish; returns its Pending."""
-        by_future = {future: pending for pending in in_flight for future in pending.futures.values()}
-        done, _ = concurrent.futures.wait(by_future, return_when=concurrent.futures.FIRST_COMPLETED)
-        return by_future[next(iter(done))]
-
-    def advance(self, optimizers: list) -> list:
-        """One generation (ask, evaluate, tell) of each optimiser; see :meth:`submit`."""
-        return self.submit(optimizers).result()
-
-    def submit(self, optimizers: list):
-        """Start one generation of each optimiser, the optimisers split over the workers (so that
-        the ACA's own bookkeeping runs in parallel too); ``.result()`` waits for it. In between,
-        the caller can do its own work (the study writes its checkpoint) while the workers compute."""
-        if self._evaluator is not None:
-            evaluator = self._evaluator
-            return Done(advance_runs(optimizers, lambda d: evaluate_batch(evaluator, d), evaluator.describe))
-        if len(optimizers) < self.workers:
-            # fewer runs than workers: ask and tell here, and split the runs' (design, speed)
-            # evaluations over the workers instead, so that every worker has work
-            return Deferred(lambda: advance_runs(optimizers, self._values_and_errors, self.describe))
-        chunks = split_evenly(list(optimizers), self.workers)
-        return Pending(self._pool, _worker_advance, chunks, flatten=True)
+        try:
+            interface = settings.interface or ModelInterface.read(settings.fmu)
+            fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
+        except BaseException:
+            shutil.rmtree(self._directory, ignore_errors=True)
+            raise
+        self.settings = dataclasses.replace(settings, fixed=dict(settings.fixed), unzip_directory=self._directory,
+                                            interface=interface)
+        self.points = len(self.settings.points)
+        self.peak_names = interface.peak_outputs()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
+        shutil.rmtree(self._directory, ignore_errors=True)
+
+
+class InProcessBackend(_LocalBackend):
+    """One FMU driver in this process, under one BLAS thread (as in a worker: the arithmetic is
+    the same whatever the number of workers). The FMU's messages are captured through its
+    logger, so its copy on stderr is off while the backend lives."""
+
+    def __init__(self, settings: EvaluationSettings):
+        super().__init__(settings, workers=1)
+        self._quiet_before = os.environ.get("ENGINE_MOUNT_FMU_QUIET")
+        os.environ["ENGINE_MOUNT_FMU_QUIET"] = "1"
+        self._blas_limit = threadpool_limits(limits=1, user_api="blas")
+        self._evaluator: DesignEvaluator | None = None
+        try:
+            self._evaluator = design_evaluator(self.settings)
+        except BaseException:
+            self.close()
+            raise
+
+    pool_rebuilds = 0
+
+    def worker_pids(self) -> list[int]:
+        return []
+
+    def _map(self, task: str, chunks: list) -> Future:
+        evaluator = self._evaluator
+        return Future(lambda: [run_task(evaluator, task, chunk) for chunk in chunks])
+
+    def close(self) -> None:
         if self._evaluator is not None:
             self._evaluator.close()
             self._evaluator = None
-        if self._blas_limit is not None or self.workers == 1:
+        if self._blas_limit is not None:
+            self._blas_limit.restore_original_limits()
+            self._blas_limit = None
             if self._quiet_before is None:
                 os.environ.pop("ENGINE_MOUNT_FMU_QUIET", None)
             else:
                 os.environ["ENGINE_MOUNT_FMU_QUIET"] = self._quiet_before
-        if self._blas_limit is not None:
-            self._blas_limit.restore_original_limits()
-            self._blas_limit = None
-        shutil.rmtree(self._directory, ignore_errors=True)
-
-    def __enter__(self) -> LocalEvaluator:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        super().close()
 
 
-class Pending:
-    """``task(chunk)`` for each chunk in the pool's worker processes, results in order.
+class ProcessPoolBackend(_LocalBackend):
+    """``workers`` processes, each holding one FMU driver for its life."""
+
+    overlaps = True  # generations run in the workers: the caller can work meanwhile
+
+    def __init__(self, settings: EvaluationSettings, workers: int):
+        super().__init__(settings, workers)
+        self._pool = WorkerPool(workers, self.settings)
+
+    @property
+    def stream_groups(self) -> int:
+        """Groups of runs the study keeps in flight: two per worker, so that a worker finishing
+        one group finds the next waiting, and no worker waits for the slowest group of a generation."""
+        return 2 * self.workers
+
+    @property
+    def pool_rebuilds(self) -> int:
+        return self._pool.rebuilds
+
+    def worker_pids(self) -> list[int]:
+        """Process ids of the live workers (for tests that kill one)."""
+        return self._pool.pids()
+
+    def _map(self, task: str, chunks: list) -> Future:
+        pending = PoolTasks(self._pool, _worker_task, [(task, chunk) for chunk in chunks])
+        return Future(pending.result, lambda: pending.futures.values())
+
+    def close(self) -> None:
+        self._pool.shutdown()
+        super().close()
+
+
+def LocalEvaluator(settings: EvaluationSettings, workers: int = 1) -> InProcessBackend | ProcessPoolBackend:  # noqa: N802 - the backend's name since the first release
+    """The local backend for ``workers`` processes: this process for 1, else a process pool."""
+    if workers < 1:
+        raise ValueError(f"--workers = {workers}: must be >= 1")
+    return InProcessBackend(settings) if workers == 1 else ProcessPoolBackend(settings, workers)
+
+
+class PoolTasks:
+    """``task(*chunk)`` for each chunk in the pool's worker processes, results in order (the
+    process-pool side of a :class:`~.backend.Future`).
 
     A worker that dies is replaced and the chunks without a result are submitted again (up to
     MAX_POOL_REBUILDS times): the tasks are deterministic, so nothing changes.
     """
 
-    def __init__(self, pool: WorkerPool, task, chunks: list, flatten: bool = False):
-        self.pool, self.task, self.chunks, self.flatten = pool, task, chunks, flatten
+    def __init__(self, pool: WorkerPool, task, chunks: list):
+        self.pool, self.task, self.chunks = pool, task, chunks
         self.results: list = [None] * len(chunks)
         self.done = [False] * len(chunks)
         self.rebuilds = 0
@@ -331,7 +279,7 @@ class Pending:
         while True:
             self.executor = self.pool.executor()
             try:
-                self.futures = {i: self.executor.submit(self.task, self.chunks[i])
+                self.futures = {i: self.executor.submit(self.task, *self.chunks[i])
                                 for i in range(len(self.chunks)) if not self.done[i]}
                 return
             except BrokenProcessPool:
@@ -355,4 +303,4 @@ class Pending:
                 # A worker died (killed, out of memory): replace the pool, redo what is missing.
                 self._rebuild()
                 self._submit()
-        return [item for chunk in self.results for item in chunk] if self.flatten else self.results
+        return self.results
