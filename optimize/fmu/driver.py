@@ -6,8 +6,14 @@ per run. Its hot path, one design evaluation of the optimiser, is :meth:`FMUDriv
 ``fmi2DoStep`` over the horizon, read one output. The FMU is extracted and its model description
 parsed once; value references are resolved once. :meth:`FMUDriver.run` is the general
 co-simulation loop (fixed steps, outputs at every communication point) that the doctor, the
-reference results, the order analysis and the benchmarks use. Messages the FMU logs go to a
-per-instance list, so a failed call carries the FMU's own words instead of a bare status code.
+reference results, the order analysis and the benchmarks use.
+
+Every FMI call after fmi2Instantiate goes through one path, :meth:`FMUDriver._call`: the
+library's entry point itself (fmpy has set its argument types; fmpy's wrappers would make new
+ctypes arrays and check the status in Python on every call) and one message builder
+(:meth:`FMUDriver._refusal`). Messages the FMU logs go to a per-instance list, so a failed call
+carries the FMU's own words instead of a bare status code. What pythonfmu's stock binary needs
+(see :meth:`FMUDriver._stock_binary_refusal`) is in this one place.
 """
 from __future__ import annotations
 
@@ -19,14 +25,16 @@ from pathlib import Path
 from typing import Any
 
 import fmpy
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (
     FMU2Slave,
+    fmi2Boolean,
     fmi2CallbackAllocateMemoryTYPE,
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2Integer,
     fmi2Real,
+    fmi2String,
     fmi2ValueReference,
 )
 
@@ -36,6 +44,10 @@ STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: 
 FMI2_WARNING, FMI2_FATAL = 1, 4
 HOT_PATH_CALLS = ("fmi2Reset", "fmi2SetReal", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
                   "fmi2ExitInitializationMode", "fmi2DoStep", "fmi2GetReal")
+# the setter and the ctypes element of each FMI type, for --set values that are not Reals
+SETTERS = {"Integer": ("fmi2SetInteger", fmi2Integer), "Boolean": ("fmi2SetBoolean", fmi2Boolean),
+           "String": ("fmi2SetString", fmi2String)}
+CALLS = HOT_PATH_CALLS + tuple(name for name, _ in SETTERS.values()) + ("fmi2Terminate",)
 
 
 class EvaluationError(RuntimeError):
@@ -85,6 +97,7 @@ class FMUDriver:
         self._design_vrs = [self.interface.variables[n].value_reference for n in self.interface.design.names]
         # the design and the start speed go to the FMU in one fmi2SetReal call
         self._design_and_speed_vrs = self._design_vrs + [self.interface.variables[SPEED_INPUT].value_reference]
+        self._speed_vr = (fmi2ValueReference * 1)(self._design_and_speed_vrs[-1])
         self._instantiate()
 
     def set_fixed(self, fixed: Mapping[str, Any]) -> None:
@@ -97,7 +110,14 @@ class FMUDriver:
             vrs.append(variable.value_reference)
             values.append(value)
         self._fixed = converted
-        self._fixed_groups = groups
+        self._fixed_reals = groups.pop("Real", ([], []))
+        # the other types' (setter, value references, values), as ctypes arrays made once
+        self._fixed_others = []
+        for kind, (vrs, values) in groups.items():
+            name, element = SETTERS[kind]
+            items = [v.encode("utf-8") for v in values] if kind == "String" else [int(v) for v in values]
+            self._fixed_others.append((name, (fmi2ValueReference * len(vrs))(*vrs), len(vrs),
+                                       (element * len(vrs))(*items)))
         self._hot_arrays = None  # the hot path's arrays hold the fixed Reals: made again when used
 
     def _instantiate(self) -> None:
@@ -109,38 +129,37 @@ class FMUDriver:
             self._slave.instantiate(callbacks=self._callbacks, loggingOn=True)
         except Exception:  # fmpy: "Failed to instantiate model" when fmi2Instantiate returns NULL
             self._slave = None
-            said = "; ".join(dict.fromkeys(text for status, _, text in self.messages if status >= 2))
-            raise FMUError(f"{self.interface.path} could not be instantiated: {said or 'fmi2Instantiate returned NULL'}"
-                           ) from None
+            raise FMUError(f"{self.interface.path} could not be instantiated: "
+                           f"{self._logged() or 'fmi2Instantiate returned NULL'}") from None
         self._fresh = True
-        # the hot path calls the library's entry points itself (fmpy has set their argument types):
-        # fmpy's wrappers make new ctypes arrays and check the status in Python on every call
-        self._calls = {name: getattr(self._slave.dll, name) for name in HOT_PATH_CALLS}
+        self._calls = {name: getattr(self._slave.dll, name) for name in CALLS}
+        self._component = self._slave.component
 
-    def _apply_group(self, kind: str, vrs: list[int], values: list) -> None:
-        setter = {"Real": self._slave.setReal, "Boolean": self._slave.setBoolean, "Integer": self._slave.setInteger,
-                  "String": self._slave.setString}[kind]
-        setter(vrs, values)
+    # -- the one FMI call path -------------------------------------------------------------------
+    def _logged(self, since: int = 0, level: int = 2) -> str:
+        """The FMU's own words since message ``since``, at ``level`` (fmi2Discard) or above."""
+        return "; ".join(dict.fromkeys(text for status, _, text in self.messages[since:] if status >= level))
 
-    def _apply(self, design: Iterable[float] | None, omega: float | None = None) -> None:
-        slave = self._slave
-        for kind, (vrs, values) in self._fixed_groups.items():
-            self._apply_group(kind, vrs, values)
-        if design is not None and omega is not None:
-            slave.setReal(self._design_and_speed_vrs, [*(float(x) for x in design), float(omega)])
-        elif design is not None:
-            slave.setReal(self._design_vrs, [float(x) for x in design])
-        elif omega is not None:
-            slave.setReal(self._design_and_speed_vrs[-1:], [float(omega)])
-
-    def _failure(self, call: str, error: Exception, mark: int) -> EvaluationError:
-        logged = [text for status, _, text in self.messages[mark:] if status >= 2]
-        status = getattr(error, "status", None)
-        if status == 4 or status is None:  # fatal: the instance is gone, get a new one
+    def _refusal(self, call: str, status: int, since: int = 0) -> EvaluationError:
+        """The one message builder: what the FMU logged since message ``since``, else the call and
+        its status. After fmi2Fatal the instance is gone: the next run instantiates a new one."""
+        if status == FMI2_FATAL:
             self._discard_instance()
-        if logged:
-            return EvaluationError("; ".join(dict.fromkeys(logged)), status)
-        return EvaluationError(f"{call} failed with status {STATUS_NAMES.get(status, status)}: {error}", status)
+        said = self._logged(since)
+        return EvaluationError(said or f"{call} failed with status {STATUS_NAMES.get(status, status)}", status)
+
+    def _call(self, call: str, *arguments, since: int = 0) -> None:
+        status = self._calls[call](self._component, *arguments)
+        if status > FMI2_WARNING:
+            raise self._refusal(call, status, since)
+
+    def _stock_binary_refusal(self) -> None:
+        """pythonfmu's stock binary cannot fail initialisation with fmi2Error: its slave logs the
+        refusal (at fmi2Error) and returns OK, then refuses to step. The refusal is reported where
+        it belongs, at initialisation. (The FMU's own binary returns fmi2Error there already.)"""
+        said = self._logged(level=3)
+        if said:
+            raise EvaluationError(said, 3)
 
     def _discard_instance(self) -> None:
         try:
@@ -150,66 +169,71 @@ class FMUDriver:
             pass
         self._slave = None
 
-    def start(self, design: Iterable[float] | None = None, start_time: float = 0.0,
+    def _arrays(self):
+        """(value references, values) for one fmi2SetReal of the fixed Reals, the design and the
+        start speed, the fixed values filled in; the number of fixed Reals; the output readers."""
+        if self._hot_arrays is None:
+            vrs, values = self._fixed_reals
+            references = [*vrs, *self._design_and_speed_vrs]
+            array = (fmi2Real * len(references))(*values)
+            self._hot_arrays = ((fmi2ValueReference * len(references))(*references), array, len(vrs), {})
+        return self._hot_arrays
+
+    def _reader(self, references: Sequence[int]):
+        """(value references, values) arrays for one fmi2GetReal of ``references``, made once."""
+        key = tuple(references)
+        readers = self._arrays()[3]
+        reader = readers.get(key)
+        if reader is None:
+            reader = readers[key] = ((fmi2ValueReference * len(key))(*key), (fmi2Real * len(key))())
+        return reader
+
+    def _read(self, references: Sequence[int]) -> list[float]:
+        vrs, values = self._reader(references)
+        self._call("fmi2GetReal", vrs, len(vrs), values)
+        return list(values)
+
+    # -- runs ------------------------------------------------------------------------------------
+    def start(self, design: Sequence[float] | None = None, start_time: float = 0.0,
               omega: float | None = None) -> None:
-        """Reset (unless just instantiated), set parameters (and the start value of ``omega``
-        [rad/s] if given, after the fixed ones), initialise."""
+        """Reset (unless just instantiated), set the fixed parameters, the design and the start
+        value of ``omega`` [rad/s] (the Reals in one fmi2SetReal), initialise."""
         if self._slave is None:
             self._instantiate()
         self.messages.clear()  # messages belong to one run: a long study must not accumulate them
-        mark = 0
-        call = "fmi2Reset"
-        try:
-            if not self._fresh:
-                self._slave.reset()
-            self._fresh = False
-            call = "fmi2SetReal"
-            self._apply(design, omega)
-            call = "fmi2SetupExperiment"
-            self._slave.setupExperiment(startTime=start_time)
-            call = "fmi2EnterInitializationMode"
-            self._slave.enterInitializationMode()
-            call = "fmi2ExitInitializationMode"
-            self._slave.exitInitializationMode()
-        except FMICallException as error:  # the FMU's own binary: fmi2Error, reset at the next start
-            raise self._failure(call, error, mark) from None
-        # pythonfmu's stock binary cannot fail initialisation with fmi2Error, so the FMU logs the
-        # error and refuses to step; report it here, where it belongs.
-        logged = [text for status, _, text in self.messages[mark:] if status >= 3]
-        if logged:
-            raise EvaluationError("; ".join(dict.fromkeys(logged)), 3)
+        if not self._fresh:
+            self._call("fmi2Reset")
+        self._fresh = False
+        for call, vrs, count, values in self._fixed_others:  # rare: --set of a non-Real
+            self._call(call, vrs, count, values)
+        vrs, values, count, _ = self._arrays()
+        if design is not None:
+            values[count:count + len(design)] = [float(x) for x in design]
+            count += len(design)
+            if omega is not None:
+                values[count] = float(omega)
+                count += 1
+        if count:
+            self._call("fmi2SetReal", vrs, count, values)
+        if design is None and omega is not None:
+            self._set_speed(omega)
+        self._call("fmi2SetupExperiment", 0, 0.0, float(start_time), 0, 0.0)
+        self._call("fmi2EnterInitializationMode")
+        self._call("fmi2ExitInitializationMode")
+        self._stock_binary_refusal()
+
+    def _set_speed(self, omega: float) -> None:
+        self._call("fmi2SetReal", self._speed_vr, 1, (fmi2Real * 1)(float(omega)))
 
     def step(self, time: float, step_size: float) -> None:
-        mark = len(self.messages)
-        try:
-            self._slave.doStep(currentCommunicationPoint=time, communicationStepSize=step_size)
-        except FMICallException as error:
-            raise self._failure("fmi2DoStep", error, mark) from None
+        self._call("fmi2DoStep", float(time), float(step_size), 1, since=len(self.messages))
 
     def references(self, names: Iterable[str]) -> list[int]:
         """Value references of Real variables, resolved once by a caller that reads them often."""
         return [self.interface.variables[n].value_reference for n in names]
 
     def get(self, names: Iterable[str]) -> list[float]:
-        return self._slave.getReal(self.references(names))
-
-    def _arrays(self):
-        """(value references, values) for one fmi2SetReal of the fixed Reals, the design and the
-        start speed, the fixed values filled in; the number of fixed Reals; the output readers."""
-        if self._hot_arrays is None:
-            vrs, values = self._fixed_groups.get("Real", ([], []))
-            references = [*vrs, *self._design_and_speed_vrs]
-            array = (fmi2Real * len(references))(*values)
-            self._hot_arrays = ((fmi2ValueReference * len(references))(*references), array, len(vrs), {})
-        return self._hot_arrays
-
-    def _check(self, call: str, status: int) -> None:
-        if status > FMI2_WARNING:
-            logged = [text for level, _, text in self.messages if level >= 2]
-            if status == FMI2_FATAL:  # the instance is gone: get a new one
-                self._discard_instance()
-            raise EvaluationError("; ".join(dict.fromkeys(logged)) if logged else
-                                  f"{call} failed with status {STATUS_NAMES.get(status, status)}", status)
+        return self._read(self.references(names))
 
     def peak(
         self, design: Sequence[float], horizon: float, omega: float | None, references: Sequence[int]
@@ -218,38 +242,12 @@ class FMUDriver:
         outputs) after one step over ``horizon`` [s] from t = 0, starting at the speed ``omega``
         [rad/s] if given. Seven FMI calls on arrays made once; EvaluationError if the FMU refuses
         or any value is not finite."""
-        if self._slave is None:
-            self._instantiate()
-        component, calls = self._slave.component, self._calls
-        vrs, values, fixed, outputs = self._arrays()
-        self.messages.clear()  # messages belong to one run: a long study must not accumulate them
-        if not self._fresh:
-            self._check("fmi2Reset", calls["fmi2Reset"](component))
-        self._fresh = False
-        for kind, (kind_vrs, kind_values) in self._fixed_groups.items():  # rare: --set of a non-Real
-            if kind != "Real":
-                self._apply_group(kind, kind_vrs, kind_values)
-        count = fixed + len(design)
-        values[fixed:count] = [float(x) for x in design]
-        if omega is not None:
-            values[count] = float(omega)
-            count += 1
-        self._check("fmi2SetReal", calls["fmi2SetReal"](component, vrs, count, values))
-        self._check("fmi2SetupExperiment", calls["fmi2SetupExperiment"](component, 0, 0.0, 0.0, 0, 0.0))
-        self._check("fmi2EnterInitializationMode", calls["fmi2EnterInitializationMode"](component))
-        self._check("fmi2ExitInitializationMode", calls["fmi2ExitInitializationMode"](component))
-        if any(level >= 3 for level, _, _ in self.messages):  # pythonfmu's binary only logs the refusal
-            self._check("fmi2ExitInitializationMode", 3)
-        self._check("fmi2DoStep", calls["fmi2DoStep"](component, 0.0, horizon, 1))
-        key = tuple(references)
-        reader = outputs.get(key)
-        if reader is None:
-            reader = outputs[key] = ((fmi2ValueReference * len(key))(*key), (fmi2Real * len(key))())
-        self._check("fmi2GetReal", calls["fmi2GetReal"](component, reader[0], len(key), reader[1]))
-        result = list(reader[1])
+        self.start(design, 0.0, omega)
+        self._call("fmi2DoStep", 0.0, horizon, 1)
+        result = self._read(references)
         if not all(math.isfinite(v) for v in result):
             names = {v.value_reference: n for n, v in self.interface.variables.items() if v.type == "Real"}
-            raise EvaluationError("; ".join(f"{names[r]} is {v!r}" for r, v in zip(key, result)
+            raise EvaluationError("; ".join(f"{names[r]} is {v!r}" for r, v in zip(references, result)
                                             if not math.isfinite(v)))
         return result
 
@@ -274,25 +272,24 @@ class FMUDriver:
             self.start(start_time=start_time)
         finally:
             self.set_fixed(saved)
-        speed = self._design_and_speed_vrs[-1:]
         rows, time = [], start_time
         for k in range(steps + 1):
             if k:
                 if speeds is not None:
-                    self._slave.setReal(speed, [float(speeds[k - 1])])
+                    self._set_speed(speeds[k - 1])
                 # communication points start + k step, each step the difference of two (as fmpy
                 # does): no drift over a long run, and the same doubles as fmpy's simulate_fmu
                 following = time + step if accumulate else start_time + k * step
                 self.step(time, step if accumulate else following - time)
                 time = following
-            rows.append({"time": time, **dict(zip(names, self._slave.getReal(references), strict=True))})
+            rows.append({"time": time, **dict(zip(names, self._read(references), strict=True))})
         return rows
 
     def close(self) -> None:
         if self._slave is not None:
             try:
-                self._slave.terminate()
-            except Exception:
+                self._call("fmi2Terminate")
+            except EvaluationError:
                 pass
             self._discard_instance()
         if self._owns_directory:
