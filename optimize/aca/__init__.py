@@ -56,11 +56,12 @@ from .operators import (
                         wrap_periodic,
 )
 from .optimizer import AntColonyOptimizer
-from .options import ACAOptions
+from .options import PAPER_CHOICE, ACAOptions
 from .pattern_search import PatternSearch
 from .state import STATE_VERSION
 
 __all__ = [
+    "PAPER_CHOICE",
     "ACAOptions",
     "AntColonyOptimizer",
     "PatternSearch",

@@ -18,6 +18,11 @@ def _is_real(value: Any) -> bool:
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
+# the paper's chosen (crossover Pc, mutation Pm): the ACA's defaults, the compared ACA, the
+# setting `engine-mount run` uses and the one the significance tests single out
+PAPER_CHOICE = (0.6, 0.05)
+
+
 @dataclass(frozen=True)
 class ACAOptions:
     """Constants of the ACA. Defaults: paper value where the paper gives one.
@@ -63,8 +68,8 @@ class ACAOptions:
     n_ants: int = 20
     n_superior: int = 12
     n_diffusion: int = 2
-    crossover: float = 0.6
-    mutation: float = 0.05
+    crossover: float = PAPER_CHOICE[0]
+    mutation: float = PAPER_CHOICE[1]
     iterations: int = 50
     mutation_exponent: float = 5.0
     k1: float = 0.1

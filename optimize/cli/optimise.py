@@ -6,6 +6,7 @@ import time
 from pathlib import Path
 
 from .. import report, workflow
+from ..aca import PAPER_CHOICE
 from ..io import file_sha256
 from ..study import PAPER_CROSSOVER, PAPER_MUTATION, Study, StudyError
 from .common import (
@@ -53,8 +54,10 @@ def register(parser, command: str) -> None:
                              "(needs the [dask] extra)")
     add_progress_option(parser)
     if command == "run":
-        parser.add_argument("--crossover", type=probability, default=0.6, help="crossover probability Pc (default 0.6)")
-        parser.add_argument("--mutation", type=probability, default=0.05, help="mutation probability Pm (default 0.05)")
+        parser.add_argument("--crossover", type=probability, default=PAPER_CHOICE[0],
+                            help=f"crossover probability Pc (default {PAPER_CHOICE[0]:g})")
+        parser.add_argument("--mutation", type=probability, default=PAPER_CHOICE[1],
+                            help=f"mutation probability Pm (default {PAPER_CHOICE[1]:g})")
         parser.add_argument("--runs", type=positive_int, default=1, help="independent runs (default 1)")
     else:
         parser.add_argument("--crossover", type=probability, nargs="+", default=list(PAPER_CROSSOVER),
@@ -106,7 +109,7 @@ def optimise(args) -> int:
                 print(f"engine-mount {args.command}: the study in {out} is complete; nothing to continue (its "
                       "results are unchanged)", file=sys.stderr)
                 return 0
-            return execute(args, fmu, out, started, study=study)
+            return execute(args, fmu, out, started, study=study, interface=interface)
         grid = ([(args.crossover, args.mutation)] if args.command == "run"
                 else [(c, m) for c in args.crossover for m in args.mutation])
         config = workflow.study_config(
@@ -114,7 +117,7 @@ def optimise(args) -> int:
             objective=objective_of(interface, args.objective), omega=args.omega, horizon=args.horizon,
             iterations=args.iterations, runs=args.runs, seed=args.seed, grid=grid, polish=args.polish)
         with output_directory(args.out, args.overwrite, "results.json, table2.md and the figures") as out:
-            return execute(args, fmu, out, started, config=config)
+            return execute(args, fmu, out, started, config=config, interface=interface)
     except StudyError as error:
         raise UsageError(str(error)) from None
 

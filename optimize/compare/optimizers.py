@@ -9,11 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from ..aca import ACAOptions, AntColonyOptimizer
+from ..aca import PAPER_CHOICE, ACAOptions, AntColonyOptimizer
 from ..fmu.description import DesignSpace
 
 OPTIMIZERS = ("aca", "differential_evolution", "cma_es", "nelder_mead", "random_search")
-ACA_CROSSOVER, ACA_MUTATION = 0.6, 0.05
+ACA_CROSSOVER, ACA_MUTATION = PAPER_CHOICE
 ACA_PILOT_SEEDS = (10_000, 10_001, 10_002)   # disjoint from the compared seeds 0..seeds-1 by default
 RANDOM_BATCH = 100
 CMA_SIGMA0 = 0.3

@@ -6,6 +6,7 @@ import io
 import numpy as np
 
 from .. import report
+from ..fmu.description import LITERAL_OBJECTIVE
 from .optimizers import OPTIMIZERS
 
 LABELS = {"aca": "ACA (paper, Pc 0.6, Pm 0.05)", "differential_evolution": "differential evolution (scipy)",
@@ -166,7 +167,7 @@ def figure(results: dict) -> bytes:
 
 def significance_markdown(report: dict) -> str:  # noqa: F811 - the significance record, not the module
     d_star = report["D_star"]
-    objective = report.get("objective", "peak_mount_displacement")
+    objective = report.get("objective", LITERAL_OBJECTIVE)
     factor, unit, decimals = shown(report["study_settings"]["units"][objective])
     lines = ["# Crossover x mutation: significance over runs", "",
              f"Final best D = {objective}{_speeds_text(report['study_settings'])} of each run "

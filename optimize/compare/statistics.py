@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..aca import PAPER_CHOICE
+from ..fmu.description import LITERAL_OBJECTIVE
+
 SIGNIFICANCE_SCHEMA = "engine-mount-aca/significance/1"
 
 
@@ -61,7 +64,7 @@ def holm(pvalues: list[float]) -> list[float]:
 
 def study_objective(results: dict) -> str:
     """The objective a study's results.json was optimised for (schema 1 knew only the literal one)."""
-    return results["settings"].get("objective", "peak_mount_displacement")
+    return results["settings"].get("objective", LITERAL_OBJECTIVE)
 
 
 def significance(results: dict, alpha: float = 0.05, d_star: float | None = None) -> dict:
@@ -127,8 +130,8 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
         if pairs and all(key in p for p in pairs):
             for p, value in zip(pairs, holm([p[key] for p in pairs])):
                 p[adjusted] = value
-    paper = next((c for c in combos if (c["crossover"], c["mutation"]) == (0.6, 0.05)), None)
-    paper_pair = next((p for p in pairs if (p["crossover"], p["mutation"]) == (0.6, 0.05)), None)
+    paper = next((c for c in combos if (c["crossover"], c["mutation"]) == PAPER_CHOICE), None)
+    paper_pair = next((p for p in pairs if (p["crossover"], p["mutation"]) == PAPER_CHOICE), None)
     return {
         "schema": SIGNIFICANCE_SCHEMA,
         "objective": objective,
@@ -144,6 +147,6 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
         "best_vs_others": pairs,
         "paper_choice": {"crossover": 0.6, "mutation": 0.05, "in_study": paper is not None,
                          "rank_by_median": None if paper is None else paper["rank_by_median"],
-                         "is_best_by_median": paper is not None and best_key == (0.6, 0.05),
+                         "is_best_by_median": paper is not None and best_key == PAPER_CHOICE,
                          "vs_best": paper_pair},
     }
