@@ -18,9 +18,9 @@ PACKAGES = ("optimize", "fmu_src")
 LAYERS = [
     ("command line", ("optimize.cli", "optimize.__main__")),
     ("studies and analyses", ("optimize.workflow", "optimize.study", "optimize.checkpoint", "optimize.report",
-                              "optimize.compare", "optimize.sweep",
-                              "optimize.orders", "optimize.runup", "optimize.designs", "optimize.reduced",
-                              "optimize.doctor", "optimize.campbell", "optimize.html_report")),
+                              "optimize.compare", "optimize.sweep", "optimize.orders", "optimize.runup",
+                              "optimize.designs", "optimize.reduced", "optimize.doctor", "optimize.parameters",
+                              "optimize.campbell", "optimize.html_report")),
     ("execution", ("optimize.execution",)),
     ("ACA and FMU interface", ("optimize.aca", "optimize.fmu")),
     ("FMU (the slave)", ("fmu_src.EngineMount",)),
@@ -86,7 +86,7 @@ def graph() -> dict[str, set[str]]:
 def test_the_graph_is_read_from_the_code(graph):
     # a few edges the code certainly has, so that an empty graph cannot pass the tests below
     assert "optimize.study" in graph["optimize.cli.optimise"]
-    assert "optimize.execution.generation" in graph["optimize.execution.local"]
+    assert "optimize.execution.generation" in graph["optimize.execution.backend"]
     assert "fmu_src.simulation" in graph["fmu_src.EngineMount"]
     assert "optimize.fmu.description" in graph["optimize.fmu.driver"]
 
@@ -133,6 +133,38 @@ def test_no_library_module_imports_the_command_line(graph):
     offenders = [s for s, targets in graph.items() if layer_of(s) != 0
                  and any(t.startswith("optimize.cli") for t in targets)]
     assert offenders == []
+
+
+# what a command module may define besides register(parser, command) and functions of the parsed
+# arguments: the display of progress
+CLI_CLASSES = {"optimize.cli.optimise": {"Progress"}, "optimize.cli.common": {"UsageError"}}
+NUMERICAL = ("numpy", "scipy", "fmu_src")
+
+
+def test_the_command_line_only_parses_calls_and_prints(graph):
+    """docs/architecture.md: optimize.cli parses, checks, calls one library function and prints.
+    No command module imports the physics or a numerical library (where a computation would
+    start), and each defines only its register(parser, command), functions of the parsed
+    arguments and its progress display; common.py holds the option types and checks."""
+    modules = {name: path for name, path in project_modules().items() if name.startswith("optimize.cli")}
+    assert len(modules) >= 9
+    offenders = []
+    for name, path in sorted(modules.items()):
+        assert not {t for t in graph[name] if t.startswith("fmu_src")}, f"{name} imports the physics"
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                imported = [alias.name for alias in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+                offenders += [f"{name} imports {m}" for m in imported if m.split(".")[0] in NUMERICAL]
+        for node in tree.body:
+            if isinstance(node, ast.ClassDef) and node.name not in CLI_CLASSES.get(name, set()):
+                offenders.append(f"{name} defines class {node.name}")
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and name not in (
+                    "optimize.cli", "optimize.cli.common"):
+                first = node.args.args[0].arg if node.args.args else None
+                if first not in ("args", "parser"):
+                    offenders.append(f"{name}.{node.name}({first or ''}...) is not a function of the parsed arguments")
+    assert offenders == [], "; ".join(offenders)
 
 
 def reachable(graph, start: str) -> set[str]:

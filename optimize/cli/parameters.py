@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import sys
 
+from ..parameters import rows
 from .common import UsageError, report_errors
 
 
@@ -13,31 +14,6 @@ def register(parser, command: str) -> None:
     parser.add_argument("names", nargs="*", metavar="NAME", help="only these parameters (default: all)")
     parser.add_argument("--json", action="store_true", help="JSON instead of a table")
     parser.set_defaults(func=lambda args: report_errors("parameters", run, args))
-
-
-def rows() -> list[dict]:
-    """One record per parameter, then the input omega."""
-    from fmu_src import parameters, simulation
-
-    out = []
-    for spec in parameters.PARAMETERS:
-        out.append(
-            {
-                "name": spec.name,
-                "kind": {float: "Real", bool: "Boolean", str: "String", int: "Integer"}[spec.kind],
-                "unit": spec.unit,
-                "default": spec.default,
-                "allowed": spec.allowed_text(),
-                "tunable": spec.tunable,
-                "design_variable": spec.design,
-                "description": spec.description,
-            }
-        )
-    unit, description = simulation.OMEGA_INPUT
-    out.append({"name": "omega", "kind": "Real (input)", "unit": unit, "default": parameters.OMEGA_START,
-                "allowed": "a finite engine speed >= 0 rad/s (0 = engine stopped)", "tunable": True,
-                "design_variable": False, "description": description + "; --set omega=W sets its start value"})
-    return out
 
 
 def run(args) -> int:
