@@ -88,8 +88,7 @@ def resume(fmu: Path, out: Path) -> Study:
     return study
 
 
-def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str | None = None,
-                 interface: ModelInterface | None = None):
+def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str | None = None):
     """Where the study's designs are evaluated: the Dask cluster of ``scheduler``, else ``workers``
     local processes (1: this process)."""
     if scheduler:
@@ -163,17 +162,20 @@ def write_outputs(study: Study, run_info: dict) -> dict:
 # -- the study from start to finish ------------------------------------------------------------------
 def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: Study | None = None,
             workers: int = 1, scheduler: str | None = None, progress: Callable[[Study], Callable] | None = None,
-            command: Sequence[str] = (), started: float | None = None) -> tuple[dict, float]:
+            command: Sequence[str] = (), started: float | None = None,
+            interface: ModelInterface | None = None) -> tuple[dict, float]:
     """Run a new study of ``config`` in ``out``, or continue ``study`` (see :func:`resume`), to its
     end; returns (results, wall time [s] since ``started``, a ``time.perf_counter()``).
 
     ``progress(study)`` makes a progress display: called with ``(study, evaluations)`` after each
     saved generation, ``close()``d when the runs stop. ``command`` is recorded in run_info.json.
+    ``interface``: the FMU's model description if the caller has read it already (it is read
+    once per command and handed down to every FMU driver).
     """
     started = time.perf_counter() if started is None else started
     config = study.config if study is not None else config
     settings = EvaluationSettings(str(fmu), config.horizon, dict(config.fixed), objective=config.objective,
-                                  speeds=config.speeds, horizons=config.horizons)
+                                  speeds=config.speeds, horizons=config.horizons, interface=interface)
     with open_backend(settings, workers, scheduler) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
