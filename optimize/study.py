@@ -205,8 +205,8 @@ class Study:
         """One generation of every unfinished run; returns the number of evaluations.
 
         ``backend.advance(optimizers)`` runs ask, evaluation and tell of each optimiser once and
-        returns ``(optimizer, failures, evaluations, state_json)`` per optimiser, in order: where
-        that happens (this process, worker processes, a Dask cluster) does not change the results.
+        returns one :class:`~.execution.generation.Advanced` per optimiser, in order: where that
+        happens (this process, worker processes, a Dask cluster) does not change the results.
         """
         active = self.active_runs()
         return self.apply(active, backend.advance([r.optimizer for r in active]))
@@ -251,7 +251,8 @@ class Study:
         for r in self.runs:
             record = {"crossover": r.crossover, "mutation": r.mutation, "run": r.run, "seed": r.seed,
                       "complete": r.done, "best": None, "history": [], "polish": None,
-                      "evaluations": r.optimizer.nfev, "failed_evaluations": r.failures}
+                      "evaluations": r.optimizer.nfev, "failed_evaluations": r.failures,
+                      "stop_reasons": r.optimizer.stop()}
             if r.optimizer.initialized:
                 res = r.optimizer.result()
                 record["best"] = {**self.config.design.record(res.x), objective: float(res.fun),

@@ -44,6 +44,7 @@ are importable from ``optimize.aca`` itself.
 """
 from __future__ import annotations
 
+from .interface import AskTellOptimizer
 from .operators import (
                         crossover_replace,
                         initial_population,
@@ -62,6 +63,7 @@ from .state import STATE_VERSION
 
 __all__ = [
     "PAPER_CHOICE",
+    "AskTellOptimizer",
     "ACAOptions",
     "AntColonyOptimizer",
     "PatternSearch",

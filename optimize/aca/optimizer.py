@@ -4,12 +4,12 @@ With ``ACAOptions.polish_evaluations > 0`` a run ends with a pattern search from
 solution (:mod:`.pattern_search`), asked and told through the same interface."""
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 from scipy.optimize import OptimizeResult
 
+from .interface import AskTellOptimizer, status_of
 from .operators import (
     crossover_replace,
     initial_population,
@@ -49,7 +49,7 @@ def _as_bounds(lower: Sequence[float], upper: Sequence[float],
     return lo.copy(), up.copy(), per.astype(bool)
 
 
-class AntColonyOptimizer:
+class AntColonyOptimizer(AskTellOptimizer):
     """Ask/tell ACA (paper section 3). See module docstring and docs/optimization.md."""
 
     def __init__(self, lower: Sequence[float], upper: Sequence[float],
@@ -251,10 +251,11 @@ class AntColonyOptimizer:
 
     # --------------------------------------------------------------- result
     def result(self) -> OptimizeResult:
-        """Best solution so far (OptimizeResult: x, fun, nfev, nit, message, success, history,
-        n_failed, population, population_values; with a polish also polish_history, the best
-        value after each of its polls, and polish_nfev). ``history`` is the best value after each
-        iteration of the ACA, so ``fun`` is below ``history[-1]`` where the polish improved it."""
+        """Best solution so far (OptimizeResult: x, fun, nfev, nit, message, success, status and
+        stop_reasons (optimize.aca.interface), history, n_failed, population, population_values;
+        with a polish also polish_history, the best value after each of its polls, and
+        polish_nfev). ``history`` is the best value after each iteration of the ACA, so ``fun`` is
+        below ``history[-1]`` where the polish improved it."""
         if self._phase != "run":
             raise RuntimeError("no result yet: the initial population has not been evaluated")
         iterations = self.options.iterations
@@ -272,9 +273,11 @@ class AntColonyOptimizer:
             message += (f"; pattern-search polish: {self.polish.nfev} of {self.options.polish_evaluations} "
                         f"evaluations ({why}), {self.values[0]:.6g} -> {fun:.6g}")
             extra = {"polish_history": list(self.polish.history), "polish_nfev": self.polish.nfev}
+        stopped = self.stop()
+        status = status_of(stopped, fun)
         return OptimizeResult(
-            x=x, fun=fun, nfev=self.nfev, nit=self.nit, message=message,
-            success=bool(self.stop() and math.isfinite(fun)), history=list(self.history),
+            x=x, fun=fun, nfev=self.nfev, nit=self.nit, message=message, success=status == 0, status=status,
+            stop_reasons=stopped, history=list(self.history),
             n_failed=self.n_failed,
             population=self.X.copy(), population_values=self.values.copy(), **extra,
         )

@@ -19,8 +19,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.optimize import OptimizeResult
 
 from ..io import from_jsonable, jsonable
+from .interface import AskTellOptimizer, status_of
 from .operators import wrap_periodic
 
 MAX_STEP = 0.25      # the largest poll step, as a fraction of each variable's range
@@ -35,7 +37,7 @@ def random_orthonormal_basis(rng: np.random.Generator, d: int) -> np.ndarray:
     return q * np.where(np.diag(r) < 0, -1.0, 1.0)
 
 
-class PatternSearch:
+class PatternSearch(AskTellOptimizer):
     """Ask/tell pattern search from ``x0`` (value ``f0``) within the box ``[lower, upper]``;
     ``periodic`` columns wrap, the others are clipped to the box."""
 
@@ -131,3 +133,12 @@ class PatternSearch:
     @property
     def best(self) -> tuple[np.ndarray, float]:
         return self.x.copy(), self.f
+
+    def result(self) -> OptimizeResult:
+        """The best design so far (x, fun), nfev, the polls' history, and why it stopped."""
+        stopped = self.stop()
+        status = status_of(stopped, self.f)
+        message = ("in progress" if not stopped else "evaluation budget spent" if "polish_evaluations" in stopped
+                   else "step below its limit")
+        return OptimizeResult(x=self.x.copy(), fun=self.f, nfev=self.nfev, nit=self.polls, message=message,
+                              success=status == 0, status=status, stop_reasons=stopped, history=list(self.history))

@@ -75,9 +75,7 @@ def run_aca(objective: Budget, seed: int, space: DesignSpace, iterations: int) -
     optimizer = AntColonyOptimizer(space.lower, space.upper, space.periodic, options=options, seed=seed)
     stop = "iterations done"
     try:
-        while not optimizer.stop():
-            designs = optimizer.ask()
-            optimizer.tell(designs, objective(designs))
+        optimizer.optimize(objective)
     except BudgetExhausted:
         stop = "budget"
     return {"stop": stop, "iterations": iterations, "iterations_done": optimizer.nit}
