@@ -179,7 +179,8 @@ def reachable(graph, start: str) -> set[str]:
 
 
 @pytest.mark.parametrize("module", ["optimize.fmu.description", "optimize.fmu.driver", "optimize.execution.local",
-                                    "optimize.execution.dask", "optimize.study", "optimize.aca"])
+                                    "optimize.execution.dask", "optimize.study", "optimize.checkpoint",
+                                    "optimize.aca"])
 def test_the_evaluation_path_does_not_import_the_physics(graph, module):
     """The FMU interface and everything the optimiser evaluates through knows the FMU by its
     model description only (the physics runs inside the FMU)."""
