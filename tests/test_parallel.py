@@ -202,9 +202,10 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
         peaks = {name: peak["per_speed"] for name, peak in unbalanced["peak_outputs"].items()}
         study = run_study(Study(study_config, tmp_path, unbalanced[config["objective"]], peaks), KillingBackend())
         assert evaluator.pool_rebuilds >= 1
-        # what the command line adds at the end
+        # what the finishing phase adds at the end (optimize.workflow)
         study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
         study.annotations["order_analysis"] = order_analyses(fmu_path, study.config, study.results())
+        study.finished = True
         study.save()
     assert (tmp_path / "results.json").read_bytes() == reference_results
     assert study.done
