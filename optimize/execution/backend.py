@@ -32,17 +32,31 @@ class Future:
     ``waitables`` gives the concurrent.futures behind it, if any, so that a caller can wait for
     the first of several to finish (:meth:`MapBackend.next_completed`)."""
 
-    def __init__(self, collect: Callable[[], Any], waitables: Callable[[], Iterable] = tuple):
-        self._collect, self.waitables = collect, waitables
+    def __init__(self, collect: Callable[[], Any], waitables: Callable[[], Iterable] = tuple,
+                 finish: Callable[[Any], Any] | None = None):
+        self._collect, self.waitables, self._finish = collect, waitables, finish
         self._value, self._done = None, False
+
+    @classmethod
+    def done(cls, value) -> Future:
+        """Work already done (in this process)."""
+        future = cls(tuple)
+        future._value, future._done = value, True
+        return future
 
     def result(self):
         if not self._done:
-            self._value, self._done, self._collect = self._collect(), True, None
+            value = self._collect()
+            self._value = value if self._finish is None else self._finish(value)
+            self._done, self._collect = True, None
         return self._value
 
     def then(self, function: Callable[[Any], Any]) -> Future:
-        """A Future of ``function(result)``, waiting on the same work."""
+        """A Future of ``function(result)`` of a Future not yet asked for, on the same work."""
+        if self._done:
+            return Future.done(function(self._value))
+        if self._finish is None:
+            return Future(self._collect, self.waitables, function)
         return Future(lambda: function(self.result()), self.waitables)
 
 
@@ -190,4 +204,4 @@ class SerialBackend(MapBackend):
     def _map(self, task: str, chunks: list) -> Future:
         if task != ADVANCE:  # evaluate and describe are the given functions, never mapped
             raise NotImplementedError(task)
-        return Future(lambda: [advance_runs(chunk, self.evaluate, self._describe) for chunk in chunks])
+        return Future.done([advance_runs(chunk, self.evaluate, self._describe) for chunk in chunks])

@@ -202,8 +202,11 @@ class InProcessBackend(_LocalBackend):
         return []
 
     def _map(self, task: str, chunks: list) -> Future:
-        evaluator = self._evaluator
-        return Future(lambda: [run_task(evaluator, task, chunk) for chunk in chunks])
+        """Done here and now (as the generations of a study without workers are)."""
+        results = []
+        for chunk in chunks:
+            results.append(run_task(self._evaluator, task, chunk))
+        return Future.done(results)
 
     def close(self) -> None:
         if self._evaluator is not None:
