@@ -122,11 +122,12 @@ def optimise(args) -> int:
         raise UsageError(str(error)) from None
 
 
-def execute(args, fmu: Path, out: Path, started: float, **study) -> int:
+def execute(args, fmu: Path, out: Path, started: float, **start) -> int:
+    """``start``: the new study's ``config`` or the resumed ``study``, and the ``interface``."""
     def progress(study: Study) -> Progress:
         return Progress(study.config.iterations, study.completed_round() - 1, not args.no_progress)
 
-    results, wall = workflow.execute(fmu, out, **study, workers=args.workers, scheduler=args.scheduler,
+    results, wall = workflow.execute(fmu, out, **start, workers=args.workers, scheduler=args.scheduler,
                                      progress=progress, command=sys.argv, started=started)
     print(report.summary(results, wall))
     print(f"\nResults in {out}/: results.json, table2.md, table2.csv, convergence_*.png, orders*.png")
