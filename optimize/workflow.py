@@ -27,7 +27,7 @@ from . import orders, report
 from .designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
-from .io import atomic_write_bytes, atomic_write_json, file_sha256
+from .io import atomic_write_json, file_sha256
 from .study import Study, StudyConfig, StudyError, run_study
 
 REFERENCE_STARTS = 20  # local solves behind the certified optimum drawn in the convergence figures
@@ -149,11 +149,7 @@ def write_outputs(study: Study, run_info: dict) -> dict:
     out = study.out
     study.finished = True
     results = study.results()
-    report.write_outputs(results, out)
-    analyses = study.annotations["order_analysis"]
-    for analysis in (a for a in analyses if "designs" in a):
-        name = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
-        atomic_write_bytes(out / name, orders.orders_figure(analysis))
+    report.write_outputs(results, out)  # Table 2, the convergence and order figures, report.html
     atomic_write_json(out / "run_info.json", run_info)
     study.save()
     return results
