@@ -1,6 +1,8 @@
 /*
- * EngineMount_bridge.so: runs the FMU's Python model for the FMI 2.0 calls that the loader
- * (loader.c) forwards, once an interpreter runs in the process.
+ * <id>_bridge.so (EngineMount_bridge.so): runs the FMU's Python model for the FMI 2.0 calls that
+ * the loader (loader.c) forwards, once an interpreter runs in the process. Nothing here is
+ * specific to EngineMount: any pythonfmu slave runs through it. Its Python half is
+ * resources/fmu_bridge_helpers.py (fmu_src/native/fmu_bridge_helpers.py).
  *
  * The Python side is pythonfmu's contract, so that the same model also runs under pythonfmu's
  * stock binary (win64, or a build without a C compiler):
@@ -45,12 +47,13 @@
 #include <string.h>
 
 #include "fmi2FunctionTypes.h"
-#include "engine_mount_bridge.h"
+#include "fmu_bridge.h"
 
 #define EXPORT __attribute__((visibility("default")))
 #define INSTANCE_MAGIC 0x454d4931u /* "EMI1" */
 #define STATE_MAGIC 0x454d5331u    /* "EMS1" */
 #define MESSAGE_SIZE 4096
+#define HELPERS_FILE "fmu_bridge_helpers.py" /* in resources/: fmu_src/native/fmu_bridge_helpers.py */
 
 /* -- per process (per copy of this library): interned names, the helpers, the model class ------- */
 enum {
@@ -69,73 +72,6 @@ static PyObject *helper_load, *helper_describe, *empty_tuple;
 static PyObject *model_class;
 static char **known_categories; /* the model's log categories (modelDescription.xml LogCategories) */
 static size_t n_known_categories;
-
-/* Helpers in Python: run once per process; what is easier said in Python than in C. */
-static const char HELPERS[] =
-    "import importlib, os, site, sys, traceback\n"
-    "\n"
-    "class StartError(Exception):\n"
-    "    \"\"\"The model cannot start for a reason its message explains fully (no traceback).\"\"\"\n"
-    "\n"
-    "def load(resources, site_dirs, started_python, model_identifier, install_hint):\n"
-    "    if started_python:\n"
-    "        sys._engine_mount_embedded = True  # later FMU copies in this process see the same interpreter\n"
-    "    embedded = getattr(sys, '_engine_mount_embedded', False)\n"
-    "    if embedded:\n"
-    "        for directory in site_dirs:\n"
-    "            if directory not in sys.path:\n"
-    "                site.addsitedir(directory)\n"
-    "    with open(os.path.join(resources, 'slavemodule.txt'), encoding='utf-8') as handle:\n"
-    "        module_name = handle.readline().strip()\n"
-    "    if module_name not in sys.modules and resources not in sys.path:\n"
-    "        sys.path.insert(0, resources)\n"
-    "    try:\n"
-    "        module = importlib.import_module(module_name)\n"
-    "    except ModuleNotFoundError as error:\n"
-    "        missing = (error.name or '').partition('.')[0]\n"
-    "        if not missing or any(os.path.exists(os.path.join(resources, missing + end)) for end in ('', '.py')):\n"
-    "            raise\n"
-    "        raise StartError(missing_package(model_identifier, missing, error, resources, site_dirs, embedded,\n"
-    "                                         install_hint)) from None\n"
-    "    best, depth = None, 0\n"
-    "    for value in list(vars(module).values()):\n"
-    "        if isinstance(value, type):\n"
-    "            chain = [k.__name__ for k in value.__mro__]\n"
-    "            if 'Fmi2Slave' in chain and chain.index('Fmi2Slave') > depth:\n"
-    "                best, depth = value, chain.index('Fmi2Slave')\n"
-    "    if best is None:\n"
-    "        raise StartError(f'{module_name} (resources/slavemodule.txt) has no subclass of pythonfmu.Fmi2Slave')\n"
-    "    return best, tuple(str(c) for c in (getattr(best, 'log_categories', None) or ()))\n"
-    "\n"
-    "def missing_package(model, missing, error, resources, site_dirs, embedded, install_hint):\n"
-    "    requirement = missing\n"
-    "    try:\n"
-    "        with open(os.path.join(resources, 'requirements.txt'), encoding='utf-8') as handle:\n"
-    "            for line in handle:\n"
-    "                line = line.strip()\n"
-    "                name = line\n"
-    "                for mark in '<>=!~;[ ':\n"
-    "                    name = name.split(mark)[0]\n"
-    "                if name.lower() == missing.lower():\n"
-    "                    requirement = line\n"
-    "    except OSError:\n"
-    "        pass\n"
-    "    version = sys.version.split()[0]\n"
-    "    if embedded:\n"
-    "        searched = ', '.join(site_dirs) or 'no directory'\n"
-    "        python = install_hint or os.path.join(sys.base_prefix, 'bin', 'python' + version.rpartition('.')[0])\n"
-    "        return (f\"{model} needs {missing}, which the Python {version} at {sys.base_prefix} cannot import \"\n"
-    "                f\"({error}; packages searched in: {searched}); install it with `{python} -m pip install \"\n"
-    "                f\"'{requirement}'`, or point ENGINE_MOUNT_PYTHON_PATH at a site-packages directory that has it\")\n"
-    "    return (f\"{model} needs {missing}, which this process's Python {version} ({sys.executable}) cannot import \"\n"
-    "            f\"({error}); install it with `{sys.executable} -m pip install '{requirement}'`\")\n"
-    "\n"
-    "def describe(error):\n"
-    "    if isinstance(error, StartError):\n"
-    "        return str(error)\n"
-    "    text = ''.join(traceback.format_exception_only(type(error), error)).strip()\n"
-    "    stack = ''.join(traceback.format_tb(error.__traceback__)).rstrip()\n"
-    "    return text + ('\\nTraceback (most recent call last):\\n' + stack if stack else '')\n";
 
 /* -- an instance ----------------------------------------------------------------------------------- */
 typedef struct {
@@ -402,8 +338,42 @@ static int model_usable(Instance *in, const char *fmi_call, int in_error_state_t
     PyGILState_Release(gil);                                                                        \
     return status;
 
+/* Runs resources/fmu_bridge_helpers.py in a namespace of its own (new reference; NULL: logged).
+ * Run, not imported: each copy of this library keeps its own helpers, whatever else the process
+ * has imported or another FMU has shipped under the same name. */
+static PyObject *run_helpers(const char *resources, Instance *in)
+{
+    PyObject *path = PyUnicode_FromFormat("%s/" HELPERS_FILE, resources);
+    PyObject *namespace = PyDict_New();
+    PyObject *io = PyImport_ImportModule("io");
+    PyObject *file = path && io ? PyObject_CallMethod(io, "open_code", "O", path) : NULL;
+    PyObject *source = file ? PyObject_CallMethod(file, "read", NULL) : NULL;
+    if (file) {
+        PyObject *closed = PyObject_CallMethod(file, "close", NULL);
+        Py_XDECREF(closed);
+    }
+    PyObject *code = source ? Py_CompileStringObject(PyBytes_AsString(source), path, Py_file_input, NULL, -1) : NULL;
+    PyObject *name = PyUnicode_FromString("fmu_bridge_helpers");
+    PyObject *done = NULL;
+    if (code && namespace && name && PyDict_SetItemString(namespace, "__builtins__", PyEval_GetBuiltins()) == 0
+        && PyDict_SetItemString(namespace, "__name__", name) == 0 && PyDict_SetItemString(namespace, "__file__", path) == 0)
+        done = PyEval_EvalCode(code, namespace, namespace);
+    Py_XDECREF(name);
+    if (!done) {
+        report_exception(in, "fmi2Instantiate (resources/" HELPERS_FILE ")");
+        Py_CLEAR(namespace);
+    }
+    Py_XDECREF(done);
+    Py_XDECREF(code);
+    Py_XDECREF(source);
+    Py_XDECREF(file);
+    Py_XDECREF(io);
+    Py_XDECREF(path);
+    return namespace;
+}
+
 /* -- first use in this process ---------------------------------------------------------------------- */
-static int prepare_process(const EngineMountStart *start, Instance *in)
+static int prepare_process(const FmuBridgeStart *start, Instance *in)
 {
     if (!names[0]) {
         for (int k = 0; k < N_NAMES; ++k) {
@@ -411,22 +381,22 @@ static int prepare_process(const EngineMountStart *start, Instance *in)
             if (!names[k]) return 0;
         }
         empty_tuple = PyTuple_New(0);
-        PyObject *namespace = PyDict_New();
-        if (!empty_tuple || !namespace) return 0;
-        if (PyDict_SetItemString(namespace, "__builtins__", PyEval_GetBuiltins()) < 0) return 0;
-        PyObject *done = PyRun_String(HELPERS, Py_file_input, namespace, namespace);
-        if (!done) {
-            report_exception(in, "fmi2Instantiate (bridge helpers)");
-            Py_DECREF(namespace);
-            return 0;
-        }
-        Py_DECREF(done);
+        if (!empty_tuple) return 0;
+    }
+    if (!helper_load || !helper_describe) { /* again at a later instantiation if it failed */
+        PyObject *namespace = run_helpers(start->resources, in);
+        if (!namespace) return 0;
         helper_load = PyDict_GetItemString(namespace, "load");
         helper_describe = PyDict_GetItemString(namespace, "describe");
         Py_XINCREF(helper_load);
         Py_XINCREF(helper_describe);
         Py_DECREF(namespace);
-        if (!helper_load || !helper_describe) return 0;
+        if (!helper_load || !helper_describe) {
+            Py_CLEAR(helper_load);
+            Py_CLEAR(helper_describe);
+            log_text(in, fmi2Error, "fmi2Instantiate: resources/" HELPERS_FILE " defines no load() or describe()");
+            return 0;
+        }
     }
     if (model_class) return 1;
     PyObject *dirs = PyList_New(0);
@@ -514,7 +484,7 @@ static void destroy(Instance *in)
     free(in);
 }
 
-static fmi2Component instantiate(const EngineMountStart *start, fmi2String instance_name,
+static fmi2Component instantiate(const FmuBridgeStart *start, fmi2String instance_name,
                                  const fmi2CallbackFunctions *functions, fmi2Boolean visible, fmi2Boolean logging_on)
 {
     Instance *in = calloc(1, sizeof *in);
@@ -1051,8 +1021,8 @@ static fmi2Status deserialize_fmu_state(fmi2Component c, const fmi2Byte bytes[],
 }
 
 /* -- the table the loader asks for --------------------------------------------------------------------- */
-static const EngineMountBridge BRIDGE = {
-    ENGINE_MOUNT_BRIDGE_ABI,
+static const FmuBridge BRIDGE = {
+    FMU_BRIDGE_ABI,
     instantiate,
     free_instance,
     set_debug_logging,
@@ -1080,7 +1050,7 @@ static const EngineMountBridge BRIDGE = {
     log_message,
 };
 
-EXPORT const EngineMountBridge *engine_mount_bridge(int abi)
+EXPORT const FmuBridge *fmu_bridge(int abi)
 {
-    return abi == ENGINE_MOUNT_BRIDGE_ABI ? &BRIDGE : NULL;
+    return abi == FMU_BRIDGE_ABI ? &BRIDGE : NULL;
 }

@@ -20,7 +20,7 @@
  *
  * Built by optimize/fmu/build.py (engine-mount build-fmu, python build_fmu.py):
  *   cc -std=c11 -O2 -fPIC -shared -fvisibility=hidden -I<Python include> -I<FMI 2.0 headers>
- *      -DENGINE_MOUNT_MODEL_IDENTIFIER='"EngineMount"' -DENGINE_MOUNT_GUID='"{...}"'
+ *      -DFMU_MODEL_IDENTIFIER='"EngineMount"' -DFMU_GUID='"{...}"'
  *      loader.c -o EngineMount.so -ldl -lpthread
  * Python.h is included for PyConfig, PyStatus and the version numbers only: every Python function
  * is called through a pointer from dlsym().
@@ -40,13 +40,13 @@
 #include <Python.h>
 
 #include "fmi2Functions.h"
-#include "engine_mount_bridge.h"
+#include "fmu_bridge.h"
 
-#ifndef ENGINE_MOUNT_MODEL_IDENTIFIER
-#error "define ENGINE_MOUNT_MODEL_IDENTIFIER (the modelIdentifier of modelDescription.xml)"
+#ifndef FMU_MODEL_IDENTIFIER
+#error "define FMU_MODEL_IDENTIFIER (the modelIdentifier of modelDescription.xml)"
 #endif
-#ifndef ENGINE_MOUNT_GUID
-#error "define ENGINE_MOUNT_GUID (the guid of modelDescription.xml)"
+#ifndef FMU_GUID
+#error "define FMU_GUID (the guid of modelDescription.xml)"
 #endif
 
 #define STRINGIFY_(x) #x
@@ -60,7 +60,7 @@
 
 /* -- what the first successful start leaves for every later instance ------------------------- */
 static pthread_mutex_t start_lock = PTHREAD_MUTEX_INITIALIZER;
-static const EngineMountBridge *bridge;  /* non-NULL once an interpreter runs and the bridge is loaded */
+static const FmuBridge *bridge;  /* non-NULL once an interpreter runs and the bridge is loaded */
 static int loader_started_python;         /* this copy of the loader initialised the interpreter */
 
 /* -- logging before an instance exists ---------------------------------------------------------- */
@@ -74,7 +74,7 @@ static void log_error(const fmi2CallbackFunctions *functions, fmi2String instanc
     if (!functions || !functions->logger) return;
     char *escaped = escape_message(message);
     functions->logger(functions->componentEnvironment, instance_name ? instance_name : "", fmi2Error,
-                      "logStatusError", escaped ? escaped : "EngineMount: out of memory");
+                      "logStatusError", escaped ? escaped : FMU_MODEL_IDENTIFIER ": out of memory");
     free(escaped);
 }
 
@@ -400,9 +400,11 @@ static int start(const PythonEnvironment *env, char *why, size_t n)
     if (!load_api(python, &api, where, why, n)) return 0;
     const char *version = api.get_version();
     if (!version_matches(version)) {
-        snprintf(why, n, "EngineMount's binary was built for Python %s, but the Python in %s is %.40s; run it in "
-                 "a Python %s process, or rebuild the FMU (engine-mount build-fmu) with this one", PYTHON_VERSION, where,
-                 version, PYTHON_VERSION);
+        /* the version number only ("3.12.1", not the build and compiler text after it), so the
+         * message is whole whatever Py_GetVersion appends */
+        snprintf(why, n, "%s's binary was built for Python %s, but the Python in %s is %.*s; run it in a Python %s "
+                 "process, or rebuild the FMU (engine-mount build-fmu) with this one", FMU_MODEL_IDENTIFIER,
+                 PYTHON_VERSION, where, (int)strcspn(version, " "), version, PYTHON_VERSION);
         return 0;
     }
     if (!api.is_initialized()) {
@@ -417,20 +419,20 @@ static int start(const PythonEnvironment *env, char *why, size_t n)
 
     char directory[PATH_MAX], path[PATH_MAX + 64];
     if (!own_directory(directory, sizeof directory)) {
-        snprintf(why, n, "cannot tell where %s.so itself is (dladdr failed)", ENGINE_MOUNT_MODEL_IDENTIFIER);
+        snprintf(why, n, "cannot tell where %s.so itself is (dladdr failed)", FMU_MODEL_IDENTIFIER);
         return 0;
     }
-    snprintf(path, sizeof path, "%s/%s" BRIDGE_SUFFIX, directory, ENGINE_MOUNT_MODEL_IDENTIFIER);
+    snprintf(path, sizeof path, "%s/%s" BRIDGE_SUFFIX, directory, FMU_MODEL_IDENTIFIER);
     void *library = dlopen(path, RTLD_NOW | RTLD_LOCAL);  /* never closed: it holds Python objects */
     if (!library) {
         snprintf(why, n, "cannot load %s: %s", path, dlerror());
         return 0;
     }
-    EngineMountBridgeEntry *entry = NULL;
-    *(void **)(&entry) = dlsym(library, ENGINE_MOUNT_BRIDGE_ENTRY);
-    const EngineMountBridge *table = entry ? entry(ENGINE_MOUNT_BRIDGE_ABI) : NULL;
-    if (!table || table->abi != ENGINE_MOUNT_BRIDGE_ABI) {
-        snprintf(why, n, "%s is not the bridge of this loader (ABI %d expected)", path, ENGINE_MOUNT_BRIDGE_ABI);
+    FmuBridgeEntry *entry = NULL;
+    *(void **)(&entry) = dlsym(library, FMU_BRIDGE_ENTRY);
+    const FmuBridge *table = entry ? entry(FMU_BRIDGE_ABI) : NULL;
+    if (!table || table->abi != FMU_BRIDGE_ABI) {
+        snprintf(why, n, "%s is not the bridge of this loader (ABI %d expected)", path, FMU_BRIDGE_ABI);
         return 0;
     }
     bridge = table;
@@ -449,13 +451,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     void *caller = __builtin_return_address(0); /* who instantiates: see defer_initialization_errors */
     if (fmuType != fmi2CoSimulation) {
         log_error(functions, instanceName, "%s is a co-simulation FMU; fmi2Instantiate was asked for model exchange",
-                  ENGINE_MOUNT_MODEL_IDENTIFIER);
+                  FMU_MODEL_IDENTIFIER);
         return NULL;
     }
-    if (!fmuGUID || strcmp(fmuGUID, ENGINE_MOUNT_GUID) != 0) {
+    if (!fmuGUID || strcmp(fmuGUID, FMU_GUID) != 0) {
         log_error(functions, instanceName, "GUID %s does not match this binary's %s: the modelDescription.xml and "
-                  "binaries/ are of different builds of %s", fmuGUID ? fmuGUID : "(null)", ENGINE_MOUNT_GUID,
-                  ENGINE_MOUNT_MODEL_IDENTIFIER);
+                  "binaries/ are of different builds of %s", fmuGUID ? fmuGUID : "(null)", FMU_GUID,
+                  FMU_MODEL_IDENTIFIER);
         return NULL;
     }
     char resources[PATH_MAX];
@@ -476,9 +478,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     pthread_mutex_unlock(&start_lock);
     fmi2Component component = NULL;
     if (!started) {
-        log_error(functions, instanceName, "%s cannot start Python: %s", ENGINE_MOUNT_MODEL_IDENTIFIER, why);
+        log_error(functions, instanceName, "%s cannot start Python: %s", FMU_MODEL_IDENTIFIER, why);
     } else {
-        EngineMountStart start_info = {ENGINE_MOUNT_MODEL_IDENTIFIER, resources, env->site_dirs,
+        FmuBridgeStart start_info = {FMU_MODEL_IDENTIFIER, resources, env->site_dirs,
                                        loader_started_python, env->executable, defer_initialization_errors(caller)};
         component = bridge->instantiate(&start_info, instanceName, functions, visible, loggingOn);
     }
@@ -592,7 +594,7 @@ static fmi2Status unsupported(fmi2Component c, const char *what)
 {
     if (bridge && c) {
         char message[256];
-        snprintf(message, sizeof message, "%s is not supported by %s", what, ENGINE_MOUNT_MODEL_IDENTIFIER);
+        snprintf(message, sizeof message, "%s is not supported by %s", what, FMU_MODEL_IDENTIFIER);
         bridge->log(c, fmi2Error, "logStatusError", message);
     }
     return fmi2Error;
@@ -650,4 +652,63 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
 {
     (void)s, (void)value;
     return bridge && c ? fmi2Discard : fmi2Error;
+}
+
+/* -- Model Exchange: not provided (modelDescription.xml has no <ModelExchange>) ------------------------ */
+/* Some loaders (fmuloader) bind every FMI 2.0 symbol when they open the library, whichever interface
+ * they will use; without these the library fails to load there with "undefined symbol". Each
+ * refuses with fmi2Error and says why, as FMI 2.0 asks of a function an FMU does not support. */
+#define MODEL_EXCHANGE_ONLY(call) unsupported(c, call " (Model Exchange; this FMU provides co-simulation only)")
+
+fmi2Status fmi2EnterEventMode(fmi2Component c) { return MODEL_EXCHANGE_ONLY("fmi2EnterEventMode"); }
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo)
+{
+    (void)eventInfo;
+    return MODEL_EXCHANGE_ONLY("fmi2NewDiscreteStates");
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { return MODEL_EXCHANGE_ONLY("fmi2EnterContinuousTimeMode"); }
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation)
+{
+    (void)noSetFMUStatePriorToCurrentPoint, (void)enterEventMode, (void)terminateSimulation;
+    return MODEL_EXCHANGE_ONLY("fmi2CompletedIntegratorStep");
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
+{
+    (void)time;
+    return MODEL_EXCHANGE_ONLY("fmi2SetTime");
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx)
+{
+    (void)x, (void)nx;
+    return MODEL_EXCHANGE_ONLY("fmi2SetContinuousStates");
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx)
+{
+    (void)derivatives, (void)nx;
+    return MODEL_EXCHANGE_ONLY("fmi2GetDerivatives");
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni)
+{
+    (void)eventIndicators, (void)ni;
+    return MODEL_EXCHANGE_ONLY("fmi2GetEventIndicators");
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx)
+{
+    (void)x, (void)nx;
+    return MODEL_EXCHANGE_ONLY("fmi2GetContinuousStates");
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx)
+{
+    (void)x_nominal, (void)nx;
+    return MODEL_EXCHANGE_ONLY("fmi2GetNominalsOfContinuousStates");
 }

@@ -48,7 +48,8 @@ from .native_host import find_compiler, fmi_headers, python_embedding
 SOURCE = Path(fmu_src.__file__).resolve().parent  # the physics package, installed or in a checkout
 PHYSICS_MODULES = ("__init__", "parameters", "pressure", "mounts", "forces", "rk4", "model", "simulation")
 NATIVE_SOURCE = SOURCE / "native"
-NATIVE_FILES = ("loader.c", "bridge.c", "engine_mount_bridge.h")
+NATIVE_FILES = ("loader.c", "bridge.c", "fmu_bridge.h", "fmu_bridge_helpers.py")
+BRIDGE_HELPERS = "resources/fmu_bridge_helpers.py"  # the bridge's Python half, run by bridge.c
 PYTHON_ENVIRONMENT = "resources/python-environment.txt"  # read by the loader (loader.c)
 BINARY_CHOICES = ("auto", "native", "stock")
 # What the FMU's Python code imports: shipped as resources/requirements.txt for `pythonfmu deploy`.
@@ -264,7 +265,7 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
     common = [compiler, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wno-format-truncation",
               "-I", str(include), "-I", str(fmi_headers())]
     commands = [
-        common + [f'-DENGINE_MOUNT_MODEL_IDENTIFIER="{model_identifier}"', f'-DENGINE_MOUNT_GUID="{guid}"',
+        common + [f'-DFMU_MODEL_IDENTIFIER="{model_identifier}"', f'-DFMU_GUID="{guid}"',
                   str(NATIVE_SOURCE / "loader.c"), "-o", str(loader), "-ldl", "-lpthread"],
         common + [str(NATIVE_SOURCE / "bridge.c"), "-o", str(bridge)],
     ]
@@ -277,6 +278,7 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
             raise NativeBinaryUnavailable(f"{shlex.join(command)} failed:\n{result.stderr.strip()}")
     return {f"binaries/linux64/{loader.name}": loader.read_bytes(),
             f"binaries/linux64/{bridge.name}": bridge.read_bytes(),
+            BRIDGE_HELPERS: (NATIVE_SOURCE / "fmu_bridge_helpers.py").read_bytes(),
             PYTHON_ENVIRONMENT: python_environment_text(model_identifier).encode("utf-8")}
 
 

@@ -1,24 +1,27 @@
 /*
- * The interface between the two libraries of EngineMount.fmu's own Linux binary.
+ * The interface between the two libraries of the own Linux binary of a Python FMU (EngineMount.fmu,
+ * and any pythonfmu FMU the project builds, such as the system example's SpeedProfile.fmu):
  *
- *   binaries/linux64/EngineMount.so         loader.c: the FMI 2.0 entry points; no libpython symbol,
- *                                           so it always loads; finds or starts an interpreter
- *   binaries/linux64/EngineMount_bridge.so  bridge.c: the Python C API; dlopen()ed by the loader
- *                                           once an interpreter is in the process
+ *   binaries/linux64/<id>.so         loader.c: the FMI 2.0 entry points; no libpython symbol,
+ *                                    so it always loads; finds or starts an interpreter
+ *   binaries/linux64/<id>_bridge.so  bridge.c: the Python C API; dlopen()ed by the loader
+ *                                    once an interpreter is in the process
+ *   resources/fmu_bridge_helpers.py  the bridge's Python helpers (loading the slave class, error
+ *                                    texts), run once per process by each copy of the bridge
  *
  * The loader calls the bridge through the table below, obtained from the bridge's only exported
- * symbol ENGINE_MOUNT_BRIDGE_ENTRY. Both are compiled from this repository by optimize/fmu/build.py.
+ * symbol FMU_BRIDGE_ENTRY. Both are compiled from this repository by optimize/fmu/build.py.
  */
-#ifndef ENGINE_MOUNT_BRIDGE_H
-#define ENGINE_MOUNT_BRIDGE_H
+#ifndef FMU_BRIDGE_H
+#define FMU_BRIDGE_H
 
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2FunctionTypes.h"
 
-#define ENGINE_MOUNT_BRIDGE_ABI 1
-#define ENGINE_MOUNT_BRIDGE_ENTRY "engine_mount_bridge"
+#define FMU_BRIDGE_ABI 1
+#define FMU_BRIDGE_ENTRY "fmu_bridge"
 
 /* What the loader found out before the first Python call of an instance. */
 typedef struct {
@@ -28,15 +31,15 @@ typedef struct {
     int started_python;             /* 1: the loader initialised the interpreter (host without Python) */
     const char *install_hint;       /* interpreter to suggest for `-m pip install`, may be "" */
     int defer_initialization_errors; /* 1: errors before the first fmi2DoStep are returned by it (libcosim) */
-} EngineMountStart;
+} FmuBridgeStart;
 
-typedef fmi2Component EngineMountInstantiate(const EngineMountStart *start, fmi2String instanceName,
+typedef fmi2Component FmuBridgeInstantiate(const FmuBridgeStart *start, fmi2String instanceName,
                                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
                                              fmi2Boolean loggingOn);
 
 typedef struct {
     int abi;
-    EngineMountInstantiate *instantiate;
+    FmuBridgeInstantiate *instantiate;
     fmi2FreeInstanceTYPE *free_instance;
     fmi2SetDebugLoggingTYPE *set_debug_logging;
     fmi2SetupExperimentTYPE *setup_experiment;
@@ -62,9 +65,9 @@ typedef struct {
     fmi2GetRealStatusTYPE *get_real_status;
     /* Logs through the instance's logger (the loader's messages for functions it answers itself). */
     void (*log)(fmi2Component c, fmi2Status status, const char *category, const char *message);
-} EngineMountBridge;
+} FmuBridge;
 
-typedef const EngineMountBridge *EngineMountBridgeEntry(int abi);
+typedef const FmuBridge *FmuBridgeEntry(int abi);
 
 /* FMI 2.0 (2.1.5): the logger's message is printf-like and '#' starts a variable reference, so
  * literal '%' and '#' are doubled. Both libraries log; each gets its own copy of this function.
