@@ -138,6 +138,8 @@ class EngineMount(Fmi2Slave):
         self._overrides = {}
         self._version = 0
         self._key_version, self._key = 0, _model.DEFAULTS_KEY
+        self._omega_given = False  # the host set omega before the end of initialisation
+        self._awaiting_speed = False  # the steady state waits for the first step's speed (_speed_at_start)
 
     # -- variable access by value reference ------------------------------------------------------
     def _get(self, vrs, kind):
@@ -170,6 +172,12 @@ class EngineMount(Fmi2Slave):
                 refused = True
                 continue
             if running and vr in _PARAMETER_VRS:
+                if vr not in _TUNABLE and value == self._values[vr]:
+                    # FMI 2.0 forbids changing a fixed parameter here, not restating it: hosts that set
+                    # every start value again after initialisation (gemseo-fmu) must not be refused
+                    self.log(f"{_NAMES[vr]} is a fixed parameter; the unchanged value {value!r} set after "
+                             "initialisation is accepted", Fmi2Status.ok, "logAll")
+                    continue
                 if vr not in _TUNABLE:
                     self._report(f"{_NAMES[vr]} is a fixed parameter: set it before initialisation or after "
                                  f"fmi2Reset; value {value!r} ignored")
@@ -179,6 +187,8 @@ class EngineMount(Fmi2Slave):
             if vr in _NON_DESIGN_VRS:
                 self._overrides[_NAMES[vr]] = value
                 self._version += 1
+            if vr == _OMEGA_VR and not running:
+                self._omega_given = True
             self._values[vr] = value
         return Fmi2Status.error if refused else None
 
@@ -242,7 +252,27 @@ class EngineMount(Fmi2Slave):
             self._fail(f"Initialisation failed unexpectedly: {error!r}\n{traceback.format_exc(limit=4)}")
             return Fmi2Status.error
         self._outputs_current = False
+        self._awaiting_speed = not self._omega_given and self._simulation.steady_start
         return None
+
+    def _speed_at_start(self, simulation):
+        """The simulation to step when the host never set omega before the end of initialisation.
+
+        A host that connects omega to another FMU's output may deliver it only with the first step
+        (fmpy.ssp sets every connected input to 0 there, libcosim and ecos to the source's value at
+        initialisation). Then the start value is no speed the engine had, so the steady state starts
+        at the speed of the first step instead; while that speed is 0 the engine is stopped (the
+        block at rest, exactly what a steady start at 0 is) and the start waits for the first step
+        with a speed. settle_time counts from that start. docs/fmi-tools.md, "omega in a system"."""
+        omega = self._values[_OMEGA_VR]
+        if omega == simulation.omega:
+            self._awaiting_speed = omega == 0.0
+            return simulation
+        parameters = dict(zip(_PARAMETER_NAMES, self._values[:_N_PARAMETERS]))
+        started = Simulation(parameters, omega=omega, start_time=simulation.time)
+        self._pending = {}  # the new start has them all
+        self._awaiting_speed = omega == 0.0
+        return started
 
     def _fail(self, message: str) -> None:
         self._error = message
@@ -277,6 +307,8 @@ class EngineMount(Fmi2Slave):
                          "the step was not taken")
             return self._refusal()
         try:
+            if self._awaiting_speed:
+                simulation = self._simulation = self._speed_at_start(simulation)
             if self._pending:
                 pending, self._pending = self._pending, {}
                 try:
@@ -309,6 +341,7 @@ class EngineMount(Fmi2Slave):
             "error": self._error,
             "start_time": self._start_time,
             "pending": dict(self._pending),
+            "awaiting_speed": self._awaiting_speed,
         }
 
     def _set_fmu_state(self, state):
@@ -321,6 +354,7 @@ class EngineMount(Fmi2Slave):
         self._error = state["error"]
         self._start_time = state["start_time"]
         self._pending = dict(state["pending"])
+        self._awaiting_speed = bool(state.get("awaiting_speed", False))
         self._outputs_current = True
 
     @staticmethod
