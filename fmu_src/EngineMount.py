@@ -183,6 +183,8 @@ class EngineMount(Fmi2Slave):
                                  f"fmi2Reset; value {value!r} ignored")
                     refused = True
                     continue
+                if value == self._values[vr] and _NAMES[vr] not in self._pending:
+                    continue  # restated, not changed: a retune would leave the periodic orbit for nothing
                 self._pending[_NAMES[vr]] = value
             if vr in _NON_DESIGN_VRS:
                 self._overrides[_NAMES[vr]] = value
