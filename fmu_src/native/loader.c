@@ -64,7 +64,7 @@ static const FmuBridge *bridge;  /* non-NULL once an interpreter runs and the br
 static int loader_started_python;         /* this copy of the loader initialised the interpreter */
 
 /* -- logging before an instance exists ---------------------------------------------------------- */
-static void log_error(const fmi2CallbackFunctions *functions, fmi2String instance_name, const char *format, ...)
+__attribute__((unused)) static void log_error(const fmi2CallbackFunctions *functions, fmi2String instance_name, const char *format, ...)
 {
     char message[MESSAGE_SIZE];
     va_list args;
@@ -82,7 +82,7 @@ static void log_error(const fmi2CallbackFunctions *functions, fmi2String instanc
 static int own_directory(char *out, size_t size)
 {
     Dl_info info;
-    if (!dladdr((void *)&fmi2Instantiate, &info) || !info.dli_fname) return 0;
+    if (!dladdr((void *)&own_directory, &info) || !info.dli_fname) return 0;
     char resolved[PATH_MAX];
     if (!realpath(info.dli_fname, resolved)) return 0;
     char *slash = strrchr(resolved, '/');
@@ -439,6 +439,7 @@ static int start(const PythonEnvironment *env, char *why, size_t n)
     return 1;
 }
 
+#ifndef FMU_LOADER_CORE_ONLY /* loader3.c includes what is above for its FMI 3.0 entry points */
 /* ================================ FMI 2.0 functions ================================================ */
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 
@@ -712,3 +713,5 @@ fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal
     (void)x_nominal, (void)nx;
     return MODEL_EXCHANGE_ONLY("fmi2GetNominalsOfContinuousStates");
 }
+
+#endif /* FMU_LOADER_CORE_ONLY */

@@ -48,7 +48,10 @@ from .native_host import find_compiler, fmi_headers, python_embedding
 SOURCE = Path(fmu_src.__file__).resolve().parent  # the physics package, installed or in a checkout
 PHYSICS_MODULES = ("__init__", "parameters", "pressure", "mounts", "forces", "rk4", "model", "simulation")
 NATIVE_SOURCE = SOURCE / "native"
-NATIVE_FILES = ("loader.c", "bridge.c", "fmu_bridge.h", "fmu_bridge_helpers.py")
+NATIVE_FILES = ("loader.c", "loader3.c", "bridge.c", "fmu_bridge.h", "fmu_bridge_helpers.py")
+FMI_VERSIONS = (2, 3)
+# where each FMI version puts the Linux binary (FMI 3.0 names platforms <arch>-<os>)
+LINUX_BINARIES = {2: "binaries/linux64", 3: "binaries/x86_64-linux"}
 BRIDGE_HELPERS = "resources/fmu_bridge_helpers.py"  # the bridge's Python half, run by bridge.c
 PYTHON_ENVIRONMENT = "resources/python-environment.txt"  # read by the loader (loader.c)
 BINARY_CHOICES = ("auto", "native", "stock")
@@ -210,6 +213,69 @@ def complete_model_description(xml_bytes: bytes, digest: str) -> bytes:
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
 
+FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+
+
+def fmi3_model_description(fmi2_xml: bytes) -> bytes:
+    """The FMI 3.0 model description of a completed FMI 2.0 one: the same variables (value
+    references, causality, variability, units, ranges, start values, descriptions), units, log
+    categories, default experiment and design space (FMI 3.0 Annotations), the GUID as the
+    instantiation token."""
+    old = ET.fromstring(fmi2_xml)
+    attributes = {"fmiVersion": "3.0", "instantiationToken": old.get("guid")}
+    for key in ("modelName", "description", "author", "version", "copyright", "license", "generationTool"):
+        if old.get(key) is not None:
+            attributes[key] = old.get(key)
+    attributes["variableNamingConvention"] = old.get("variableNamingConvention", "flat")
+    root = ET.Element("fmiModelDescription", attributes)
+    cs = old.find("CoSimulation")
+    ET.SubElement(root, "CoSimulation", modelIdentifier=cs.get("modelIdentifier"), needsExecutionTool="false",
+                  canHandleVariableCommunicationStepSize="true", canGetAndSetFMUState="true",
+                  canSerializeFMUState="true", hasEventMode="false")
+    for tag in ("UnitDefinitions", "LogCategories", "DefaultExperiment"):
+        if old.find(tag) is not None:
+            root.append(old.find(tag))
+    variables = ET.SubElement(root, "ModelVariables")
+    references = []
+    for scalar in old.find("ModelVariables").findall("ScalarVariable"):
+        kind = scalar[0]
+        references.append(scalar.get("valueReference"))
+        element = ET.SubElement(variables, FMI3_TYPES[kind.tag], name=scalar.get("name"),
+                                valueReference=scalar.get("valueReference"))
+        for key in ("description", "causality", "variability", "initial"):
+            if scalar.get(key) is not None:
+                element.set(key, scalar.get(key))
+        if kind.tag != "Real" and element.get("variability") == "continuous":
+            element.set("variability", "discrete")  # FMI 3.0: only floats are continuous
+        for key in ("unit", "min", "max"):
+            if kind.get(key) is not None:
+                element.set(key, kind.get(key))
+        if kind.get("start") is not None:
+            if kind.tag == "String":
+                ET.SubElement(element, "Start", value=kind.get("start"))
+            else:
+                element.set("start", kind.get("start"))
+    # FMI 3.0 requires one independent variable; the next free value reference, since the slave
+    # numbers its variables from 0 and the FMI 2.0 build has none (its time is implicit)
+    ET.SubElement(variables, "Float64", name="time", valueReference=str(len(references)), causality="independent",
+                  variability="continuous", description="Simulation time", unit="s")
+    structure = ET.SubElement(root, "ModelStructure")
+    for tag, new_tag in (("Outputs", "Output"), ("InitialUnknowns", "InitialUnknown")):
+        section = old.find("ModelStructure").find(tag)
+        for unknown in (list(section) if section is not None else []):
+            node = ET.SubElement(structure, new_tag, valueReference=references[int(unknown.get("index")) - 1])
+            if unknown.get("dependencies") is not None:
+                node.set("dependencies", unknown.get("dependencies"))
+    vendor = old.find("VendorAnnotations")
+    if vendor is not None:  # FMI 3.0 schema: Annotations come last
+        annotations = ET.SubElement(root, "Annotations")
+        for tool in vendor.findall("Tool"):
+            annotation = ET.SubElement(annotations, "Annotation", type=tool.get("name"))
+            annotation.extend(list(tool))
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
 # --- the FMU's own Linux binary (fmu_src/native/) ------------------------------------------------
 class NativeBinaryUnavailable(RuntimeError):
     """The FMU's own binary cannot be compiled here (not Linux, no compiler, no Python headers)."""
@@ -246,10 +312,12 @@ def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
     return "\n".join(lines) + "\n"
 
 
-def compile_native_binary(directory: Path, guid: str, model_identifier: str = MODEL_IDENTIFIER) -> dict[str, bytes]:
+def compile_native_binary(directory: Path, guid: str, model_identifier: str = MODEL_IDENTIFIER,
+                          fmi_version: int = 2) -> dict[str, bytes]:
     """Compile fmu_src/native/ for this machine and this interpreter: {archive name: content} of
     the two libraries and the environment file of the FMU ``model_identifier`` with ``guid``
-    (any pythonfmu FMU works). Raises NativeBinaryUnavailable with the reason."""
+    (any pythonfmu FMU works), with the FMI 2.0 entry points (loader.c) or the FMI 3.0 ones
+    (loader3.c, ``fmi_version=3``) over the same bridge. Raises NativeBinaryUnavailable with the reason."""
     if not sys.platform.startswith("linux"):
         raise NativeBinaryUnavailable(f"the FMU's own binary is built on Linux only (this is {sys.platform})")
     compiler = find_compiler()
@@ -266,7 +334,8 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
               "-I", str(include), "-I", str(fmi_headers())]
     commands = [
         common + [f'-DFMU_MODEL_IDENTIFIER="{model_identifier}"', f'-DFMU_GUID="{guid}"',
-                  str(NATIVE_SOURCE / "loader.c"), "-o", str(loader), "-ldl", "-lpthread"],
+                  str(NATIVE_SOURCE / ("loader3.c" if fmi_version == 3 else "loader.c")), "-o", str(loader),
+                  "-ldl", "-lpthread"],
         common + [str(NATIVE_SOURCE / "bridge.c"), "-o", str(bridge)],
     ]
     for command in commands:
@@ -276,8 +345,9 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
             raise NativeBinaryUnavailable(f"{compiler} cannot run: {error}") from None
         if result.returncode != 0:
             raise NativeBinaryUnavailable(f"{shlex.join(command)} failed:\n{result.stderr.strip()}")
-    return {f"binaries/linux64/{loader.name}": loader.read_bytes(),
-            f"binaries/linux64/{bridge.name}": bridge.read_bytes(),
+    binaries = LINUX_BINARIES[fmi_version]
+    return {f"{binaries}/{loader.name}": loader.read_bytes(),
+            f"{binaries}/{bridge.name}": bridge.read_bytes(),
             BRIDGE_HELPERS: (NATIVE_SOURCE / "fmu_bridge_helpers.py").read_bytes(),
             PYTHON_ENVIRONMENT: python_environment_text(model_identifier).encode("utf-8")}
 
@@ -285,14 +355,14 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
 ARCHIVE_DATE = (2020, 1, 1, 0, 0, 0)  # every entry's timestamp: the same sources give the same bytes
 
 
-def rewrite_fmu(source: Path, target: Path, replacements: dict[str, bytes], transform=None) -> None:
+def rewrite_fmu(source: Path, target: Path, replacements: dict[str, bytes], transform=None, keep=None) -> None:
     """Copy the FMU archive ``source`` to ``target``, with ``replacements`` ({archive name: content},
     new or replacing) and each entry's content passed through ``transform(name, data)``. The
     entries are sorted and carry one fixed timestamp, so that a rebuild of the same sources with
     the same interpreter is byte for byte the same FMU (``--resume`` compares FMUs by hash)."""
     with zipfile.ZipFile(source) as original:
         entries = {item.filename: (original.read(item.filename), item.external_attr) for item in original.infolist()
-                   if not item.is_dir()}
+                   if not item.is_dir() and (keep is None or keep(item.filename))}
     for name, data in replacements.items():
         entries[name] = (data, (0o755 if name.endswith(".so") else 0o644) << 16)
     with zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as copy:
@@ -306,16 +376,25 @@ def rewrite_fmu(source: Path, target: Path, replacements: dict[str, bytes], tran
             copy.writestr(entry, data)
 
 
-def build(output: str | Path, binary: str = "auto") -> Path:
+def build(output: str | Path, binary: str = "auto", fmi_version: int = 2) -> Path:
     """Build the FMU and write it atomically to ``output``.
 
     ``binary``: "auto" (the FMU's own Linux binary if it can be compiled here, otherwise
     pythonfmu's stock one with a BinaryWarning), "native" (raise NativeBinaryUnavailable rather
-    than fall back) or "stock"."""
+    than fall back) or "stock".
+
+    ``fmi_version=3``: the FMI 3.0 twin (EngineMount3.fmu) of the same slave and physics, with the
+    own binary only (loader3.c over the same bridge; docs/fmi-tools.md "FMI 3.0"): the same
+    variables, value references, units, ranges and start values, in an FMI 3.0 model description."""
     from pythonfmu import FmuBuilder
 
     if binary not in BINARY_CHOICES:
         raise ValueError(f"binary = {binary!r}: must be one of {', '.join(BINARY_CHOICES)}")
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"fmi_version = {fmi_version!r}: must be one of {', '.join(map(str, FMI_VERSIONS))}")
+    if fmi_version == 3 and binary == "stock":
+        raise ValueError("binary = 'stock' with fmi_version = 3: the FMI 3.0 build has the FMU's own binary only "
+                         "(pythonfmu3's wrapper turns every refusal into fmi3Fatal; docs/fmi-tools.md)")
     output = Path(output).resolve()
     output.parent.mkdir(parents=True, exist_ok=True)
     digest = source_digest()
@@ -331,16 +410,23 @@ def build(output: str | Path, binary: str = "auto") -> Path:
         replacements = {}
         if binary != "stock":
             try:
-                replacements = compile_native_binary(temporary / "native", guid_for(digest))
+                replacements = compile_native_binary(temporary / "native", guid_for(digest), fmi_version=fmi_version)
             except NativeBinaryUnavailable as error:
-                if binary == "native":
+                if binary == "native" or fmi_version == 3:
                     raise
                 warnings.warn(f"{error}; {output.name} gets pythonfmu's stock Linux binary instead of its own, so a "
                               "host without Python needs LD_PRELOAD, PYTHONHOME and PYTHONPATH, and refused calls "
                               "answer fmi2Discard or fmi2Fatal (docs/fmi-tools.md)", BinaryWarning, stacklevel=2)
         final = temporary / f"{MODEL_IDENTIFIER}.fmu"
-        rewrite_fmu(raw, final, replacements, lambda name, data: complete_model_description(data, digest)
-                    if name == "modelDescription.xml" else data)
+        def description(name, data):
+            if name != "modelDescription.xml":
+                return data
+            data = complete_model_description(data, digest)
+            return fmi3_model_description(data) if fmi_version == 3 else data
+
+        # the FMI 3.0 twin has no FMI 2.0 binaries (pythonfmu's win64 DLL is FMI 2.0)
+        keep = (lambda name: not name.startswith("binaries/")) if fmi_version == 3 else None
+        rewrite_fmu(raw, final, replacements, description, keep)
         for name in [m for m in sys.modules if m == script.stem or m.startswith(package.name)]:
             sys.modules.pop(name, None)  # the staged copies are gone with the temporary directory
         atomic_write_bytes(output, final.read_bytes())

@@ -1,0 +1,447 @@
+/*
+ * <id>.so of the FMI 3.0 build (EngineMount3.fmu): the FMI 3.0 co-simulation entry points over the
+ * same bridge (bridge.c) and the same Python slave as the FMI 2.0 build, so both versions compute
+ * with one code path and give the same numbers.
+ *
+ * Everything before the first Python call -- finding or starting an interpreter, the resources
+ * file, loading <id>_bridge.so -- is loader.c's, included here without its FMI 2.0 functions.
+ * What this file adds is the translation, per call, of FMI 3.0 into the bridge's FMI 2.0 table:
+ *
+ *   fmi3InstantiateCoSimulation      -> instantiate; the FMI 3.0 logger behind an FMI 2.0 one
+ *                                       (messages unescaped: FMI 3.0 messages are not printf-like)
+ *   fmi3EnterInitializationMode      -> setup_experiment, then enter_initialization_mode
+ *   fmi3Get/SetFloat64, Int32, Boolean, String -> the Real, Integer, Boolean, String functions
+ *                                       (scalars: nValues must equal nValueReferences)
+ *   fmi3DoStep                       -> do_step; lastSuccessfulTime from get_real_status
+ *   FMU states, fmi3Reset, fmi3Terminate, fmi3FreeInstance -> the same functions
+ *
+ * Every other FMI 3.0 function exists, so that any loader binds the library, and refuses with
+ * fmi3Error and a logged reason (modelDescription.xml declares none of those capabilities).
+ *
+ * Built by optimize/fmu/build.py (--fmi-version 3) as loader.c is, with -DFMU_LOADER_CORE_ONLY.
+ */
+#define FMU_LOADER_CORE_ONLY
+#include "loader.c"
+
+#include "fmi3Functions.h"
+
+#define INSTANCE3_MAGIC 0x454d4933u /* "EMI3" */
+
+typedef struct {
+    unsigned magic;
+    fmi2Component component;               /* the bridge's instance */
+    fmi3InstanceEnvironment environment;   /* the host's, handed back to its logger */
+    fmi3LogMessageCallback log_message;    /* may be NULL */
+    fmi2CallbackFunctions callbacks;       /* what the bridge calls; componentEnvironment = this */
+} Instance3;
+
+static Instance3 *instance3_of(fmi3Instance instance)
+{
+    Instance3 *in = (Instance3 *)instance;
+    return in && in->magic == INSTANCE3_MAGIC && in->component ? in : NULL;
+}
+
+/* The bridge's FMI 2.0 log call, to the FMI 3.0 logger: "%%" and "##" back to "%" and "#". */
+static void log_to_fmi3(fmi2ComponentEnvironment environment, fmi2String instance_name, fmi2Status status,
+                        fmi2String category, fmi2String message, ...)
+{
+    (void)instance_name;
+    Instance3 *in = (Instance3 *)environment;
+    if (!in || !in->log_message) return;
+    size_t length = strlen(message);
+    char *text = malloc(length + 1);
+    if (!text) {
+        in->log_message(in->environment, (fmi3Status)status, category, message);
+        return;
+    }
+    char *q = text;
+    for (const char *p = message; *p; ++p) {
+        *q++ = *p;
+        if ((*p == '%' || *p == '#') && p[1] == *p) ++p;
+    }
+    *q = '\0';
+    in->log_message(in->environment, (fmi3Status)status, category, text);
+    free(text);
+}
+
+static void refuse_without_instance(fmi3LogMessageCallback log_message, fmi3InstanceEnvironment environment,
+                                    const char *format, ...)
+{
+    if (!log_message) return;
+    char message[MESSAGE_SIZE];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(message, sizeof message, format, args);
+    va_end(args);
+    log_message(environment, fmi3Error, "logStatusError", message);
+}
+
+/* ================================ FMI 3.0 functions ================================================ */
+const char *fmi3GetVersion(void) { return fmi3Version; }
+
+fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
+                                         fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
+                                         fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
+                                         const fmi3ValueReference requiredIntermediateVariables[],
+                                         size_t nRequiredIntermediateVariables,
+                                         fmi3InstanceEnvironment instanceEnvironment,
+                                         fmi3LogMessageCallback logMessage,
+                                         fmi3IntermediateUpdateCallback intermediateUpdate)
+{
+    void *caller = __builtin_return_address(0);
+    (void)requiredIntermediateVariables, (void)nRequiredIntermediateVariables, (void)intermediateUpdate;
+    (void)earlyReturnAllowed;
+    if (eventModeUsed) {
+        refuse_without_instance(logMessage, instanceEnvironment, "%s has no event mode (hasEventMode is false): "
+                                "instantiate it with eventModeUsed = false", FMU_MODEL_IDENTIFIER);
+        return NULL;
+    }
+    if (!instantiationToken || strcmp(instantiationToken, FMU_GUID) != 0) {
+        refuse_without_instance(logMessage, instanceEnvironment, "instantiation token %s does not match this "
+                                "binary's %s: the modelDescription.xml and binaries/ are of different builds of %s",
+                                instantiationToken ? instantiationToken : "(null)", FMU_GUID, FMU_MODEL_IDENTIFIER);
+        return NULL;
+    }
+    char resources[PATH_MAX];
+    if (!resources_directory(resourcePath, resources, sizeof resources)) {
+        refuse_without_instance(logMessage, instanceEnvironment, "cannot use the resource path %s",
+                                resourcePath ? resourcePath : "(null)");
+        return NULL;
+    }
+    Instance3 *in = calloc(1, sizeof *in);
+    PythonEnvironment *env = malloc(sizeof *env);
+    if (!in || !env) {
+        free(in);
+        free(env);
+        refuse_without_instance(logMessage, instanceEnvironment, "out of memory");
+        return NULL;
+    }
+    in->magic = INSTANCE3_MAGIC;
+    in->environment = instanceEnvironment;
+    in->log_message = logMessage;
+    in->callbacks.logger = log_to_fmi3;
+    in->callbacks.allocateMemory = calloc;
+    in->callbacks.freeMemory = free;
+    in->callbacks.componentEnvironment = in;
+    read_environment(resources, env);
+    char why[MESSAGE_SIZE];
+    pthread_mutex_lock(&start_lock);
+    int started = start(env, why, sizeof why);
+    pthread_mutex_unlock(&start_lock);
+    if (!started) {
+        refuse_without_instance(logMessage, instanceEnvironment, "%s cannot start Python: %s", FMU_MODEL_IDENTIFIER,
+                                why);
+    } else {
+        FmuBridgeStart start_info = {FMU_MODEL_IDENTIFIER, resources, env->site_dirs, loader_started_python,
+                                     env->executable, defer_initialization_errors(caller)};
+        in->component = bridge->instantiate(&start_info, instanceName, &in->callbacks, visible, loggingOn);
+    }
+    free(env);
+    if (!in->component) {
+        in->magic = 0;
+        free(in);
+        return NULL;
+    }
+    return in;
+}
+
+void fmi3FreeInstance(fmi3Instance instance)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return;
+    bridge->free_instance(in->component);
+    in->magic = 0;
+    free(in);
+}
+
+#define FORWARD3(call)                                                                             \
+    Instance3 *in = instance3_of(instance);                                                        \
+    if (!in) return fmi3Error;                                                                     \
+    return (fmi3Status)bridge->call
+
+fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, size_t nCategories,
+                               const fmi3String categories[])
+{
+    FORWARD3(set_debug_logging(in->component, loggingOn, nCategories, categories));
+}
+
+fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined, fmi3Float64 tolerance,
+                                       fmi3Float64 startTime, fmi3Boolean stopTimeDefined, fmi3Float64 stopTime)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    fmi2Status status = bridge->setup_experiment(in->component, toleranceDefined, tolerance, startTime,
+                                                 stopTimeDefined, stopTime);
+    if (status > fmi2Warning) return (fmi3Status)status;
+    fmi2Status entered = bridge->enter_initialization_mode(in->component);
+    return (fmi3Status)(entered > status ? entered : status);
+}
+
+fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) { FORWARD3(exit_initialization_mode(in->component)); }
+
+fmi3Status fmi3Terminate(fmi3Instance instance) { FORWARD3(terminate(in->component)); }
+
+fmi3Status fmi3Reset(fmi3Instance instance) { FORWARD3(reset(in->component)); }
+
+/* Scalars only: one value per value reference. */
+static int scalars(Instance3 *in, const char *call, size_t nvr, size_t n_values)
+{
+    if (nvr == n_values) return 1;
+    char message[256];
+    snprintf(message, sizeof message, "%s: %zu values for %zu value references (%s has scalar variables only)",
+             call, n_values, nvr, FMU_MODEL_IDENTIFIER);
+    bridge->log(in->component, fmi2Error, "logStatusError", message);
+    return 0;
+}
+
+fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
+                          size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3GetFloat64", nvr, nValues)) return fmi3Error;
+    return (fmi3Status)bridge->get_real(in->component, vr, nvr, values);
+}
+
+fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
+                          const fmi3Float64 values[], size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3SetFloat64", nvr, nValues)) return fmi3Error;
+    return (fmi3Status)bridge->set_real(in->component, vr, nvr, values);
+}
+
+fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Int32 values[],
+                        size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3GetInt32", nvr, nValues)) return fmi3Error;
+    return (fmi3Status)bridge->get_integer(in->component, vr, nvr, values);
+}
+
+fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const fmi3Int32 values[],
+                        size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3SetInt32", nvr, nValues)) return fmi3Error;
+    return (fmi3Status)bridge->set_integer(in->component, vr, nvr, values);
+}
+
+/* fmi3Boolean is a C bool, fmi2Boolean an int: converted through a copy. */
+fmi3Status fmi3GetBoolean(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Boolean values[],
+                          size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3GetBoolean", nvr, nValues)) return fmi3Error;
+    fmi2Boolean *copy = calloc(nvr ? nvr : 1, sizeof *copy);
+    if (!copy) return fmi3Error;
+    fmi2Status status = bridge->get_boolean(in->component, vr, nvr, values ? copy : NULL);
+    for (size_t k = 0; values && k < nvr && status <= fmi2Warning; ++k) values[k] = copy[k] != fmi2False;
+    free(copy);
+    return (fmi3Status)status;
+}
+
+fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
+                          const fmi3Boolean values[], size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3SetBoolean", nvr, nValues)) return fmi3Error;
+    fmi2Boolean *copy = calloc(nvr ? nvr : 1, sizeof *copy);
+    if (!copy) return fmi3Error;
+    for (size_t k = 0; values && k < nvr; ++k) copy[k] = values[k] ? fmi2True : fmi2False;
+    fmi2Status status = bridge->set_boolean(in->component, vr, nvr, values ? copy : NULL);
+    free(copy);
+    return (fmi3Status)status;
+}
+
+fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3String values[],
+                         size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3GetString", nvr, nValues)) return fmi3Error;
+    return (fmi3Status)bridge->get_string(in->component, vr, nvr, values);
+}
+
+fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const fmi3String values[],
+                         size_t nValues)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    if (!scalars(in, "fmi3SetString", nvr, nValues)) return fmi3Error;
+    return (fmi3Status)bridge->set_string(in->component, vr, nvr, values);
+}
+
+fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoint,
+                      fmi3Float64 communicationStepSize, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
+                      fmi3Boolean *eventHandlingNeeded, fmi3Boolean *terminateSimulation, fmi3Boolean *earlyReturn,
+                      fmi3Float64 *lastSuccessfulTime)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    fmi2Status status = bridge->do_step(in->component, currentCommunicationPoint, communicationStepSize,
+                                        noSetFMUStatePriorToCurrentPoint);
+    if (eventHandlingNeeded) *eventHandlingNeeded = fmi3False;
+    if (terminateSimulation) *terminateSimulation = fmi3False;
+    if (earlyReturn) *earlyReturn = fmi3False;
+    if (lastSuccessfulTime) {
+        fmi2Real time = currentCommunicationPoint;
+        bridge->get_real_status(in->component, fmi2LastSuccessfulTime, &time);
+        *lastSuccessfulTime = time;
+    }
+    return (fmi3Status)status;
+}
+
+fmi3Status fmi3GetFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    FORWARD3(get_fmu_state(in->component, FMUState));
+}
+
+fmi3Status fmi3SetFMUState(fmi3Instance instance, fmi3FMUState FMUState)
+{
+    FORWARD3(set_fmu_state(in->component, FMUState));
+}
+
+fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *FMUState)
+{
+    FORWARD3(free_fmu_state(in->component, FMUState));
+}
+
+fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState FMUState, size_t *size)
+{
+    FORWARD3(serialized_fmu_state_size(in->component, FMUState, size));
+}
+
+fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState FMUState, fmi3Byte serializedState[],
+                                 size_t size)
+{
+    FORWARD3(serialize_fmu_state(in->component, FMUState, (fmi2Byte *)serializedState, size));
+}
+
+fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte serializedState[], size_t size,
+                                   fmi3FMUState *FMUState)
+{
+    FORWARD3(deserialize_fmu_state(in->component, (const fmi2Byte *)serializedState, size, FMUState));
+}
+
+/* -- what this FMU does not do: refused with a reason ------------------------------------------------ */
+static fmi3Status unsupported3(fmi3Instance instance, const char *what)
+{
+    Instance3 *in = instance3_of(instance);
+    if (!in) return fmi3Error;
+    char message[256];
+    snprintf(message, sizeof message, "%s is not supported by %s", what, FMU_MODEL_IDENTIFIER);
+    bridge->log(in->component, fmi2Error, "logStatusError", message);
+    return fmi3Error;
+}
+
+#define REFUSE(name, why, ...)                                                                      \
+    fmi3Status name(fmi3Instance instance, ##__VA_ARGS__) { return unsupported3(instance, #name " (" why ")"); }
+#define SCALAR_TYPE(type)                                                                          \
+    REFUSE(fmi3Get##type, "no variable of this type", const fmi3ValueReference vr[], size_t nvr,    \
+           fmi3##type values[], size_t nValues)                                                    \
+    REFUSE(fmi3Set##type, "no variable of this type", const fmi3ValueReference vr[], size_t nvr,    \
+           const fmi3##type values[], size_t nValues)
+
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wunused-parameter"
+SCALAR_TYPE(Float32)
+SCALAR_TYPE(Int8)
+SCALAR_TYPE(UInt8)
+SCALAR_TYPE(Int16)
+SCALAR_TYPE(UInt16)
+SCALAR_TYPE(UInt32)
+SCALAR_TYPE(Int64)
+SCALAR_TYPE(UInt64)
+REFUSE(fmi3GetBinary, "no Binary variable", const fmi3ValueReference vr[], size_t nvr, size_t valueSizes[],
+       fmi3Binary values[], size_t nValues)
+REFUSE(fmi3SetBinary, "no Binary variable", const fmi3ValueReference vr[], size_t nvr, const size_t valueSizes[],
+       const fmi3Binary values[], size_t nValues)
+REFUSE(fmi3GetClock, "no clocks", const fmi3ValueReference vr[], size_t nvr, fmi3Clock values[])
+REFUSE(fmi3SetClock, "no clocks", const fmi3ValueReference vr[], size_t nvr, const fmi3Clock values[])
+REFUSE(fmi3GetNumberOfVariableDependencies, "no dependency information", fmi3ValueReference vr,
+       size_t *nDependencies)
+REFUSE(fmi3GetVariableDependencies, "no dependency information", fmi3ValueReference dependent,
+       size_t elementIndicesOfDependent[], fmi3ValueReference independents[], size_t elementIndicesOfIndependents[],
+       fmi3DependencyKind dependencyKinds[], size_t nDependencies)
+REFUSE(fmi3GetDirectionalDerivative, "providesDirectionalDerivatives is false", const fmi3ValueReference unknowns[],
+       size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed,
+       fmi3Float64 sensitivity[], size_t nSensitivity)
+REFUSE(fmi3GetAdjointDerivative, "providesAdjointDerivatives is false", const fmi3ValueReference unknowns[],
+       size_t nUnknowns, const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed,
+       fmi3Float64 sensitivity[], size_t nSensitivity)
+REFUSE(fmi3EnterConfigurationMode, "no structural parameters")
+REFUSE(fmi3ExitConfigurationMode, "no structural parameters")
+REFUSE(fmi3GetIntervalDecimal, "no clocks", const fmi3ValueReference vr[], size_t nvr, fmi3Float64 intervals[],
+       fmi3IntervalQualifier qualifiers[])
+REFUSE(fmi3GetIntervalFraction, "no clocks", const fmi3ValueReference vr[], size_t nvr, fmi3UInt64 counters[],
+       fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[])
+REFUSE(fmi3GetShiftDecimal, "no clocks", const fmi3ValueReference vr[], size_t nvr, fmi3Float64 shifts[])
+REFUSE(fmi3GetShiftFraction, "no clocks", const fmi3ValueReference vr[], size_t nvr, fmi3UInt64 counters[],
+       fmi3UInt64 resolutions[])
+REFUSE(fmi3SetIntervalDecimal, "no clocks", const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 intervals[])
+REFUSE(fmi3SetIntervalFraction, "no clocks", const fmi3ValueReference vr[], size_t nvr, const fmi3UInt64 counters[],
+       const fmi3UInt64 resolutions[])
+REFUSE(fmi3SetShiftDecimal, "no clocks", const fmi3ValueReference vr[], size_t nvr, const fmi3Float64 shifts[])
+REFUSE(fmi3SetShiftFraction, "no clocks", const fmi3ValueReference vr[], size_t nvr, const fmi3UInt64 counters[],
+       const fmi3UInt64 resolutions[])
+REFUSE(fmi3EvaluateDiscreteStates, "hasEventMode is false")
+REFUSE(fmi3UpdateDiscreteStates, "hasEventMode is false", fmi3Boolean *discreteStatesNeedUpdate,
+       fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged,
+       fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime)
+REFUSE(fmi3EnterEventMode, "hasEventMode is false")
+REFUSE(fmi3EnterStepMode, "hasEventMode is false")
+REFUSE(fmi3GetOutputDerivatives, "maxOutputDerivativeOrder is 0", const fmi3ValueReference vr[], size_t nvr,
+       const fmi3Int32 orders[], fmi3Float64 values[], size_t nValues)
+REFUSE(fmi3ActivateModelPartition, "co-simulation only", fmi3ValueReference clockReference,
+       fmi3Float64 activationTime)
+REFUSE(fmi3EnterContinuousTimeMode, "Model Exchange; this FMU provides co-simulation only")
+REFUSE(fmi3CompletedIntegratorStep, "Model Exchange; this FMU provides co-simulation only",
+       fmi3Boolean noSetFMUStatePriorToCurrentPoint, fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation)
+REFUSE(fmi3SetTime, "Model Exchange; this FMU provides co-simulation only", fmi3Float64 time)
+REFUSE(fmi3SetContinuousStates, "Model Exchange; this FMU provides co-simulation only",
+       const fmi3Float64 continuousStates[], size_t nContinuousStates)
+REFUSE(fmi3GetContinuousStateDerivatives, "Model Exchange; this FMU provides co-simulation only",
+       fmi3Float64 derivatives[], size_t nContinuousStates)
+REFUSE(fmi3GetEventIndicators, "Model Exchange; this FMU provides co-simulation only",
+       fmi3Float64 eventIndicators[], size_t nEventIndicators)
+REFUSE(fmi3GetContinuousStates, "Model Exchange; this FMU provides co-simulation only",
+       fmi3Float64 continuousStates[], size_t nContinuousStates)
+REFUSE(fmi3GetNominalsOfContinuousStates, "Model Exchange; this FMU provides co-simulation only",
+       fmi3Float64 nominals[], size_t nContinuousStates)
+REFUSE(fmi3GetNumberOfEventIndicators, "Model Exchange; this FMU provides co-simulation only",
+       size_t *nEventIndicators)
+REFUSE(fmi3GetNumberOfContinuousStates, "Model Exchange; this FMU provides co-simulation only",
+       size_t *nContinuousStates)
+#pragma GCC diagnostic pop
+
+fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
+                                          fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
+                                          fmi3InstanceEnvironment instanceEnvironment,
+                                          fmi3LogMessageCallback logMessage)
+{
+    (void)instanceName, (void)instantiationToken, (void)resourcePath, (void)visible, (void)loggingOn;
+    refuse_without_instance(logMessage, instanceEnvironment, "%s is a co-simulation FMU; "
+                            "fmi3InstantiateModelExchange is not supported", FMU_MODEL_IDENTIFIER);
+    return NULL;
+}
+
+fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
+                                               fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
+                                               fmi3InstanceEnvironment instanceEnvironment,
+                                               fmi3LogMessageCallback logMessage,
+                                               fmi3ClockUpdateCallback clockUpdate,
+                                               fmi3LockPreemptionCallback lockPreemption,
+                                               fmi3UnlockPreemptionCallback unlockPreemption)
+{
+    (void)instanceName, (void)instantiationToken, (void)resourcePath, (void)visible, (void)loggingOn;
+    (void)clockUpdate, (void)lockPreemption, (void)unlockPreemption;
+    refuse_without_instance(logMessage, instanceEnvironment, "%s is a co-simulation FMU; "
+                            "fmi3InstantiateScheduledExecution is not supported", FMU_MODEL_IDENTIFIER);
+    return NULL;
+}
