@@ -1,0 +1,128 @@
+"""The FMI 3.0 twin (engine-mount build-fmu --fmi-version 3): EngineMount3.fmu has the same slave,
+bridge and physics as EngineMount.fmu behind FMI 3.0 entry points (fmu_src/native/loader3.c), so
+it must declare the same variables and give the same numbers, bit for bit."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import textwrap
+
+import fmpy
+import pytest
+from fmpy.validation import validate_fmu
+
+from optimize.cli import main
+
+pytestmark = pytest.mark.slow  # builds an FMU with the C compiler
+
+CYCLE = 4.0 * math.pi / 159.0
+PEAKS = ["peak_mount_displacement", "peak_dynamic_mount_displacement", "peak_dynamic_mount_force"]
+DESIGNS = {  # the default experiment, and three changed designs
+    "default": {},
+    "paper's optimum region": {"balancer_mass_1": 0.45, "balancer_mass_2": 0.42, "balancer_mass_3": 0.42,
+                               "balancer_mass_4": 0.45, "balancer_lead_angle_1": 175.0,
+                               "balancer_lead_angle_4": 178.0},
+    "one disc": {"balancer_mass_2": 0.8, "balancer_lead_angle_2": 90.0},
+    "in-line four, damped, slower": {"crank_phase_2": 180.0, "crank_phase_3": 180.0, "firing_angle_2": 540.0,
+                                     "firing_angle_3": 180.0, "firing_angle_4": 360.0, "side_force_model": 1,
+                                     "mount_1_cx": 300.0, "omega": 120.0},
+}
+
+
+@pytest.fixture(scope="module")
+def fmu3(tmp_path_factory):
+    path = tmp_path_factory.mktemp("fmi3") / "EngineMount3.fmu"
+    assert main(["build-fmu", "--fmi-version", "3", "--output", str(path)]) == 0
+    return path
+
+
+def test_the_fmi3_build_validates(fmu3):
+    assert validate_fmu(str(fmu3)) == []
+    assert fmpy.read_model_description(str(fmu3)).fmiVersion == "3.0"
+
+
+def test_the_same_variables_units_ranges_and_start_values(fmu_path, fmu3):
+    def table(description):
+        return {v.name: (v.valueReference, v.causality, v.variability if v.type in ("Real", "Float64") else None,
+                         v.unit or (v.declaredType.unit if v.declaredType else None), v.min, v.max, v.start,
+                         v.description) for v in description.modelVariables if v.causality != "independent"}
+
+    two, three = fmpy.read_model_description(str(fmu_path)), fmpy.read_model_description(str(fmu3))
+    assert table(three) == table(two)
+    kinds = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
+    assert {v.name: kinds[v.type] for v in two.modelVariables} == {
+        v.name: v.type for v in three.modelVariables if v.causality != "independent"}
+    assert [v.name for v in three.modelVariables if v.causality == "independent"] == ["time"]
+    assert three.coSimulation.modelIdentifier == "EngineMount"
+    assert three.guid == two.guid  # the instantiation token
+
+
+@pytest.mark.parametrize("design", list(DESIGNS))
+def test_fmpy_gives_the_fmi2_builds_peaks_exactly(fmu_path, fmu3, design):
+    results = [fmpy.simulate_fmu(str(path), stop_time=CYCLE, step_size=CYCLE / 80, output=PEAKS,
+                                 start_values=DESIGNS[design]) for path in (fmu_path, fmu3)]
+    assert len(results[0]) == len(results[1]) == 81
+    for name in PEAKS:
+        assert results[0][name].tolist() == results[1][name].tolist(), name
+    assert results[1][PEAKS[1]][-1] > 0.0
+
+
+def test_a_bad_value_is_fmi3error_with_the_reason(fmu3):
+    messages = []
+    with pytest.raises(fmpy.fmi1.FMICallException) as failure:
+        fmpy.simulate_fmu(str(fmu3), stop_time=CYCLE, start_values={"engine_mass": -5.0},
+                          logger=lambda environment, status, category, message: messages.append((status, message)))
+    assert failure.value.status == 3  # fmi3Error, not fmi3Fatal
+    assert "fmi3ExitInitializationMode" in str(failure.value)
+    assert (3, b"Initialisation failed: engine_mass = -5 kg is not allowed: a finite number > 0 kg (the instance "
+               b"cannot step until fmi2Reset)") in messages
+
+
+def test_model_exchange_and_unsupported_calls_refuse_with_a_reason(fmu3):
+    from fmpy.fmi3 import FMU3Slave
+
+    description = fmpy.read_model_description(str(fmu3))
+    directory = fmpy.extract(str(fmu3))
+    peak = [next(v.valueReference for v in description.modelVariables if v.name == PEAKS[1])]
+    messages = []
+    slave = FMU3Slave(guid=description.guid, unzipDirectory=directory, modelIdentifier="EngineMount",
+                      instanceName="fmi3")
+    slave.instantiate(logMessage=lambda environment, status, category, message: messages.append(message.decode()))
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.getFloat32([0])
+    assert messages[-1] == "fmi3GetFloat32 (no variable of this type) is not supported by EngineMount"
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.setFloat64([0, 1], [0.4])
+    assert messages[-1] == ("fmi3SetFloat64: 1 values for 2 value references (EngineMount has scalar variables "
+                            "only)")
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    state = slave.getFMUState()
+    slave.doStep(0.0, CYCLE)
+    after = slave.getFloat64(peak)
+    assert after[0] > 0.0
+    slave.setFMUState(state)
+    slave.doStep(0.0, CYCLE)
+    assert slave.getFloat64(peak) == after  # the saved state, restored, steps the same
+    slave.freeFMUState(state)
+    slave.terminate()
+    slave.freeInstance()
+
+
+def test_a_host_that_exits_without_freeing_the_instance_exits_cleanly(fmu3):
+    script = textwrap.dedent(f"""
+        import fmpy
+        from fmpy.fmi3 import FMU3Slave
+        description = fmpy.read_model_description({str(fmu3)!r})
+        slave = FMU3Slave(guid=description.guid, unzipDirectory=fmpy.extract({str(fmu3)!r}),
+                          modelIdentifier="EngineMount", instanceName="exit")
+        slave.instantiate()
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        slave.doStep(0.0, 0.01)
+        print("stepped")
+    """)
+    for _ in range(3):
+        result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+        assert (result.returncode, result.stdout) == (0, "stepped\n"), result.stderr
