@@ -126,3 +126,19 @@ def test_a_host_that_exits_without_freeing_the_instance_exits_cleanly(fmu3):
     for _ in range(3):
         result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
         assert (result.returncode, result.stdout) == (0, "stepped\n"), result.stderr
+
+
+def test_the_tools_driver_runs_the_fmi3_build_with_the_fmi2_builds_numbers(fmu_path, fmu3):
+    from optimize.fmu.driver import FMUDriver
+
+    results = []
+    for path in (fmu_path, fmu3):
+        with FMUDriver(path, fixed={"side_force_model": "1"}) as driver:
+            assert driver.interface.design.names[:2] == ("balancer_mass_1", "balancer_mass_2")
+            references = driver.references(PEAKS)
+            peaks = [driver.peak([0.1 * k, 0.4, 0.3, 0.2, 10.0 * k, 90.0, 180.0, 270.0], CYCLE, 150.0, references)
+                     for k in range(4)]
+            rows = driver.run(CYCLE / 80, 80, PEAKS, values={"balancer_mass_3": 0.5}, speeds=[150.0] * 80)
+            results.append((peaks, rows))
+    assert results[0] == results[1]
+    assert results[1][0][0][1] > 0.0

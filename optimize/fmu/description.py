@@ -104,6 +104,10 @@ class DesignSpace:
                    np.array(data["periodic"], dtype=bool), np.array(data["unbalanced"], dtype=float))
 
 
+FMI_VERSIONS = ("2.0", "3.0")
+FMI3_TYPES = {"Float64": "Real", "Int32": "Integer"}
+
+
 def _number(text: str | None) -> float | None:
     return None if text is None else float(text)
 
@@ -115,7 +119,8 @@ def read_design_space(path: str | Path, variables: dict[str, Variable]) -> Desig
             root = ET.fromstring(archive.read("modelDescription.xml"))
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as error:
         raise FMUError(f"{str(path)!r}: cannot read modelDescription.xml ({error})") from None
-    entries = root.findall(f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignVariables/Variable")
+    entries = (root.findall(f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignVariables/Variable")
+               or root.findall(f"Annotations/Annotation[@type='{TOOL_NAME}']/DesignVariables/Variable"))  # FMI 3.0
     if not entries:
         raise FMUError(f"{str(path)!r} declares no design variables (VendorAnnotations of {TOOL_NAME!r}); "
                        "build it with this version of engine-mount-aca")
@@ -145,6 +150,7 @@ class ModelInterface:
     start_time: float = 0.0
     stop_time: float | None = None
     step_size: float | None = None
+    fmi_version: str = "2.0"
 
     @classmethod
     def read(cls, path: str | Path) -> ModelInterface:
@@ -160,19 +166,21 @@ class ModelInterface:
         identifier = description.coSimulation.modelIdentifier
         if identifier != MODEL_IDENTIFIER:
             raise FMUError(f"{str(path)!r} is the FMU of model {identifier!r}, not {MODEL_IDENTIFIER!r}")
-        if description.fmiVersion != "2.0":
-            raise FMUError(f"{str(path)!r} is FMI {description.fmiVersion}; this tool drives FMI 2.0")
+        if description.fmiVersion not in FMI_VERSIONS:
+            raise FMUError(f"{str(path)!r} is FMI {description.fmiVersion}; this tool drives FMI 2.0 and 3.0")
+        # FMI 3.0 (the twin build): the FMI 2.0 type names, so one code path serves both versions
         variables = {
-            v.name: Variable(v.name, v.valueReference, v.type, v.causality, v.variability, v.start,
-                             getattr(v, "unit", None), v.description)
-            for v in description.modelVariables}
+            v.name: Variable(v.name, v.valueReference, FMI3_TYPES.get(v.type, v.type), v.causality, v.variability,
+                             v.start, getattr(v, "unit", None), v.description)
+            for v in description.modelVariables if v.causality != "independent"}
         if SPEED_INPUT not in variables:
             raise FMUError(f"{str(path)!r} lacks the input {SPEED_INPUT!r} of the EngineMount interface")
         experiment = description.defaultExperiment
         return cls(path, description.guid, identifier, variables, read_design_space(path, variables),
                    float(experiment.startTime or 0.0) if experiment else 0.0,
                    float(experiment.stopTime) if experiment and experiment.stopTime else None,
-                   float(experiment.stepSize) if experiment and experiment.stepSize else None)
+                   float(experiment.stepSize) if experiment and experiment.stepSize else None,
+                   description.fmiVersion)
 
     def parameters(self) -> dict[str, Variable]:
         return {n: v for n, v in self.variables.items() if v.causality in ("parameter", "input")}

@@ -121,8 +121,13 @@ class FMUDriver:
         self._hot_arrays = None  # the hot path's arrays hold the fixed Reals: made again when used
 
     def _instantiate(self) -> None:
-        self._slave = FMU2Slave(guid=self.interface.guid, unzipDirectory=str(self.unzip_directory),
-                                modelIdentifier=self.interface.model_identifier, instanceName=self.instance_name)
+        kind, extra = FMU2Slave, {}
+        if self.interface.fmi_version == "3.0":  # the twin build: FMI 3.0 under the FMI 2.0 names (fmi3.py)
+            from .fmi3 import FMI3Slave
+
+            kind, extra = FMI3Slave, {"sink": self.messages}
+        self._slave = kind(guid=self.interface.guid, unzipDirectory=str(self.unzip_directory),
+                           modelIdentifier=self.interface.model_identifier, instanceName=self.instance_name, **extra)
         # pythonfmu's stock binary forwards log records only with logging on; the FMU logs errors only.
         self.messages.clear()
         try:
@@ -132,7 +137,10 @@ class FMUDriver:
             raise FMUError(f"{self.interface.path} could not be instantiated: "
                            f"{self._logged() or 'fmi2Instantiate returned NULL'}") from None
         self._fresh = True
-        self._calls = {name: getattr(self._slave.dll, name) for name in CALLS}
+        # every call goes to the library's entry points (fmpy has set their argument types); the
+        # FMI 3.0 twin gives the same calls under the FMI 2.0 names and signatures (fmi3.py)
+        self._calls = (self._slave.fmi2_calls() if hasattr(self._slave, "fmi2_calls")
+                       else {name: getattr(self._slave.dll, name) for name in CALLS})
         self._component = self._slave.component
 
     # -- the one FMI call path -------------------------------------------------------------------
