@@ -74,9 +74,12 @@ def test_gemseo_fmu_runs_the_fmu_with_fixed_parameters(fmu_path):
     pytest.importorskip("gemseo_fmu", reason="gemseo-fmu is not installed (pip install gemseo-fmu)")
     from gemseo_fmu.disciplines.fmu_discipline import FMUDiscipline
 
+    import numpy as np
+
+    # engine_mass is fixed: gemseo-fmu sets it again after initialisation, which the FMU accepts
     discipline = FMUDiscipline(str(fmu_path), input_names=["engine_mass", "balancer_mass_1"],
-                               output_names=list(PEAKS), final_time=CYCLE, time_step=CYCLE)
-    result = discipline.execute({"engine_mass": [250.0], "balancer_mass_1": [0.3]})
+                               output_names=list(PEAKS), initial_time=0.0, final_time=CYCLE, time_step=CYCLE)
+    result = discipline.execute({"engine_mass": np.array([250.0]), "balancer_mass_1": np.array([0.3])})
     once = Instance(fmu_path, name="once")
     once.initialise(balancer_mass_1=0.3)
     expected = peaks(once)
