@@ -142,3 +142,18 @@ def test_the_tools_driver_runs_the_fmi3_build_with_the_fmi2_builds_numbers(fmu_p
             results.append((peaks, rows))
     assert results[0] == results[1]
     assert results[1][0][0][1] > 0.0
+
+
+def test_the_repository_entry_point_writes_dist_enginemount3(tmp_path):
+    """python build_fmu.py --fmi-version 3 (a copy of the script, so the checkout's dist/ is not touched)."""
+    import os
+    from pathlib import Path
+
+    repository = Path(__file__).resolve().parent.parent
+    script = tmp_path / "build_fmu.py"
+    script.write_text((repository / "build_fmu.py").read_text())
+    result = subprocess.run([sys.executable, str(script), "--fmi-version", "3"], capture_output=True, text=True,
+                            timeout=300, env={**os.environ, "PYTHONPATH": str(repository)})
+    assert result.returncode == 0, result.stderr
+    assert not (tmp_path / "dist" / "EngineMount.fmu").exists()
+    assert validate_fmu(str(tmp_path / "dist" / "EngineMount3.fmu")) == []
