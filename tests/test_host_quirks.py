@@ -72,9 +72,8 @@ def test_setting_every_parameter_to_its_value_after_initialisation_is_accepted_a
 @pytest.mark.slow
 def test_gemseo_fmu_runs_the_fmu_with_fixed_parameters(fmu_path):
     pytest.importorskip("gemseo_fmu", reason="gemseo-fmu is not installed (pip install gemseo-fmu)")
-    from gemseo_fmu.disciplines.fmu_discipline import FMUDiscipline
-
     import numpy as np
+    from gemseo_fmu.disciplines.fmu_discipline import FMUDiscipline
 
     # engine_mass is fixed: gemseo-fmu sets it again after initialisation, which the FMU accepts
     discipline = FMUDiscipline(str(fmu_path), input_names=["engine_mass", "balancer_mass_1"],
