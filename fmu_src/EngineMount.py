@@ -52,8 +52,12 @@ def _variables():
     rows.append(("omega", Real, Fmi2Causality.input, Fmi2Variability.continuous, None,
                  _parameters.OMEGA_START, _simulation.OMEGA_INPUT[1]))
     for name, (_, description) in _simulation.OUTPUTS.items():
-        rows.append((name, Real, Fmi2Causality.output, Fmi2Variability.continuous, Fmi2Initial.calculated,
-                     0.0, description))
+        if name in _simulation.INTEGER_OUTPUTS:  # FMI 2.0 allows only a Real to be continuous
+            rows.append((name, Integer, Fmi2Causality.output, Fmi2Variability.discrete, Fmi2Initial.calculated,
+                         0, description))
+        else:
+            rows.append((name, Real, Fmi2Causality.output, Fmi2Variability.continuous, Fmi2Initial.calculated,
+                         0.0, description))
     return rows
 
 
@@ -280,8 +284,8 @@ class EngineMount(Fmi2Slave):
         self._error = message
         self._simulation = None
         self._report(message + " (the instance cannot step until fmi2Reset)")
-        for vr in _OUTPUT_VRS:
-            self._values[vr] = math.nan
+        for vr in _OUTPUT_VRS:  # an Integer has no NaN: 0 is no coordinate (they are 1..6)
+            self._values[vr] = math.nan if _KIND[vr] is Real else 0
 
     def _publish(self) -> None:
         values = self._values

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import parameters as P
 from .forces import N_COLUMNS, EngineExcitation
-from .mounts import MountSystem
+from .mounts import MountSystem, loss_factor_damping
 from .parameters import ParameterError
 from .pressure import BuiltinPressureCycle, load_pressure_trace
 from .rk4 import make_solver
@@ -185,11 +185,13 @@ class EngineMountModel:
     def __init__(self, values: Mapping[str, Any]):
         v = validate(P.complete({k: values[k] for k in values if k in NON_DESIGN_PARAMETERS}))
         self.values = v
+        stiffness = np.array([[v[f"mount_{i}_k{axis}"] for axis in "xyz"] for i in range(1, 4)])
         self.system = MountSystem.build(
             v["engine_mass"], (v["engine_Jxx"], v["engine_Jyy"], v["engine_Jzz"]),
             [[v[f"mount_{i}_{axis}"] for axis in "xyz"] for i in range(1, 4)],
-            [[v[f"mount_{i}_k{axis}"] for axis in "xyz"] for i in range(1, 4)],
-            [[v[f"mount_{i}_c{axis}"] for axis in "xyz"] for i in range(1, 4)])
+            stiffness,
+            np.array([[v[f"mount_{i}_c{axis}"] for axis in "xyz"] for i in range(1, 4)])
+            + loss_factor_damping(stiffness, v["mount_loss_factor"], v["mount_loss_frequency"]))
         condition = self.system.stiffness_condition()
         if not condition <= MAX_STIFFNESS_CONDITION:
             raise ParameterError(
@@ -197,13 +199,17 @@ class EngineMountModel:
                 "mount positions and stiffnesses giving a non-singular 6-DOF stiffness matrix "
                 "(the three mounts must not lie on one line); condition number found", "")
         natural, _ = self.system.undamped_modes()
+        self.modes = self.system.modes()
+        # the modal outputs (frequencies, energy fractions, dominant coordinates), fixed for the run
+        self.modal_outputs = (*self.modes.frequency.tolist(), *self.modes.energy_fraction.tolist(),
+                              *(int(d) for d in self.modes.dominant))
         self.highest_natural_frequency = float(natural[-1])
         max_step = self.max_solver_step(0.0)
         if v["solver_step"] > max_step:
             raise ParameterError("solver_step", v["solver_step"],
                                  f"at most {max_step:.4g} s ({MIN_STEPS_PER_PERIOD} steps per period of the "
                                  f"highest natural frequency, {self.highest_natural_frequency:.4g} rad/s)", "s")
-        self.excitation = EngineExcitation(
+        self.excitation, self._forcing = _shared_excitation(v, lambda: EngineExcitation(
             rotating_mass=v["crank_mass"] + v["rod_rotating_fraction"] * v["rod_mass"],
             reciprocating_mass=v["piston_mass"] + (1.0 - v["rod_rotating_fraction"]) * v["rod_mass"],
             piston_mass=v["piston_mass"],
@@ -216,7 +222,7 @@ class EngineMountModel:
             gas_pressure_scale=v["gas_pressure_scale"],
             pressure=self._pressure_source(v),
             balancer_radius=v["balancer_radius"],
-            side_force_model=v["side_force_model"])
+            side_force_model=v["side_force_model"]))
         self.balancer_z = np.array(_group(v, "balancer_{}_z", 4))
         a, b = self.system.state_matrices()
         mass = self.system.mass_diagonal
@@ -273,9 +279,21 @@ class EngineMountModel:
 
     # -- cached responses --------------------------------------------------------------------
     def half_step_forcing(self, theta0: float, omega: float, h: float, n: int) -> np.ndarray:
-        """Forcing columns (6, 5, 2n + 1) at the grid points and midpoints of n steps from theta0."""
+        """Forcing columns (6, 5, 2n + 1) at the grid points and midpoints of n steps from theta0
+        (read-only; kept with the excitation, which models differing only in their mounts share)."""
+        key = (theta0, omega, h, n)
+        found = self._forcing.get(key)
+        if found is not None:
+            self._forcing.move_to_end(key)
+            return found
         theta = theta0 + (omega * h / 2.0) * np.arange(2 * n + 1)
-        return self.excitation.columns(theta, omega)
+        forcing = self.excitation.columns(theta, omega)
+        if n <= SEGMENT_CACHE_MAX_STEPS:
+            forcing.setflags(write=False)
+            self._forcing[key] = forcing
+            if len(self._forcing) > SEGMENT_CACHE_SIZE:
+                self._forcing.popitem(last=False)
+        return forcing
 
     def mount_basis(self, z: np.ndarray, velocity: bool = False) -> np.ndarray:
         """Mount deflections (5, 3, 3, n + 1) of the five columns from a modal trajectory (modes, 5, n + 1),
@@ -370,6 +388,29 @@ class EngineMountModel:
 
 
 _MODELS: OrderedDict = OrderedDict()
+_EXCITATIONS: OrderedDict = OrderedDict()
+# What the block on its mounts is made of; the excitation (and its forcing) depends on none of it,
+# so a design that varies the mounts shares one excitation (pressure cycle, cycle-mean force).
+MOUNT_SYSTEM_PARAMETERS = frozenset(
+    name for name in NON_DESIGN_PARAMETERS if name.startswith("mount_") or name.startswith("engine_"))
+_EXCITATION_PARAMETERS = tuple(n for n in NON_DESIGN_PARAMETERS if n not in MOUNT_SYSTEM_PARAMETERS)
+
+
+def _shared_excitation(values: Mapping[str, Any], make) -> tuple[EngineExcitation, OrderedDict]:
+    """The excitation for these validated values and its cache of forcing arrays, shared by every
+    model with the same excitation parameters (``make()`` builds it the first time)."""
+    key = model_key({name: values[name] for name in _EXCITATION_PARAMETERS})
+    try:
+        found = _EXCITATIONS.get(key)
+    except TypeError:  # unhashable: not shared
+        return make(), OrderedDict()
+    if found is None:
+        found = _EXCITATIONS[key] = (make(), OrderedDict())
+        if len(_EXCITATIONS) > MODEL_CACHE_SIZE:
+            _EXCITATIONS.popitem(last=False)
+    else:
+        _EXCITATIONS.move_to_end(key)
+    return found
 
 
 _NON_DESIGN_GETTER = operator.itemgetter(*NON_DESIGN_PARAMETERS)

@@ -21,6 +21,38 @@ def point_transform(p) -> np.ndarray:
     ])
 
 
+COORDINATES = ("x", "y", "z", "rx", "ry", "rz")  # the order of q, and of a mode's dominant_dof - 1
+
+
+def loss_factor_damping(stiffness, loss_factor: float, reference_frequency: float) -> np.ndarray:
+    """Viscous damping ``c = eta k / (2 pi f_ref)``: the damping whose loss factor ``c omega / k``
+    is ``eta`` at ``f_ref`` [Hz]. A viscous element's loss factor grows in proportion to frequency,
+    so this is rubber's (nearly constant) loss factor only near ``f_ref`` (docs/model.md)."""
+    return np.asarray(stiffness, dtype=float) * (loss_factor / (2.0 * np.pi * reference_frequency))
+
+
+@dataclass(frozen=True)
+class Modes:
+    """The undamped rigid-body modes from ``M`` and ``K``, by ascending frequency."""
+
+    frequency: np.ndarray        # (6,) [Hz]
+    shapes: np.ndarray           # (6 coordinates, 6 modes), mass-normalised
+    energy: np.ndarray           # (6 coordinates, 6 modes): kinetic-energy share, each column sums to 1
+    energy_fraction: np.ndarray  # (6,) largest share in each mode
+    dominant: np.ndarray         # (6,) coordinate of that share, 1..6 in the order of COORDINATES
+
+    @classmethod
+    def of(cls, mass_matrix: np.ndarray, stiffness_matrix: np.ndarray) -> Modes:
+        eigenvalues, shapes = scipy.linalg.eigh(stiffness_matrix, mass_matrix)
+        frequency = np.sqrt(np.clip(eigenvalues, 0.0, None)) / (2.0 * np.pi)
+        # phi_k,i (M phi)_k,i / phi_i^T M phi_i: the kinetic-energy distribution (a diagonal M makes
+        # every share >= 0); mass-normalised shapes make the denominator 1, divided anyway for rounding
+        energy = shapes * (mass_matrix @ shapes)
+        energy = energy / energy.sum(axis=0)
+        dominant = np.argmax(energy, axis=0)
+        return cls(frequency, shapes, energy, energy[dominant, np.arange(6)], dominant + 1)
+
+
 @dataclass(frozen=True)
 class MountSystem:
     """Mass, stiffness and damping of the block on its mounts, and the mount kinematics."""
@@ -68,6 +100,10 @@ class MountSystem:
         eigenproblem (numpy's, not scipy.linalg's generalised one, whose import costs 0.3 s)."""
         scale = 1.0 / np.sqrt(self.mass_diagonal)
         return scale[:, None] * self.stiffness_matrix * scale[None, :]
+
+    def modes(self) -> Modes:
+        """Frequencies [Hz], kinetic-energy distribution and dominant coordinates of the undamped modes."""
+        return Modes.of(self.mass_matrix, self.stiffness_matrix)
 
     def damped_modes(self) -> tuple[np.ndarray, np.ndarray]:
         """Damped natural frequencies [rad/s] and damping ratios of the six modes, by frequency.

@@ -133,9 +133,12 @@ _MOUNT_STIFFNESS = {
     2: (2.3e4, 8.0e4, 3.8e4),
     3: (3.5e4, 7.5e4, 3.7e4),
 }
-# Mount damping is stiffness-proportional, c = beta * k, with beta chosen so that the rigid-body
-# modes of the default mount system get 2.2 to 6.1 % of critical damping (docs/model.md).
-MOUNT_DAMPING_TIME_CONSTANT = 3.0e-3  # beta [s]
+# Rubber mounts: a loss factor eta, roughly constant with frequency, turned into the viscous damping
+# c = eta k / (2 pi f_ref) that has that loss factor at f_ref. 50 Hz is the second engine order at
+# Table 1's 1,518 rpm, the geometric middle of orders 1-4 there, so eta(f) = eta f / f_ref stays
+# within a factor two of eta over orders 1-4 (docs/model.md, "Mount damping").
+MOUNT_LOSS_FACTOR = 0.15
+MOUNT_LOSS_FREQUENCY = 50.0  # f_ref [Hz]
 _CYLINDER_Z = (0.135, 0.045, -0.045, -0.135)
 _BALANCER_Z = (0.18, 0.06, -0.06, -0.18)
 PAPER_CRANK_PHASES = (0.0, 0.0, 0.0, 0.0)
@@ -182,12 +185,22 @@ def _build_table() -> tuple[ParameterSpec, ...]:
             specs.append(_finite(
                 f"mount_{i}_{axis}", _MOUNT_POSITIONS[i][axis_index], "m",
                 f"Position of mount {i} along {axis} from the block's centre of mass"))
+    specs += [
+        ParameterSpec("mount_loss_factor", MOUNT_LOSS_FACTOR, "1",
+                      "Loss factor eta of the rubber mounts at mount_loss_frequency: every mount gets the "
+                      "viscous damping eta k / (2 pi f_ref) on top of its mount_*_c*, so its damping follows "
+                      "its stiffness (0 with mount_*_c* = 0 reproduces the paper's undamped mounts)",
+                      minimum=0.0, maximum=2.0),
+        _positive("mount_loss_frequency", MOUNT_LOSS_FREQUENCY, "Hz",
+                  "Frequency f_ref at which the mounts' viscous damping has the loss factor mount_loss_factor "
+                  "(the loss factor grows as f / f_ref)"),
+    ]
     for i in range(1, 4):
-        for axis_index, axis in enumerate("xyz"):
+        for axis in "xyz":
             specs.append(_nonnegative(
-                f"mount_{i}_c{axis}",
-                MOUNT_DAMPING_TIME_CONSTANT * _MOUNT_STIFFNESS[i][axis_index], "N.s/m",
-                f"Viscous damping of mount {i} along {axis} (0 reproduces the paper's undamped mounts)"))
+                f"mount_{i}_c{axis}", 0.0, "N.s/m",
+                f"Viscous damping of mount {i} along {axis} added to its loss-factor damping (a dashpot or "
+                "hydraulic mount; 0 = rubber only)"))
     for i in range(1, 5):
         specs.append(_finite(f"cylinder_{i}_z", _CYLINDER_Z[i - 1], "m",
                              f"Axial station of cylinder {i} on the crank axis (cylinder 1 at the front)"))

@@ -32,6 +32,7 @@ from .model import (
 )
 from .parameters import ParameterError
 
+_ORDINAL = {1: "first", 2: "second", 3: "third", 4: "fourth", 5: "fifth", 6: "sixth"}
 # name -> (unit, description) of every output, in the order the FMU registers them.
 OUTPUTS: dict[str, tuple[str, str]] = {
     "peak_mount_displacement": (
@@ -54,12 +55,25 @@ OUTPUTS: dict[str, tuple[str, str]] = {
     **{f"mount_{i}_dynamic_displacement_{a}": ("m", f"Deflection of mount {i} along {a} about its static "
                                                     "deflection at the current speed (u - u_static)")
        for i in range(1, 4) for a in "xyz"},
+    **{f"mode_{n}_frequency": ("Hz", f"Natural frequency of the {_ORDINAL[n]} undamped rigid-body mode of the "
+                                     "block on its mounts (from M and K at initialisation; ascending)")
+       for n in range(1, 7)},
+    **{f"mode_{n}_energy_fraction": ("1", f"Largest share of one generalised coordinate in the kinetic energy of "
+                                          f"mode {n} (1 = fully decoupled)")
+       for n in range(1, 7)},
+    **{f"mode_{n}_dominant_dof": ("", f"Generalised coordinate of that share in mode {n}: 1..6 = x, y, z, "
+                                      "rx, ry, rz")
+       for n in range(1, 7)},
 }
+# Outputs of FMI type Integer (every other output is a Real).
+INTEGER_OUTPUTS: frozenset[str] = frozenset(f"mode_{n}_dominant_dof" for n in range(1, 7))
 # The running peaks, in the order Simulation keeps them (each is an output of the same name).
 PEAK_OUTPUTS: tuple[str, ...] = ("peak_mount_displacement", "peak_dynamic_mount_displacement",
                                  "peak_dynamic_mount_force")
 PENDING_POINTS_LIMIT = 100_000  # grid points kept for peaks not read yet; beyond, every peak is folded
 OUTPUT_NAMES: tuple[str, ...] = tuple(OUTPUTS)
+REAL_OUTPUT_NAMES: tuple[str, ...] = tuple(n for n in OUTPUT_NAMES if n not in INTEGER_OUTPUTS)
+MODAL_OUTPUTS: tuple[str, ...] = tuple(n for n in OUTPUT_NAMES if n.startswith("mode_"))  # fixed for a run
 OMEGA_INPUT = ("rad/s", "Crankshaft speed, held constant over each communication step")
 GRID_TOLERANCE = 1e-9  # in steps: a time this close to a grid point is on it
 
@@ -417,7 +431,7 @@ class Simulation:
         )
         dynamic = deflection - self.static_deflection().ravel()
         return [peaks[0], *deflection.tolist(), *force.tolist(), *y[:6].tolist(), self._output_theta,
-                peaks[1], peaks[2], *dynamic.tolist()]
+                peaks[1], peaks[2], *dynamic.tolist(), *self.model.modal_outputs]
 
     def outputs(self) -> dict[str, float]:
         return dict(zip(OUTPUT_NAMES, self.output_values()))

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from physics_reference import force_without_gas, matrices, transform
+from physics_reference import force_without_gas, matrices, mount_damping, transform
 
 SAMPLES_PER_REVOLUTION = 64  # far above twice the highest forcing order (4): the FFT is exact
 HIGHEST_FORCING_ORDER = 4
@@ -33,7 +33,7 @@ class HarmonicResponse:
         self.orders = np.arange(-HIGHEST_FORCING_ORDER, HIGHEST_FORCING_ORDER + 1)
         transforms = np.stack([transform([values[f"mount_{i}_{a}"] for a in "xyz"]) for i in (1, 2, 3)])
         self.stiffness = np.array([[values[f"mount_{i}_k{a}"] for a in "xyz"] for i in (1, 2, 3)])
-        self.damping = np.array([[values[f"mount_{i}_c{a}"] for a in "xyz"] for i in (1, 2, 3)])
+        self.damping = mount_damping(values)
         self.deflection = {}
         for order in self.orders:
             w = order * omega

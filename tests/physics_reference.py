@@ -15,15 +15,24 @@ def transform(p):
     return np.array([[1, 0, 0, 0, pz, -py], [0, 1, 0, -pz, 0, px], [0, 0, 1, py, -px, 0]], dtype=float)
 
 
+def mount_damping(v):
+    """(3, 3) damping of each mount along x, y, z: its own viscous c plus the rubber's loss factor
+    eta turned into the viscous damping with that loss factor at f_ref, eta k / (2 pi f_ref)."""
+    k = np.array([[v[f"mount_{i}_k{a}"] for a in "xyz"] for i in (1, 2, 3)], dtype=float)
+    c = np.array([[v[f"mount_{i}_c{a}"] for a in "xyz"] for i in (1, 2, 3)], dtype=float)
+    return c + v["mount_loss_factor"] * k / (2.0 * np.pi * v["mount_loss_frequency"])
+
+
 def matrices(v):
     """M, K, C (6 x 6) straight from the spec."""
     m = np.diag([v["engine_mass"]] * 3 + [v["engine_Jxx"], v["engine_Jyy"], v["engine_Jzz"]])
     k = np.zeros((6, 6))
     c = np.zeros((6, 6))
+    damping = mount_damping(v)
     for i in (1, 2, 3):
         t = transform([v[f"mount_{i}_{a}"] for a in "xyz"])
         k += t.T @ np.diag([v[f"mount_{i}_k{a}"] for a in "xyz"]) @ t
-        c += t.T @ np.diag([v[f"mount_{i}_c{a}"] for a in "xyz"]) @ t
+        c += t.T @ np.diag(damping[i - 1]) @ t
     return m, k, c
 
 
@@ -96,7 +105,7 @@ def mount_forces(v, q, q_rate):
     """(3, 3, T) forces k u + c u' the three mounts transmit to the chassis."""
     u, u_rate = mount_deflections(v, q), mount_deflections(v, q_rate)
     k = np.array([[v[f"mount_{i}_k{a}"] for a in "xyz"] for i in (1, 2, 3)])
-    c = np.array([[v[f"mount_{i}_c{a}"] for a in "xyz"] for i in (1, 2, 3)])
+    c = mount_damping(v)
     return k[:, :, None] * u + c[:, :, None] * u_rate
 
 

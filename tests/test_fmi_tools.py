@@ -32,7 +32,7 @@ from libcosimpy.CosimManipulator import CosimManipulator
 from libcosimpy.CosimObserver import CosimObserver
 from libcosimpy.CosimSlave import CosimLocalSlave
 
-from fmu_src.simulation import OUTPUT_NAMES, cycle_duration, simulate
+from fmu_src.simulation import REAL_OUTPUT_NAMES, cycle_duration, simulate
 from optimize.fmu import native_host
 from optimize.fmu.driver import make_callbacks
 
@@ -55,17 +55,17 @@ def libcosim_points(steps, step_ns=STEP_NS):
     return [(times[k], times[k + 1] - times[k]) for k in range(steps)]
 
 
-def assert_close(got, expected, rel=1e-12, names=OUTPUT_NAMES):
+def assert_close(got, expected, rel=1e-12, names=REAL_OUTPUT_NAMES):
     for name in names:
         scale = max(abs(expected[name]), 1e-300)
         assert abs(got[name] - expected[name]) <= rel * scale + 1e-18, (name, got[name], expected[name])
 
 
 def outputs_of(row):
-    return {n: row[n] for n in OUTPUT_NAMES}
+    return {n: row[n] for n in REAL_OUTPUT_NAMES}
 
 
-def largest_difference(rows, reference, names=OUTPUT_NAMES):
+def largest_difference(rows, reference, names=REAL_OUTPUT_NAMES):
     return native_host.largest_relative_difference(rows, reference, names)
 
 
@@ -104,8 +104,8 @@ class FmpyInstance:
         self.time = start_time
 
     def outputs(self):
-        values = self.slave.getReal([self.vr[n] for n in OUTPUT_NAMES])
-        return {"time": self.time, **dict(zip(OUTPUT_NAMES, values, strict=True))}
+        values = self.slave.getReal([self.vr[n] for n in REAL_OUTPUT_NAMES])
+        return {"time": self.time, **dict(zip(REAL_OUTPUT_NAMES, values, strict=True))}
 
     def step(self, h=STEP, t=None):
         t = self.time if t is None else t
@@ -173,9 +173,9 @@ class Cosim:
         return index
 
     def outputs(self, name):
-        references = [self.variables[name][n][0] for n in OUTPUT_NAMES]
+        references = [self.variables[name][n][0] for n in REAL_OUTPUT_NAMES]
         values = self.observer.last_real_values(self.index[name], references)
-        return {"time": self.execution.status().current_time / 1e9, **dict(zip(OUTPUT_NAMES, values, strict=True))}
+        return {"time": self.execution.status().current_time / 1e9, **dict(zip(REAL_OUTPUT_NAMES, values, strict=True))}
 
     def override(self, name, values):
         for variable, value in values.items():
@@ -206,12 +206,12 @@ def test_libcosim_equals_fmpy_at_every_step_with_two_slaves_in_one_execution(fmu
         # fmpy with the plain step STEP every time: within 1e-12 of each output's range (pointwise
         # the difference reaches ~1e-12 relative where a signal is small: ulps of the step)
         uniform = fmpy_trajectory(unzipped, values, steps)
-        scale = {n: max(abs(row[n]) for row in uniform) for n in OUTPUT_NAMES}
+        scale = {n: max(abs(row[n]) for row in uniform) for n in REAL_OUTPUT_NAMES}
         worst = 0.0
         for k, (got, exact, expected) in enumerate(zip(rows[name], same_points, uniform, strict=True)):
             assert got["time"] == (k + 1) * STEP_NS / 1e9
             assert outputs_of(got) == outputs_of(exact)
-            for n in OUTPUT_NAMES:
+            for n in REAL_OUTPUT_NAMES:
                 assert abs(got[n] - expected[n]) <= 1e-12 * scale[n], (k, n, got[n], expected[n])
                 worst = max(worst, abs(got[n] - expected[n]) / scale[n] if scale[n] else 0.0)
         print(f"libcosim {name}: largest relative difference to fmpy {largest_difference(rows[name], same_points):.3g} "
@@ -340,8 +340,8 @@ def test_osp_system_structure_from_the_docs_runs_in_libcosim(fmu_path, unzipped,
     reference = fmpy_trajectory(unzipped, values, libcosim_points(steps, round(step * 1e9)))
     for k in range(steps):
         assert execution.step(1), get_last_error_message()
-        observed = observer.last_real_values(index, [references[n] for n in OUTPUT_NAMES])
-        assert dict(zip(OUTPUT_NAMES, observed, strict=True)) == outputs_of(reference[k])
+        observed = observer.last_real_values(index, [references[n] for n in REAL_OUTPUT_NAMES])
+        assert dict(zip(REAL_OUTPUT_NAMES, observed, strict=True)) == outputs_of(reference[k])
 
 
 # --- a host process without Python: optimize/c_host/host.c ---------------------------------------
@@ -487,7 +487,7 @@ def test_libcosim_in_a_process_without_python_runs_the_docs_osp_config(cosim_hos
     step_ns = round(float(re.search(r"<BaseStepSize>(.*?)</BaseStepSize>", xml).group(1)) * 1e9)
     values = {name: float(value) if kind == "Real" else value == "true" for name, kind, value in
               re.findall(r'<InitialValue variable="(\w+)">\s*<(Real|Boolean) value="([^"]+)"', xml)}
-    vrs = [str(extracted.variables[n][0]) for n in OUTPUT_NAMES]
+    vrs = [str(extracted.variables[n][0]) for n in REAL_OUTPUT_NAMES]
     steps = 30
     command = [str(program), str(library), str(tmp_path / "OspSystemStructure.xml"), str(steps), *vrs]
     scratch = tmp_path / "tmp"  # libcosim unpacks FMUs under TMPDIR
@@ -495,7 +495,8 @@ def test_libcosim_in_a_process_without_python_runs_the_docs_osp_config(cosim_hos
     env = native_host.bare_environment({"TMPDIR": str(scratch)})  # no LD_PRELOAD, PYTHONHOME, PYTHONPATH
     result = subprocess.run(command, env=env, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    rows = [dict(zip(OUTPUT_NAMES, map(float, line.split(",")), strict=True)) for line in result.stdout.splitlines()]
+    rows = [dict(zip(REAL_OUTPUT_NAMES, map(float, line.split(",")), strict=True))
+            for line in result.stdout.splitlines()]
     reference = fmpy_trajectory(unzipped, values, libcosim_points(steps, step_ns))
     assert len(rows) == steps
     for got, expected in zip(rows, reference, strict=True):
@@ -641,16 +642,16 @@ def test_reference_results_command_line_matches_fmpy_and_the_in_process_model(tm
         header = handle.readline()
         rows = list(csv.DictReader(handle, fieldnames=next(csv.reader([header]))))
     assert header.startswith('"time",')
-    assert set(OUTPUT_NAMES) <= set(rows[0])
+    assert set(REAL_OUTPUT_NAMES) <= set(rows[0])
     assert len(rows) == 81
     times = [float(r["time"]) for r in rows]
     # fmpy's own simulation of the default experiment
     own = fmpy.simulate_fmu(str(fmu), start_time=0.0, stop_time=float(options["StopTime"]),
-                            output_interval=float(options["StepSize"]), output=list(OUTPUT_NAMES))
+                            output_interval=float(options["StepSize"]), output=list(REAL_OUTPUT_NAMES))
     # the in-process model at the same times
     model = simulate({}, times)
     assert np.array_equal(own["time"], np.array(times))
-    for name in OUTPUT_NAMES:
+    for name in REAL_OUTPUT_NAMES:
         written = np.array([float(r[name]) for r in rows])
         assert np.array_equal(written, own[name]), name
         assert np.allclose(written, model[name], rtol=1e-12, atol=1e-300), name

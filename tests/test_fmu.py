@@ -18,7 +18,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 
 from fmu_src import parameters as P
-from fmu_src.simulation import OUTPUT_NAMES, Simulation, cycle_duration, simulate
+from fmu_src.simulation import REAL_OUTPUT_NAMES, Simulation, cycle_duration, simulate
 from optimize.fmu.driver import make_callbacks
 
 FMPY = [sys.executable, "-m", "fmpy"]
@@ -88,7 +88,7 @@ class Instance:
         return errors[0]
 
     def outputs(self):
-        return dict(zip(OUTPUT_NAMES, self.slave.getReal([self.vr[n] for n in OUTPUT_NAMES])))
+        return dict(zip(REAL_OUTPUT_NAMES, self.slave.getReal([self.vr[n] for n in REAL_OUTPUT_NAMES])))
 
     def run(self, steps, start_time=0.0):
         """Outputs after each communication step of the given sizes, from ``start_time``."""
@@ -101,8 +101,10 @@ class Instance:
 
 
 def assert_close(got: dict, expected: dict, rel=1e-12):
-    for name in OUTPUT_NAMES:
+    for name in REAL_OUTPUT_NAMES:
         scale = max(abs(expected[name]), 1e-300)
+        if "_dynamic_displacement_" in name:  # u - u_static: rounded relative to u
+            scale = max(scale, abs(expected[name.replace("_dynamic_", "_")]))
         assert abs(got[name] - expected[name]) <= rel * scale + 1e-18, (name, got[name], expected[name])
 
 
@@ -141,7 +143,7 @@ def test_interface_names_are_the_contract(fmu_path):
         assert names[name].get("causality") == "parameter", name
     assert names["omega"].get("causality") == "input" and names["omega"].get("variability") == "continuous"
     assert names["omega"].find("Real").get("start") == "159"
-    for name in OUTPUT_NAMES:
+    for name in REAL_OUTPUT_NAMES:
         assert names[name].get("causality") == "output", name
     assert names["balancer_mass_1"].get("variability") == "tunable"
     assert names["crank_mass"].get("variability") == "fixed"
@@ -206,7 +208,7 @@ def test_fmpy_simulate_command_line_writes_the_outputs(fmu_path, tmp_path):
     assert len(rows) == 81  # one cycle in the default experiment's 80 steps, plus t = 0
     times = [float(r["time"]) for r in rows]
     expected = simulate({"balancer_mass_1": 0.5, "balancer_lead_angle_1": 170.0}, times)
-    for name in OUTPUT_NAMES:
+    for name in REAL_OUTPUT_NAMES:
         got = np.array([float(r[name]) for r in rows])
         assert np.allclose(got, expected[name], rtol=1e-12, atol=1e-300), name
 
@@ -237,7 +239,7 @@ def test_fmu_equals_in_process_model(fmu_path, seed):
     times = np.cumsum(steps)
     expected = simulate(values, times, omega=omega)
     for k, row in enumerate(rows):
-        assert_close(row, {n: expected[n][k + 1] for n in OUTPUT_NAMES})
+        assert_close(row, {n: expected[n][k + 1] for n in REAL_OUTPUT_NAMES})
     instance.slave.terminate()
     instance.slave.freeInstance()
 
@@ -280,7 +282,7 @@ def test_shortened_last_step_is_one_textbook_rk4_step_off_the_grid(fmu_path):
     grid = textbook_rk4(rhs, np.zeros(12), 0.0, h, 37)[-1]
     final = textbook_rk4(rhs, grid, 37 * h, end - 37 * h, 1)[-1]
     deflection = model.mount_output @ final[:6]
-    for k, name in enumerate(n for n in OUTPUT_NAMES if re.fullmatch(r"mount_\d_displacement_[xyz]", n)):
+    for k, name in enumerate(n for n in REAL_OUTPUT_NAMES if re.fullmatch(r"mount_\d_displacement_[xyz]", n)):
         assert got[name] == pytest.approx(deflection[k], rel=1e-12, abs=1e-18)
 
 

@@ -28,7 +28,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
 from test_fmu import Instance, assert_close
 
-from fmu_src.simulation import OUTPUT_NAMES, Simulation
+from fmu_src.simulation import REAL_OUTPUT_NAMES, Simulation
 from optimize.fmu import build as build_fmu
 from optimize.fmu import native_host
 from optimize.fmu.driver import make_callbacks
@@ -315,7 +315,7 @@ def test_without_a_compiler_the_build_warns_and_ships_pythonfmus_binary_which_st
         f"options = dict(stop_time=0.02, output_interval=0.001, start_values={{'balancer_mass_1': 0.4}})\n"
         f"own = fmpy.simulate_fmu({str(fmu_path)!r}, **options)\n"
         f"fallback = fmpy.simulate_fmu({str(stock)!r}, **options)\n"
-        f"print(json.dumps([[list(map(float, r[n])) for n in {list(OUTPUT_NAMES)!r}] for r in (own, fallback)]))\n"
+        f"print(json.dumps([[list(map(float, r[n])) for n in {list(REAL_OUTPUT_NAMES)!r}] for r in (own, fallback)]))\n"
         f"os._exit(0)\n"
     )
     compared = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)

@@ -105,7 +105,10 @@ def test_steady_state_matches_frequency_domain_solution(extra):
 
 
 def test_steady_state_is_periodic_and_is_the_limit_of_the_transient():
-    values = dict(BALANCED)
+    # The default rubber damping (loss factor 0.15 at 50 Hz) lets the least damped mode decay in
+    # 20 s; a loss factor of 3e-3 s x 2 pi 50 Hz (the damping of the first releases) keeps the
+    # transient short enough for a test, and the claim does not depend on the damping's size.
+    values = {**BALANCED, "mount_loss_factor": 3e-3 * 2 * math.pi * 50.0}
     simulation = Simulation(values)
     start = simulation.physical_state().copy()
     simulation.advance(cycle_duration())
@@ -162,7 +165,7 @@ def test_rk4_is_fourth_order():
 
 
 def test_undamped_free_vibration_conserves_energy_to_rk4_accuracy():
-    undamped = {f"mount_{i}_c{a}": 0.0 for i in (1, 2, 3) for a in "xyz"}
+    undamped = {"mount_loss_factor": 0.0}
     model = model_for(undamped)
     solver, system = model.solver, model.system
     y0 = np.zeros(12)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from fmu_src.model import model_for
-from fmu_src.simulation import OUTPUT_NAMES, PEAK_OUTPUTS, Simulation
+from fmu_src.simulation import MODAL_OUTPUTS, OUTPUT_NAMES, PEAK_OUTPUTS, Simulation
 from optimize.runup import (
     DYNAMIC_OUTPUTS,
     communication_points,
@@ -48,9 +48,9 @@ def test_a_run_up_from_a_stopped_engine_through_fmpy_equals_the_in_process_model
     for name in OUTPUT_NAMES:
         scale = np.abs(expected[name]).max()
         assert np.abs(result[name] - expected[name]).max() <= 1e-12 * scale, name
-    # the first step is held at omega = 0: a stopped engine, nothing moves
+    # the first step is held at omega = 0: a stopped engine, nothing moves (the modes stay what they are)
     for name in OUTPUT_NAMES:
-        assert result[name][1] == 0.0, name
+        assert name in MODAL_OUTPUTS or result[name][1] == 0.0, name
     # and the run continues: cranked, firing, moving
     assert result["crank_angle"][-1] == pytest.approx(0.0025 * held_speeds(profile, result["time"][:-1]).sum(),
                                                       rel=1e-12)

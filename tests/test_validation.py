@@ -113,7 +113,9 @@ def test_a_stopped_engine_is_valid_and_at_rest(steady):
     simulation.advance(0.01)
     simulation.advance(0.02, omega=0.0)
     assert simulation.peaks() == [0.0, 0.0, 0.0]
-    assert all(value == 0.0 for name, value in simulation.outputs().items() if name != "crank_angle")
+    # (the modes are properties of the block on its mounts, not motion)
+    assert all(value == 0.0 for name, value in simulation.outputs().items()
+               if name != "crank_angle" and not name.startswith("mode_"))
     assert simulation.outputs()["crank_angle"] == 0.0
 
 

@@ -30,6 +30,8 @@ COMMANDS = {
                          "the paper's Table 2 and a study's best design"),
     "campbell": ("campbell", "order tracks over engine speed per mount and direction, with the rigid-body modes "
                              "(Campbell diagram)"),
+    "modes": ("modes", "the rigid-body modes of the block on its mounts: frequencies, kinetic-energy distribution, "
+                       "dominant coordinate"),
     "parameters": ("parameters", "every FMU parameter with its unit, default, allowed range and description"),
     "build-fmu": ("build_fmu", "build EngineMount.fmu (the default FMU is built on first use into a per-user cache)"),
     "doctor": ("doctor", "can a host process without Python run the FMU on this machine? Proves it"),

@@ -70,6 +70,7 @@ UNITS = {
     "kg.m2": {"kg": 1, "m": 2},
     "rad": {"rad": 1},
     "rad/s": {"rad": 1, "s": -1},
+    "Hz": {"s": -1},
     "deg": {"rad": 1, "factor": math.pi / 180.0},
     "1": {},
 }

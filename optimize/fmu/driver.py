@@ -265,7 +265,7 @@ class FMUDriver:
         """A fixed-step co-simulation: ``values`` (name -> value, on top of the fixed parameters)
         set before initialisation, then ``steps`` steps of ``step`` [s]; with ``speeds``, the input
         omega is set to ``speeds[k]`` before step k (held over the step, as a master does). Returns
-        ``{"time": t, name: value}`` for the Real ``outputs`` (default all) at the start and after
+        ``{"time": t, name: value}`` for the ``outputs`` (default all) at the start and after
         every step.
 
         The communication points are ``start + k step`` and each step is the difference of two of
@@ -273,7 +273,10 @@ class FMUDriver:
         and the time the running sum, as a C master that adds the step does (the two differ by an
         ulp here and there, and the FMU's values with them)."""
         names = list(outputs if outputs is not None else self.interface.outputs())
-        references = self.references(names)
+        # Integer outputs (the modes' dominant coordinates) are read with fmi2GetInteger, after the Reals
+        integers = [n for n in names if self.interface.variables[n].type == "Integer"]
+        reals = [n for n in names if n not in integers]
+        references, integer_references = self.references(reals), self.references(integers)
         saved = dict(self._fixed)
         try:
             self.set_fixed({**saved, **(values or {})})
@@ -290,7 +293,10 @@ class FMUDriver:
                 following = time + step if accumulate else start_time + k * step
                 self.step(time, step if accumulate else following - time)
                 time = following
-            rows.append({"time": time, **dict(zip(names, self._read(references), strict=True))})
+            row = {"time": time, **dict(zip(reals, self._read(references), strict=True))}
+            if integers:
+                row.update(zip(integers, self._slave.getInteger(integer_references), strict=True))
+            rows.append({"time": time, **{name: row[name] for name in names}})
         return rows
 
     def close(self) -> None:
