@@ -1,0 +1,111 @@
+"""Design spaces other than the FMU's declared one: the mount rates as a group, any Real parameter
+with ``--vary NAME=LOW:HIGH``, and several groups side by side (``--design-space crank,mounts``).
+
+Everything comes from the model description: the mount rates' defaults (the Table 1 rates the
+``mounts`` group scales by [0.5, 2]), whether a parameter may vary, and the declared design space
+(the ``crank`` group: the balancer discs). A group is a function of the ModelInterface that
+returns a DesignSpace; :data:`GROUPS` maps the ``--design-space`` names to them, so another group
+is one more entry.
+
+Which parameters may vary. A design variable is set between runs (after fmi2Reset, before
+initialisation), where FMI 2.0 lets a master set any parameter, tunable or fixed; a mount rate is
+a ``fixed`` parameter because changing it during a run would change the modes and the periodic
+orbit mid-cycle. So ``--vary`` takes any Real parameter of causality ``parameter``, and refuses
+the rest naming why.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+
+import numpy as np
+
+from .description import DesignSpace, ModelInterface
+
+MOUNT_RATES = tuple(f"mount_{i}_k{axis}" for i in (1, 2, 3) for axis in "xyz")
+MOUNT_RATE_SCALE = (0.5, 2.0)  # the mounts group: each rate over [0.5, 2] x its default (Table 1)
+
+
+class DesignSpaceError(ValueError):
+    """A design space that cannot be built; the message names the option and what is allowed."""
+
+
+def mounts_group(interface: ModelInterface) -> DesignSpace:
+    """The nine mount rates over MOUNT_RATE_SCALE x their default (Table 1), starting at the default."""
+    start = np.array([float(interface.variables[name].start) for name in MOUNT_RATES])
+    low, high = MOUNT_RATE_SCALE
+    return DesignSpace(MOUNT_RATES, low * start, high * start, np.zeros(len(MOUNT_RATES), dtype=bool), start)
+
+
+def crank_group(interface: ModelInterface) -> DesignSpace:
+    """The design space the FMU declares: the four balancer discs' masses and lead angles."""
+    return interface.design
+
+
+GROUPS: dict[str, Callable[[ModelInterface], DesignSpace]] = {"crank": crank_group, "mounts": mounts_group}
+
+
+def combine(spaces: Iterable[DesignSpace]) -> DesignSpace:
+    """The spaces side by side, in order; a variable in two of them is refused."""
+    spaces = list(spaces)
+    names = [n for space in spaces for n in space.names]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise DesignSpaceError(f"design variable {repeated[0]} is in two design-space groups")
+    return DesignSpace(tuple(names), np.concatenate([s.lower for s in spaces]),
+                       np.concatenate([s.upper for s in spaces]), np.concatenate([s.periodic for s in spaces]),
+                       np.concatenate([s.unbalanced for s in spaces]))
+
+
+def parse_vary(text: str) -> tuple[str, float, float]:
+    """``NAME=LOW:HIGH`` -> (name, low, high); DesignSpaceError naming the option otherwise."""
+    name, separator, bounds = text.partition("=")
+    low_text, colon, high_text = bounds.partition(":")
+    try:
+        if not (separator and colon and name.strip()):
+            raise ValueError
+        low, high = float(low_text), float(high_text)
+    except ValueError:
+        raise DesignSpaceError(f"--vary {text!r}: give NAME=LOW:HIGH (e.g. mount_1_kx=2e4:6e4)") from None
+    if not (np.isfinite(low) and np.isfinite(high) and low < high):
+        raise DesignSpaceError(f"--vary {text!r}: LOW and HIGH must be finite numbers with LOW < HIGH")
+    return name.strip(), low, high
+
+
+def vary(interface: ModelInterface, name: str, low: float, high: float) -> DesignSpace:
+    """One Real parameter over [low, high], checked against the FMU's declared range."""
+    variable = interface.variables.get(name)
+    if variable is None or variable.causality != "parameter" or variable.type != "Real":
+        raise DesignSpaceError(f"--vary {name}={low:g}:{high:g}: {name} is not a Real parameter of "
+                               f"{interface.model_identifier} (engine-mount parameters lists them)")
+    # the range the FMU accepts is its own to check: a value outside it is refused by the FMU with
+    # the parameter's name and range, at the first evaluation
+    start = float(variable.start)
+    return DesignSpace((name,), np.array([low]), np.array([high]), np.array([False]),
+                       np.array([min(max(start, low), high)]))
+
+
+def design_space(interface: ModelInterface, groups: Iterable[str] = ("crank",),
+                 varied: Iterable[str] = ()) -> DesignSpace:
+    """The design space of ``--design-space G1,G2`` and ``--vary NAME=LOW:HIGH`` (repeatable): the
+    groups in order, then each varied parameter; a ``--vary`` of a parameter a group already holds
+    replaces that group's range for it."""
+    spaces = []
+    for group in groups:
+        if group not in GROUPS:
+            raise DesignSpaceError(f"--design-space {group}: not a design-space group (one of "
+                                   f"{', '.join(GROUPS)})")
+        spaces.append(GROUPS[group](interface))
+    space = combine(spaces) if spaces else None
+    extra = []
+    for text in varied:
+        name, low, high = parse_vary(text)
+        single = vary(interface, name, low, high)
+        if space is not None and name in space.names:
+            k = space.names.index(name)
+            space.lower[k], space.upper[k] = low, high
+            space.unbalanced[k] = min(max(space.unbalanced[k], low), high)
+        else:
+            extra.append(single)
+    if space is None and not extra:
+        raise DesignSpaceError("--design-space: no design variables (name a group or give --vary)")
+    return combine(([space] if space is not None else []) + extra)
