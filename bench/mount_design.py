@@ -75,8 +75,8 @@ def damping_table() -> None:
             cells = []
             for damping in dampings.values():
                 p = peak_outputs({**design, **damping}, omega=omega)
-                cells.append(f"{p['peak_mount_displacement'] * 1e3:.4f} / {p['peak_dynamic_mount_displacement'] * 1e3:.4f}"
-                             f" / {p['peak_dynamic_mount_force']:.1f}")
+                total, dynamic = p["peak_mount_displacement"] * 1e3, p["peak_dynamic_mount_displacement"] * 1e3
+                cells.append(f"{total:.4f} / {dynamic:.4f} / {p['peak_dynamic_mount_force']:.1f}")
             print(f"| {label} | {omega:g} | " + " | ".join(cells) + " |")
 
 
