@@ -50,7 +50,8 @@ def test_study_prints_the_dynamic_result_against_the_unbalanced_engine(short_stu
     assert (f"Best combination: crossover {combination['crossover']:g}, mutation {combination['mutation']:g}: "
             f"mean {OBJECTIVE} = {1e3 * combination['mean']:.4f} mm ({100 * (combination['mean'] / d0 - 1):+.1f} % "
             f"against the unbalanced engine), best = {1e3 * combination['best']:.4f} mm") in printed
-    assert f"Unbalanced engine (all balancer masses 0): peak_mount_displacement 18.0880 mm, {OBJECTIVE} " \
+    # 18.0912 mm with the default loss-factor damping (18.0880 mm with the damping of earlier releases)
+    assert f"Unbalanced engine (all balancer masses 0): peak_mount_displacement 18.0912 mm, {OBJECTIVE} " \
            f"{1e3 * d0:.4f} mm" in printed
     # three iterations and no polish (a study's default) end far from D*: the summary says so
     best = min(r["best"][OBJECTIVE] for r in results["runs"])

@@ -33,7 +33,8 @@ from typing import Any
 import fmpy
 from threadpoolctl import threadpool_limits
 
-from ..fmu.description import DEFAULT_OBJECTIVE, ModelInterface
+from ..aca.constraints import Constraint
+from ..fmu.description import DEFAULT_OBJECTIVE, DesignSpace, ModelInterface
 from ..fmu.driver import FMUDriver
 from .backend import Future, MapBackend, run_task
 from .objective import DesignEvaluator, OperatingPoint, operating_points
@@ -58,6 +59,8 @@ class EvaluationSettings:
     speeds: tuple[float, ...] = ()          # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()        # simulated time at each speed [s]; () = horizon at each
     interface: ModelInterface | None = None  # the FMU's model description, read once and handed down
+    constraints: tuple[Constraint, ...] = ()  # on FMU outputs, by Deb's feasibility rules (optimize.aca.constraints)
+    design: DesignSpace | None = None       # the design variables set per design; None = the FMU's declared ones
 
     @property
     def points(self) -> tuple[OperatingPoint, ...]:
@@ -66,9 +69,12 @@ class EvaluationSettings:
 
 def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
     """One FMU driver, set up once, for every design and speed of these settings."""
+    interface = settings.interface
+    if settings.design is not None:  # another design space (the mount rates, --vary): its names are set per design
+        interface = dataclasses.replace(interface or ModelInterface.read(settings.fmu), design=settings.design)
     driver = FMUDriver(settings.fmu, settings.fixed, instance_name=instance_name,
-                       unzip_directory=settings.unzip_directory, interface=settings.interface)
-    return DesignEvaluator(driver, settings.points, settings.objective)
+                       unzip_directory=settings.unzip_directory, interface=interface)
+    return DesignEvaluator(driver, settings.points, settings.objective, settings.constraints)
 
 
 _WORKER: dict[str, Any] = {}

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..aca.constraints import Constraint, ranked_value, total_violation
 from ..fmu.driver import EvaluationError, FMUDriver
 
 
@@ -92,14 +93,17 @@ def combine_descriptions(values: np.ndarray, errors: list, design_index: np.ndar
 class DesignEvaluator:
     """Evaluates designs at every operating point on one FMU driver (not thread-safe)."""
 
-    def __init__(self, driver: FMUDriver, points: Sequence[OperatingPoint], objective: str):
+    def __init__(self, driver: FMUDriver, points: Sequence[OperatingPoint], objective: str,
+                 constraints: Sequence[Constraint] = ()):
         if not points:
             raise ValueError("at least one operating point is needed")
         self.driver = driver
         self.points = tuple(points)
         self.objective = driver.interface.check_objective(objective)
+        self.constraints = tuple(constraints)
         self.peak_names = driver.interface.peak_outputs()
-        self._objective_reference = driver.references([self.objective])  # resolved once: the hot path
+        # resolved once: the hot path reads the objective and the constraints' outputs in one call
+        self._objective_reference = driver.references([self.objective, *(c.name for c in self.constraints)])
         self._peak_references = driver.references(self.peak_names)
 
     def _label(self, point: OperatingPoint) -> str:
@@ -120,7 +124,10 @@ class DesignEvaluator:
         """The objective of ``designs[k]`` at point ``point_index[k]``, NaN and the FMU's message
         where it failed."""
         values, errors = self._pairs(designs, point_index, self._objective_reference)
-        return values[:, 0], errors
+        if not self.constraints:
+            return values[:, 0], errors
+        # Deb's feasibility rules as one ranked value per pair (optimize.aca.constraints)
+        return np.array([ranked_value(row[0], total_violation(self.constraints, row[1:])) for row in values]), errors
 
     def describe_pairs(self, designs: np.ndarray, point_index: np.ndarray) -> tuple[np.ndarray, list]:
         """Every peak output (pairs, len(peak_names)) of ``designs[k]`` at point ``point_index[k]``."""
