@@ -12,6 +12,7 @@ import math
 from collections.abc import Mapping
 from pathlib import Path
 
+from .aca.constraints import INFEASIBLE
 from .io import atomic_write_bytes, atomic_write_text
 
 # short column labels of the FMU's peak outputs (others are shown by name)
@@ -30,7 +31,10 @@ def scaled(unit: str, value: float) -> tuple[float, str, int]:
 
 
 def quantity(name: str, value: float, units: Mapping[str, str]) -> str:
-    """'0.6581 mm', '38.68 N': output ``name`` (SI unit in ``units``) as shown."""
+    """'0.6581 mm', '38.68 N': output ``name`` (SI unit in ``units``) as shown; an infeasible
+    design's ranked value (optimize.aca.constraints) as its constraint violation."""
+    if value >= INFEASIBLE:
+        return f"infeasible (constraint violation {value / INFEASIBLE - 1.0:.4g})"
     number, unit, decimals = scaled(units.get(name, ""), value)
     return f"{number:.{decimals}f} {unit}".rstrip()
 
@@ -348,6 +352,8 @@ def polish_text(results: dict) -> str | None:
 
 
 def _change(value: float, reference: float, decimals: int = 1) -> str:
+    if value >= INFEASIBLE:
+        return "n/a: infeasible"
     return f"{100 * (value / reference - 1):+.{decimals}f} %" if reference else "n/a"
 
 
@@ -381,6 +387,10 @@ def summary(results: dict, wall_time: float | None = None) -> str:
              "", f"crossover  mutation  best [{unit}]  mean [{unit}]  std [{unit}]  evaluations"]
     for c in results["combinations"]:
         if c["mean"] is None:
+            continue
+        if c["best"] >= INFEASIBLE:  # the best run violates a constraint: no objective to show
+            lines.append(f"{c['crossover']:9g}  {c['mutation']:8g}  {'infeasible':>9}  {'':9}  {'':8}"
+                         f"  {c['evaluations']:11d}")
             continue
         lines.append(f"{c['crossover']:9g}  {c['mutation']:8g}  {factor * c['best']:9.4f}  {factor * c['mean']:9.4f}"
                      f"  {factor * c['std']:8.4f}  {c['evaluations']:11d}")
@@ -470,7 +480,8 @@ def write_outputs(results: dict, out: Path) -> list[Path]:
     study itself)."""
     out = Path(out)
     written = []
-    if results["best_combination"] is not None:
+    # Table 2 is the paper's table of balancer designs; another design space is in results.json
+    if results["best_combination"] is not None and "balancer_mass" in chosen_run(results)["best"]:
         atomic_write_text(out / "table2.md", table2_markdown(results))
         atomic_write_text(out / "table2.csv", table2_csv(results))
         written += [out / "table2.md", out / "table2.csv"]

@@ -54,12 +54,14 @@ class StudyConfig:
     speeds: tuple[float, ...] = ()           # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()         # simulated time at each speed [s]; () = horizon at each
     units: dict = field(default_factory=dict)  # SI unit of each peak output, from the model description
+    constraints: tuple[str, ...] = ()        # --constraint expressions on FMU outputs (optimize.aca.constraints)
 
     def to_dict(self) -> dict:
         data = asdict(self)
         data["design"] = self.design.to_dict()
         data["grid"] = [list(pair) for pair in self.grid]
         data["speeds"], data["horizons"] = list(self.speeds), list(self.horizons)
+        data["constraints"] = list(self.constraints)
         return data
 
     @classmethod
@@ -69,6 +71,7 @@ class StudyConfig:
         data["grid"] = tuple((float(a), float(b)) for a, b in data["grid"])
         data["speeds"] = tuple(float(w) for w in data.get("speeds", ()))
         data["horizons"] = tuple(float(h) for h in data.get("horizons", ()))
+        data["constraints"] = tuple(data.get("constraints", ()))
         return cls(**data)
 
     @property

@@ -13,6 +13,7 @@ line prints it.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import platform
@@ -24,9 +25,13 @@ from pathlib import Path
 from threadpoolctl import threadpool_limits
 
 from . import orders, report
+from .aca.constraints import Constraint, constraint_record, parse_constraints
 from .designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
 from .execution.local import EvaluationSettings, LocalEvaluator
+from .execution.objective import operating_points
 from .fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
+from .fmu.design_groups import design_space as groups_design_space
+from .fmu.driver import FMUDriver
 from .io import atomic_write_json, file_sha256
 from .study import Study, StudyConfig, StudyError, run_study
 
@@ -68,15 +73,28 @@ def speeds_for(omega: Sequence[float] | None, horizon: float | None, fixed: dict
 
 def study_config(interface: ModelInterface, sha256: str, *, fixed: dict, objective: str,
                  omega: Sequence[float] | None, horizon: float | None, iterations: int, runs: int, seed: int,
-                 grid: Sequence[tuple[float, float]], polish: int) -> StudyConfig:
+                 grid: Sequence[tuple[float, float]], polish: int, design_space: Sequence[str] = ("crank",),
+                 vary: Sequence[str] = (), constraints: Sequence[str] = ()) -> StudyConfig:
     """A new study's settings: ``fixed`` parameters already checked against the FMU, the speeds
     of ``omega`` (or the single start speed), the (crossover, mutation) ``grid``, ``polish``
-    evaluations of the pattern search after each run (0: the paper's ACA alone)."""
+    evaluations of the pattern search after each run (0: the paper's ACA alone); the
+    ``design_space`` groups and ``vary`` ranges (optimize.fmu.design_groups), the ``constraints``
+    on FMU outputs (optimize.aca.constraints)."""
     omegas, horizons = speeds_for(omega, horizon, fixed, interface)
+    try:
+        space = groups_design_space(interface, design_space, vary)
+        reals = [n for n, v in interface.variables.items() if v.causality == "output" and v.type == "Real"]
+        parsed = parse_constraints(constraints, reals)
+    except ValueError as error:
+        raise StudyError(str(error)) from None
+    overlap = sorted(set(space.names) & set(fixed))
+    if overlap:
+        raise StudyError(f"--set {overlap[0]}: {overlap[0]} is a design variable of this design space")
     units = {name: interface.variables[name].unit for name in interface.peak_outputs()}
     aca = {"polish_evaluations": polish} if polish else {}
-    return StudyConfig(sha256, interface.design, horizons[0], iterations, runs, seed, tuple(grid), fixed, aca=aca,
-                       objective=objective, speeds=omegas, horizons=horizons, units=units)
+    return StudyConfig(sha256, space, horizons[0], iterations, runs, seed, tuple(grid), fixed, aca=aca,
+                       objective=objective, speeds=omegas, horizons=horizons, units=units,
+                       constraints=tuple(c.expression for c in parsed))
 
 
 def resume(fmu: Path, out: Path) -> Study:
@@ -105,13 +123,15 @@ def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str 
 
 
 # -- the finishing phase ---------------------------------------------------------------------------
-def certified_optimum(study: Study, evaluator) -> dict:
+def certified_optimum(study: Study, evaluator, declared: bool = True) -> dict:
     """The certified global optimum of the study's objective (optimize.reduced), checked against
     the FMU: its design, evaluated by the FMU, must give D*. An FMU that is not this
     installation's model gives a record saying so instead."""
     from .reduced import reduced_problem, solve_reference
 
     config = study.config
+    if config.constraints or not declared:  # declared: the study varies the FMU's declared design space
+        return {"value": None, "note": "not computed: the certificate covers the balancer discs without constraints"}
     try:
         # one BLAS thread whatever the backend, so that D* is the same bits with any --workers
         with threadpool_limits(limits=1, user_api="blas"):
@@ -133,6 +153,8 @@ def certified_optimum(study: Study, evaluator) -> dict:
 def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
     """The engine orders of the unbalanced engine, the paper's Table 2 design and the study's best
     design over the steady cycle at each speed of the study (optimize.orders)."""
+    if config.design.names != ModelInterface.read(fmu).design.names:
+        return [{"note": "not computed: the order analysis compares balancer designs (the crank design space)"}]
     best = report.chosen_run(results)["best"]
     designs = {"unbalanced": config.design.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1,
                "optimum": config.design.from_record(best)}
@@ -141,6 +163,20 @@ def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
         return [orders.order_analysis(fmu, fixed, omega, designs) for omega in config.speeds]
     except orders.OrderAnalysisError as error:
         return [{"note": f"not computed: {error}"}]
+
+
+def constraint_values(fmu: Path, config: StudyConfig, design) -> list[dict]:
+    """Each constraint's output at the study's best design, at every speed, on a fresh FMU instance."""
+    constraints = [Constraint.parse(text) for text in config.constraints]
+    names = list(dict.fromkeys(c.name for c in constraints))
+    interface = dataclasses.replace(ModelInterface.read(fmu), design=config.design)
+    values: dict[str, list[float]] = {name: [] for name in names}
+    with FMUDriver(fmu, dict(config.fixed), instance_name="constraints", interface=interface) as driver:
+        references = driver.references(names)
+        for point in operating_points(config.speeds, config.horizons, config.horizon):
+            for name, value in zip(names, driver.peak(design, point.horizon, point.omega, references)):
+                values[name].append(value)
+    return constraint_record(constraints, values)
 
 
 def write_outputs(study: Study, run_info: dict) -> dict:
@@ -170,8 +206,11 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
     """
     started = time.perf_counter() if started is None else started
     config = study.config if study is not None else config
+    declared = config.design.names == (interface or ModelInterface.read(fmu)).design.names
     settings = EvaluationSettings(str(fmu), config.horizon, dict(config.fixed), objective=config.objective,
-                                  speeds=config.speeds, horizons=config.horizons, interface=interface)
+                                  speeds=config.speeds, horizons=config.horizons, interface=interface,
+                                  constraints=tuple(Constraint.parse(text) for text in config.constraints),
+                                  design=None if declared else config.design)
     with open_backend(settings, workers, scheduler) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
@@ -186,8 +225,15 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
                 if display is not None:
                     display.close()
         if "certified_optimum" not in study.annotations:
-            study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
+            study.annotations["certified_optimum"] = certified_optimum(study, evaluator, declared)
             study.save()
+    if config.constraints and "constraints" not in study.annotations:
+        best = config.design.from_record(report.chosen_run(study.results())["best"])
+        records = constraint_values(fmu, config, best)
+        study.annotations["constraints"] = {"rules": "Deb (feasible beats infeasible, then the lower objective; "
+                                                     "of two infeasible designs the smaller violation)",
+                                            "feasible": all(r["satisfied"] for r in records), "at_best": records}
+        study.save()
     if "order_analysis" not in study.annotations:
         study.annotations["order_analysis"] = order_analyses(fmu, study.config, study.results())
         study.save()

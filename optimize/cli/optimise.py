@@ -52,6 +52,15 @@ def register(parser, command: str) -> None:
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                         help="evaluate on the Dask cluster of this scheduler instead of local workers "
                              "(needs the [dask] extra)")
+    parser.add_argument("--design-space", default="crank", metavar="G1,G2",
+                        help="design-space groups, side by side: crank (the balancer discs, default), mounts (the "
+                             "nine mount rates over 0.5-2 x Table 1)")
+    parser.add_argument("--vary", action="append", default=[], metavar="NAME=LOW:HIGH",
+                        help="also vary this Real parameter over [LOW, HIGH] (or set the range of one a group "
+                             "holds); repeatable")
+    parser.add_argument("--constraint", action="append", default=[], metavar="EXPR",
+                        help="OUTPUT>=NUMBER or OUTPUT<=NUMBER on any Real output of the FMU, e.g. "
+                             "mode_1_frequency>=6; repeatable; handled by Deb's feasibility rules")
     add_progress_option(parser)
     if command == "run":
         parser.add_argument("--crossover", type=probability, default=PAPER_CHOICE[0],
@@ -115,7 +124,9 @@ def optimise(args) -> int:
         config = workflow.study_config(
             interface, file_sha256(fmu), fixed=fixed_parameters(interface, args.fixed),
             objective=objective_of(interface, args.objective), omega=args.omega, horizon=args.horizon,
-            iterations=args.iterations, runs=args.runs, seed=args.seed, grid=grid, polish=args.polish)
+            iterations=args.iterations, runs=args.runs, seed=args.seed, grid=grid, polish=args.polish,
+            design_space=[g.strip() for g in args.design_space.split(",") if g.strip()], vary=args.vary,
+            constraints=args.constraint)
         with output_directory(args.out, args.overwrite, "results.json, table2.md and the figures") as out:
             return execute(args, fmu, out, started, config=config, interface=interface)
     except StudyError as error:
@@ -130,5 +141,15 @@ def execute(args, fmu: Path, out: Path, started: float, **start) -> int:
     results, wall = workflow.execute(fmu, out, **start, workers=args.workers, scheduler=args.scheduler,
                                      progress=progress, command=sys.argv, started=started)
     print(report.summary(results, wall))
-    print(f"\nResults in {out}/: results.json, table2.md, table2.csv, convergence_*.png, orders*.png")
+    found = results.get("constraints")
+    if found:
+        for record in found["at_best"]:
+            state = "holds" if record["satisfied"] else f"VIOLATED (violation {record['violation']:.3g})"
+            print(f"Constraint {record['constraint']}: {record['value']:.6g} at the best design, {state}")
+        if not found["feasible"]:
+            print("NO FEASIBLE DESIGN FOUND: every design evaluated violates a constraint; the best design is the "
+                  "one with the least violation (its objective value is not a feasible optimum)")
+    tables = "table2.md, table2.csv, " if (out / "table2.md").exists() else ""
+    figures = ", orders*.png" if any(out.glob("orders*.png")) else ""
+    print(f"\nResults in {out}/: results.json, {tables}convergence_*.png{figures}")
     return 0
