@@ -143,3 +143,33 @@ def test_a_mount_rate_design_through_the_fmu_ranks_by_its_modes(fmu_path):
         violation = max(0.0, 3.0 - first) / 3.0
         assert value == (f if violation == 0.0 else pytest.approx(INFEASIBLE * (1 + violation), rel=1e-9))
     assert is_feasible(ranked[1]) and not is_feasible(ranked[0])  # Table 1's first mode is at 2.34 Hz
+
+
+@pytest.mark.slow
+def test_a_constrained_mount_run_is_reproduced_by_a_fresh_fmpy_instance(fmu_path, tmp_path, capsys):
+    """run --design-space mounts --constraint ...: a feasible design, whose objective and
+    constraint value a fresh fmpy simulate_fmu of the recorded mount rates gives exactly."""
+    import json
+
+    import fmpy
+
+    from optimize.cli import main
+    from optimize.fmu.description import cycle_duration
+
+    out = tmp_path / "R"
+    assert main(["run", "--fmu", str(fmu_path), "--design-space", "mounts", "--constraint", "mode_1_frequency>=3",
+                 "--objective", "peak_dynamic_mount_force", "--iterations", "3", "--polish", "40", "--no-progress",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    results = json.loads((out / "results.json").read_text())
+    assert results["constraints"]["feasible"] and "NO FEASIBLE DESIGN" not in printed
+    record = results["constraints"]["at_best"][0]
+    assert record["satisfied"] and record["value"] >= 3.0
+    assert f"Constraint mode_1_frequency>=3: {record['value']:.6g} at the best design, holds" in printed
+    best = results["runs"][0]["best"]
+    rates = {f"mount_{i}_k{a}": best[f"mount_{i}"][k] for i in (1, 2, 3) for k, a in enumerate("xyz")}
+    horizon = cycle_duration(159.0)
+    result = fmpy.simulate_fmu(str(fmu_path), stop_time=horizon, output_interval=horizon, start_values=rates,
+                               output=["peak_dynamic_mount_force", "mode_1_frequency"])
+    assert result["peak_dynamic_mount_force"][-1] == best["peak_dynamic_mount_force"]
+    assert result["mode_1_frequency"][-1] == record["value"]
