@@ -202,7 +202,7 @@ class EngineMountModel:
         self.modes = self.system.modes()
         # the modal outputs (frequencies, energy fractions, dominant coordinates), fixed for the run
         self.modal_outputs = (*self.modes.frequency.tolist(), *self.modes.energy_fraction.tolist(),
-                              *(int(d) for d in self.modes.dominant))
+                              *(int(d) for d in self.modes.dominant), *self.modes.energy.max(axis=1).tolist())
         self.highest_natural_frequency = float(natural[-1])
         max_step = self.max_solver_step(0.0)
         if v["solver_step"] > max_step:

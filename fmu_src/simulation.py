@@ -64,6 +64,9 @@ OUTPUTS: dict[str, tuple[str, str]] = {
     **{f"mode_{n}_dominant_dof": ("", f"Generalised coordinate of that share in mode {n}: 1..6 = x, y, z, "
                                       "rx, ry, rz")
        for n in range(1, 7)},
+    **{f"coordinate_{c}_energy_fraction": ("1", f"Largest share of the coordinate {c} in the kinetic energy of any one "
+                                                f"mode: how pure the {c} mode is (for rz, the roll mode's decoupling)")
+       for c in ("x", "y", "z", "rx", "ry", "rz")},
 }
 # Outputs of FMI type Integer (every other output is a Real).
 INTEGER_OUTPUTS: frozenset[str] = frozenset(f"mode_{n}_dominant_dof" for n in range(1, 7))
@@ -73,7 +76,7 @@ PEAK_OUTPUTS: tuple[str, ...] = ("peak_mount_displacement", "peak_dynamic_mount_
 PENDING_POINTS_LIMIT = 100_000  # grid points kept for peaks not read yet; beyond, every peak is folded
 OUTPUT_NAMES: tuple[str, ...] = tuple(OUTPUTS)
 REAL_OUTPUT_NAMES: tuple[str, ...] = tuple(n for n in OUTPUT_NAMES if n not in INTEGER_OUTPUTS)
-MODAL_OUTPUTS: tuple[str, ...] = tuple(n for n in OUTPUT_NAMES if n.startswith("mode_"))  # fixed for a run
+MODAL_OUTPUTS: tuple[str, ...] = tuple(n for n in OUTPUT_NAMES if n.startswith(("mode_", "coordinate_")))  # fixed
 OMEGA_INPUT = ("rad/s", "Crankshaft speed, held constant over each communication step")
 GRID_TOLERANCE = 1e-9  # in steps: a time this close to a grid point is on it
 

@@ -47,6 +47,16 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", CASES)
+def test_each_coordinates_purest_mode_equals_the_eigen_solution(case):
+    m, k, _ = matrices(P.complete(CASES[case]))
+    _, shapes = scipy.linalg.eigh(k, m)
+    shares = np.array([shapes[:, n] * (m @ shapes[:, n]) / (shapes[:, n] @ m @ shapes[:, n]) for n in range(6)])
+    out = Simulation(CASES[case]).outputs()
+    got = [out[f"coordinate_{c}_energy_fraction"] for c in COORDINATES]
+    np.testing.assert_allclose(got, shares.max(axis=0), rtol=1e-9, atol=0.0)
+
+
+@pytest.mark.parametrize("case", CASES)
 def test_modal_outputs_equal_an_independent_eigen_solution(case):
     frequency, fraction, dominant = modal_outputs(Simulation(CASES[case]))
     ref_frequency, ref_fraction, ref_dominant = reference_modes(CASES[case])

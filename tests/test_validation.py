@@ -7,7 +7,7 @@ import pytest
 
 from fmu_src import parameters as P
 from fmu_src.parameters import ParameterError
-from fmu_src.simulation import Simulation
+from fmu_src.simulation import MODAL_OUTPUTS, Simulation
 
 REALS = [s.name for s in P.PARAMETERS if s.kind is float]
 POSITIVE = [s.name for s in P.PARAMETERS if s.kind is float and s.exclusive_minimum and s.minimum == 0.0]
@@ -115,7 +115,7 @@ def test_a_stopped_engine_is_valid_and_at_rest(steady):
     assert simulation.peaks() == [0.0, 0.0, 0.0]
     # (the modes are properties of the block on its mounts, not motion)
     assert all(value == 0.0 for name, value in simulation.outputs().items()
-               if name != "crank_angle" and not name.startswith("mode_"))
+               if name != "crank_angle" and name not in MODAL_OUTPUTS)
     assert simulation.outputs()["crank_angle"] == 0.0
 
 

@@ -5,7 +5,7 @@ from pathlib import Path
 
 from .. import modes
 from ..io import atomic_write_bytes, atomic_write_json
-from .common import UsageError, add_fmu_option, add_out_options, output_directory, report_errors
+from .common import UsageError, add_out_options, output_directory, report_errors
 
 
 def register(parser, command: str) -> None:
@@ -14,7 +14,6 @@ def register(parser, command: str) -> None:
     parser.add_argument("--design", type=Path, default=None, metavar="RESULTS_DIR",
                         help="also tabulate the modes of the best design of this study or run (its results.json: "
                              "its fixed parameters and design variables, --set on top)")
-    add_fmu_option(parser)
     add_out_options(parser, "modes.json, modes.png")
     parser.set_defaults(func=lambda args: report_errors("modes", run, args))
 
@@ -46,18 +45,35 @@ def _assignments(texts) -> dict:
     return values
 
 
+def _study(directory: Path):
+    """(design space, best design) of the study or run in ``directory``, from its results.json
+    (which records its design space: the balancer discs, the mount rates, ...)."""
+    import json
+
+    from ..designs import DesignError, load_best_design
+    from ..fmu.description import DesignSpace
+
+    try:
+        settings = json.loads((directory / "results.json").read_text(encoding="utf-8"))["settings"]
+        space = DesignSpace.from_dict(settings["design_space"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise UsageError(f"--design {str(directory)!r}: no results.json with a design space ({error})") from None
+    try:
+        return space, load_best_design(directory, space)
+    except DesignError as error:
+        raise UsageError(f"--design {error}") from None
+
+
 def run(args) -> int:
     overrides = _assignments(args.fixed)
     tables = {}
     base = {}
     try:
         if args.design is not None:
-            from .common import read_interface, resolve_fmu, study_design
-
-            interface = read_interface(resolve_fmu(args.fmu))
-            study, base = study_design(args.design, interface)
+            space, study = _study(args.design)
+            base = study.engine_parameters()
             tables["before (the study's fixed parameters)"] = modes.modal_table({**base, **overrides})
-            base = {**base, **interface.design.values(study.design)}
+            base = {**base, **space.values(study.design)}
         tables["design" if args.design is not None else "modes"] = modes.modal_table({**base, **overrides})
     except modes.ModesError as error:
         raise UsageError(str(error)) from None
