@@ -11,7 +11,7 @@ from test_fmu import Instance
 
 from fmu_src import parameters as P
 from fmu_src.parameters import ParameterError
-from fmu_src.simulation import OUTPUT_NAMES, Simulation
+from fmu_src.simulation import REAL_OUTPUT_NAMES, Simulation
 
 finite = dict(allow_nan=False, allow_infinity=False)
 
@@ -112,7 +112,7 @@ def test_through_the_fmu_valid_sets_give_finite_outputs(instance, values, omega)
     instance.initialise(omega=omega, **values)
     row = instance.run([0.0137, 0.011])[-1]
     assert not instance.messages
-    assert all(math.isfinite(row[n]) for n in OUTPUT_NAMES), row
+    assert all(math.isfinite(row[n]) for n in REAL_OUTPUT_NAMES), row
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
