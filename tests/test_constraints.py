@@ -173,3 +173,8 @@ def test_a_constrained_mount_run_is_reproduced_by_a_fresh_fmpy_instance(fmu_path
                                output=["peak_dynamic_mount_force", "mode_1_frequency"])
     assert result["peak_dynamic_mount_force"][-1] == best["peak_dynamic_mount_force"]
     assert result["mode_1_frequency"][-1] == record["value"]
+    # and engine-mount modes --design tabulates that design's modes (the study's own design space)
+    assert main(["modes", "--design", str(out), "--out", str(tmp_path / "modes")]) == 0
+    tables = json.loads((tmp_path / "modes" / "modes.json").read_text())["tables"]
+    assert tables["design"]["modes"][0]["frequency"] == pytest.approx(record["value"], rel=1e-12)
+    assert tables["before (the study's fixed parameters)"]["modes"][0]["frequency"] == pytest.approx(2.339, abs=1e-3)
