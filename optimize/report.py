@@ -542,7 +542,11 @@ def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]
             body += note(f"Certified optimum: {reference['note']}")
         body += f"<pre>{esc(summary(results))}</pre>"
         sections.append(("Result", body, ""))
-        sections.append(("Table 2", markdown(table2_markdown(results)), ""))
+        if "balancer_mass" in chosen_run(results)["best"]:  # the paper's table of balancer designs
+            sections.append(("Table 2", markdown(table2_markdown(results)), ""))
+        else:
+            sections.append(("Table 2", None, "Table 2 is the paper's table of balancer designs; this design "
+                             "space's best design is in results.json."))
     else:
         sections.append(("Result", None, "The study has no complete combination yet (status "
                          f"{results.get('status')!r}): no result and no Table 2."))
