@@ -42,9 +42,9 @@ class Modes:
     dominant: np.ndarray         # (6,) coordinate of that share, 1..6 in the order of COORDINATES
 
     @classmethod
-    def of(cls, mass_matrix: np.ndarray, stiffness_matrix: np.ndarray) -> Modes:
-        eigenvalues, shapes = scipy.linalg.eigh(stiffness_matrix, mass_matrix)
-        frequency = np.sqrt(np.clip(eigenvalues, 0.0, None)) / (2.0 * np.pi)
+    def of(cls, mass_matrix: np.ndarray, natural: np.ndarray, shapes: np.ndarray) -> Modes:
+        """From the natural frequencies [rad/s] and mass-normalised shapes (MountSystem.undamped_modes)."""
+        frequency = natural / (2.0 * np.pi)
         # phi_k,i (M phi)_k,i / phi_i^T M phi_i: the kinetic-energy distribution (a diagonal M makes
         # every share >= 0); mass-normalised shapes make the denominator 1, divided anyway for rounding
         energy = shapes * (mass_matrix @ shapes)
@@ -103,7 +103,7 @@ class MountSystem:
 
     def modes(self) -> Modes:
         """Frequencies [Hz], kinetic-energy distribution and dominant coordinates of the undamped modes."""
-        return Modes.of(self.mass_matrix, self.stiffness_matrix)
+        return Modes.of(self.mass_matrix, *self.undamped_modes())
 
     def damped_modes(self) -> tuple[np.ndarray, np.ndarray]:
         """Damped natural frequencies [rad/s] and damping ratios of the six modes, by frequency.
