@@ -278,9 +278,10 @@ class EngineMountModel:
         return steady_grid_step(omega, step)
 
     # -- cached responses --------------------------------------------------------------------
-    def half_step_forcing(self, theta0: float, omega: float, h: float, n: int) -> np.ndarray:
-        """Forcing columns (6, 5, 2n + 1) at the grid points and midpoints of n steps from theta0
-        (read-only; kept with the excitation, which models differing only in their mounts share)."""
+    def half_step_forcing(self, theta0: float, omega: float, h: float, n: int, keep: bool = False) -> np.ndarray:
+        """Forcing columns (6, 5, 2n + 1) at the grid points and midpoints of n steps from theta0;
+        with ``keep`` (a cycle's, which every mount design at this speed needs again) read-only
+        and kept with the excitation, which models differing only in their mounts share."""
         key = (theta0, omega, h, n)
         found = self._forcing.get(key)
         if found is not None:
@@ -288,7 +289,7 @@ class EngineMountModel:
             return found
         theta = theta0 + (omega * h / 2.0) * np.arange(2 * n + 1)
         forcing = self.excitation.columns(theta, omega)
-        if n <= SEGMENT_CACHE_MAX_STEPS:
+        if keep and n <= SEGMENT_CACHE_MAX_STEPS:
             forcing.setflags(write=False)
             self._forcing[key] = forcing
             if len(self._forcing) > SEGMENT_CACHE_SIZE:
@@ -362,7 +363,7 @@ class EngineMountModel:
         found = self._periodic.get(key)
         if found is None:
             n = self.cycle_steps(omega, h)
-            forced = self.solver.propagate(self.zero_state(), self.half_step_forcing(theta0, omega, h, n), h)
+            forced = self.solver.propagate(self.zero_state(), self.half_step_forcing(theta0, omega, h, n, keep=True), h)
             modal = self.solver.periodic_orbit(forced, h)
             found = Orbit(self, omega, modal, self.mount_basis(modal))
             check_finite(found.mount_displacement, self.values, "the mount deflections")
