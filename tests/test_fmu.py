@@ -103,8 +103,11 @@ class Instance:
 def assert_close(got: dict, expected: dict, rel=1e-12):
     for name in REAL_OUTPUT_NAMES:
         scale = max(abs(expected[name]), 1e-300)
-        if "_dynamic_displacement_" in name:  # u - u_static: rounded relative to u
-            scale = max(scale, abs(expected[name.replace("_dynamic_", "_")]))
+        # a small component of one state is rounded relative to the largest of its kind (every
+        # mount's deflection, every block rotation, ...); u - u_static relative to u
+        kind = re.sub(r"_[1-3]_", "_", name.replace("_dynamic_", "_")).rstrip("xyz")
+        scale = max(scale, *(abs(expected[n]) for n in REAL_OUTPUT_NAMES
+                             if re.sub(r"_[1-3]_", "_", n.replace("_dynamic_", "_")).rstrip("xyz") == kind))
         assert abs(got[name] - expected[name]) <= rel * scale + 1e-18, (name, got[name], expected[name])
 
 
