@@ -25,6 +25,54 @@ class ModesError(ValueError):
     """Parameter values the model refuses; the message names the parameter and the allowed range."""
 
 
+def assignments(texts) -> dict:
+    """``--set NAME=VALUE`` texts converted to each parameter's kind (the model checks the ranges)."""
+    from fmu_src import parameters
+
+    values = {}
+    for text in texts:
+        name, separator, value = text.partition("=")
+        name = name.strip()
+        if not separator or not name:
+            raise ModesError(f"--set {text!r}: give NAME=VALUE")
+        spec = parameters.SPECS.get(name)
+        if spec is None:
+            raise ModesError(f"--set {name}={value}: {name} is not a parameter of the model "
+                             "(engine-mount parameters lists them)")
+        if spec.kind is bool:
+            converted = {"true": True, "1": True, "false": False, "0": False}.get(value.strip().lower(), value)
+        elif spec.kind is str:
+            converted = value
+        else:
+            try:
+                converted = float(value)
+            except ValueError:
+                raise ModesError(f"--set {name}={value}: {spec.allowed_text()}") from None
+        values[name] = converted
+    return values
+
+
+def study_design(directory):
+    """(design space, best design) of the study or run in ``directory``, from its results.json
+    (which records its design space: the balancer discs, the mount rates, ...)."""
+    import json
+    from pathlib import Path
+
+    from .designs import DesignError, load_best_design
+    from .fmu.description import DesignSpace
+
+    directory = Path(directory)
+    try:
+        settings = json.loads((directory / "results.json").read_text(encoding="utf-8"))["settings"]
+        space = DesignSpace.from_dict(settings["design_space"])
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise ModesError(f"--design {str(directory)!r}: no results.json with a design space ({error})") from None
+    try:
+        return space, load_best_design(directory, space)
+    except DesignError as error:
+        raise ModesError(f"--design {error}") from None
+
+
 def modal_table(values: Mapping[str, Any]) -> dict[str, Any]:
     """The modes for these parameter values (the rest at their defaults), JSON-ready:
     ``modes`` (one record per mode, ascending frequency) and ``energy`` (coordinate -> the share
