@@ -68,7 +68,8 @@ def test_the_system_in_libcosim_has_the_peaks_of_the_fmu_alone_at_that_speed(fmu
         assert result["omega"] == 159.0
         assert {name: result[name] for name in system.PEAKS} == reference, structure.name
     # the steady-state peak, not a start-up transient: 3.30 mm of dynamic deflection
-    assert reference["peak_dynamic_mount_displacement"] == pytest.approx(3.2996e-3, rel=1e-4)
+    # 3.2795 mm with the loss-factor mount damping (3.2996 mm with the damping of earlier releases)
+    assert reference["peak_dynamic_mount_displacement"] == pytest.approx(3.2795e-3, rel=1e-4)
 
 
 def test_fmpy_ssp_gives_the_same_peaks_although_it_sets_the_speed_to_zero_in_the_first_step(fmu_path, speed_fmu,
