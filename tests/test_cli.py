@@ -236,6 +236,7 @@ def test_the_convergence_overlay_shows_the_unbalanced_engine_the_optimum_and_the
 
 
 # -- the FMU cache ----------------------------------------------------------------------------------
+@pytest.mark.slow  # builds an FMU
 def test_the_default_fmu_is_built_once_into_a_cache_keyed_by_version(tmp_path, monkeypatch):
     from optimize.fmu import cache
 
@@ -251,6 +252,7 @@ def test_the_default_fmu_is_built_once_into_a_cache_keyed_by_version(tmp_path, m
     assert cache.cached_fmu_path() != first
 
 
+@pytest.mark.slow  # builds an FMU
 def test_build_fmu_writes_where_it_is_told(tmp_path):
     code, out, _ = run_cli(["build-fmu", "--output", str(tmp_path / "x" / "EngineMount.fmu")])
     assert code == 0 and out.strip() == f"wrote {tmp_path / 'x' / 'EngineMount.fmu'}"
@@ -285,6 +287,7 @@ def test_the_model_description_declares_the_design_space(fmu_path):
         "balancer_mass": [0.5, 0.0, 0.0, 0.0], "balancer_lead_angle": [270.0, 10.0, 0.0, 0.0]}
 
 
+@pytest.mark.slow  # builds an FMU
 def test_the_repository_entry_point_builds_into_dist(tmp_path):
     """python build_fmu.py stays the checkout's entry point (a copy of it, so dist/ is not touched)."""
     environment = {**os.environ, "PYTHONPATH": str(REPOSITORY)}

@@ -45,6 +45,10 @@ CASES = {
 }
 
 
+# solve_reference takes over 2 s per case: every test that needs it is slow (tests/conftest.py)
+SLOW_FIXTURES = {"reference"}
+
+
 @pytest.fixture(scope="module", params=list(CASES))
 def case(request):
     return CASES[request.param]
@@ -165,6 +169,7 @@ def test_grid_finds_no_feasible_point_below_d_star(problem, reference):
     assert not feasible_exact(problem, np.array([3.9, 0.0, -3.9 * z[0], 0.0]))[0]  # |S1| > sum |z_j| |w_j|
 
 
+@pytest.mark.slow  # CMA-ES on the full simulation: over 2 s
 def test_d_star_agrees_with_cma_es_on_the_eight_design_variables(default_reference):
     """An independent global optimisation: CMA-ES over (m, Delta) on the full simulation."""
     import cma

@@ -47,6 +47,9 @@ DESIGN = {"balancer_mass_1": 0.42, "balancer_lead_angle_1": 163.0, "balancer_mas
 OTHER = {"balancer_mass_2": 0.9, "balancer_lead_angle_2": 300.0, "bore": 0.07, "piston_mass": 1.6}
 LINUX = sys.platform.startswith("linux")
 
+# other FMI hosts driving a built FMU (fmpy, libcosim, a compiled C host, build_fmu.py)
+pytestmark = pytest.mark.slow
+
 
 def libcosim_points(steps, step_ns=STEP_NS):
     """(t, h) of each fmi2DoStep as libcosim makes them: t = k * step_ns / 1e9 and h the difference of

@@ -15,6 +15,9 @@ import pytest
 
 REPOSITORY = Path(__file__).resolve().parent.parent
 
+# pip builds a wheel and installs it into a fresh virtual environment
+pytestmark = pytest.mark.slow
+
 
 def run(command, cwd, env, timeout=600):
     result = subprocess.run([str(c) for c in command], cwd=cwd, env=env, capture_output=True, text=True,

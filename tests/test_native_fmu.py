@@ -34,6 +34,9 @@ from optimize.fmu import native_host
 from optimize.fmu.driver import make_callbacks
 
 REPOSITORY = Path(__file__).resolve().parent.parent
+
+# every test here compiles C, builds an FMU or spawns a host process
+pytestmark = pytest.mark.slow
 STEP = 0.001
 
 

@@ -70,6 +70,7 @@ def test_dense_fallback_equals_modal_recurrence():
     assert np.abs(y_modal - y_dense).max() <= 1e-12 * np.abs(y_dense).max()
 
 
+@pytest.mark.slow  # DOP853 at rtol 1e-12 over 0.4 s: far over 2 s
 def test_from_rest_peak_matches_dop853():
     values = {**FROM_REST, **BALANCED}
     n = 4000  # 0.4 s: the start-up transient and its first peaks
@@ -151,6 +152,7 @@ def _error_at_step(h, horizon=0.2, **extra):
     return np.abs(deflections - expected).max() / np.abs(expected).max()
 
 
+@pytest.mark.slow  # two DOP853 references at rtol 1e-13: over 2 s
 def test_rk4_is_fourth_order():
     # Gas force off: the forcing is then a trigonometric polynomial (orders 0-4), so both steps
     # are in the asymptotic range. With the combustion pulse (harmonics up to ~1700 rad/s) the

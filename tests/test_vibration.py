@@ -210,6 +210,7 @@ def _held_speed_reference(values, profile):
     return np.array(out)
 
 
+@pytest.mark.slow  # a DOP853 run-up each: over 2 s
 @pytest.mark.parametrize("steady", [True, False])
 def test_run_up_from_a_stopped_engine(steady):
     """Start at omega = 0 (the block at rest: nothing moves until the engine turns), then a
