@@ -42,10 +42,11 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+sys.path[:0] = [str(HERE.parent), str(HERE.parent / "tests")]  # the checkout; the test-only references
+
+from rk4_reference import model_rhs, textbook_rk4  # noqa: E402
 
 from fmu_src import parameters as P  # noqa: E402
-from fmu_src.reference import model_rhs, textbook_rk4  # noqa: E402
 from fmu_src.simulation import PEAK_OUTPUTS, Simulation, cycle_duration  # noqa: E402
 from optimize.fmu.description import DEFAULT_OBJECTIVE  # noqa: E402
 from optimize.reduced import design_values  # noqa: E402

@@ -266,8 +266,9 @@ def test_any_communication_step_gives_the_same_trajectory(fmu_path, pattern, ste
 
 
 def test_shortened_last_step_is_one_textbook_rk4_step_off_the_grid(fmu_path):
+    from rk4_reference import model_rhs, textbook_rk4
+
     from fmu_src.model import model_for
-    from fmu_src.reference import model_rhs, textbook_rk4
 
     values = {"start_in_steady_state": False, "balancer_mass_1": 0.4}
     h = P.DEFAULTS["solver_step"]

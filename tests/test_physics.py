@@ -8,12 +8,12 @@ import pytest
 from physics_reference import mount_deflections as ref_mounts
 from physics_reference import peak as ref_peak
 from physics_reference import steady_state_frequency_domain
+from rk4_reference import model_rhs, mount_deflections, peak_norm, textbook_rk4
 from scipy.integrate import solve_ivp
 
 from fmu_src import parameters as P
 from fmu_src.forces import balancer_coefficients
 from fmu_src.model import CYCLE_ANGLE, model_for
-from fmu_src.reference import model_rhs, mount_deflections, peak_norm, textbook_rk4
 from fmu_src.rk4 import DenseRK4
 from fmu_src.simulation import Simulation, cycle_duration, peak_mount_displacement, simulate
 

@@ -9,11 +9,11 @@ import math
 import numpy as np
 import pytest
 from physics_reference import mount_deflections, mount_forces, peak, steady_state_frequency_domain
+from rk4_reference import model_rhs
 from scipy.integrate import quad, solve_ivp
 
 from fmu_src import parameters as P
 from fmu_src.model import CYCLE_ANGLE, model_for
-from fmu_src.reference import model_rhs
 from fmu_src.simulation import PEAK_OUTPUTS, Simulation, peak_outputs, response_basis
 
 OMEGA = P.OMEGA_START

@@ -1,5 +1,5 @@
-"""Slow, obvious reference solutions used to verify the fast path (tests and bench only; not
-shipped in the FMU).
+"""Slow, obvious reference solutions that verify the physics' fast path. Only the tests and bench/
+use them, so they live here and not in the physics package.
 
 ``textbook_rk4`` is the per-step classical Runge-Kutta loop of any textbook: four evaluations
 of the right-hand side per step, no precomputed matrices, no modal coordinates.
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import EngineMountModel
+from fmu_src.model import EngineMountModel
 
 
 def model_rhs(model: EngineMountModel, masses, lead_angles_deg, omega: float, theta0: float, t0: float = 0.0):
