@@ -1,5 +1,5 @@
 """Shared fixtures: one FMU built per test session, from the working tree, with its own Linux
-binary (fmu_src/native/; the suite needs a C compiler: the stock-binary fallback has its own test).
+binary (fmu_src/native/; the full suite needs a C compiler: the stock-binary fallback has its own test).
 
 `pytest -m "not slow"` is the unit subset: no C compiler, no FMU build, no subprocess. Rather than
 decorate hundreds of tests, the marker is given here, at collection, to every test that needs one of
@@ -18,7 +18,7 @@ NEEDS_THE_BUILD = frozenset({"fmu_path", "design_space", "host", "extracted"})
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        slow_fixtures = NEEDS_THE_BUILD.union(getattr(item.module, "SLOW_FIXTURES", ()))
+        slow_fixtures = NEEDS_THE_BUILD.union(getattr(getattr(item, "module", None), "SLOW_FIXTURES", ()))
         if slow_fixtures.intersection(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.slow)
 
