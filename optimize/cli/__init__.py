@@ -16,8 +16,11 @@ Each subcommand lives in its own module and is imported only when it runs (or as
 from __future__ import annotations
 
 import argparse
+import difflib
 import importlib
 import sys
+
+from . import interrupts
 
 # name -> (module in this package, one-line help)
 COMMANDS = {
@@ -45,20 +48,73 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
                                      "around the FMU.")
     parser.add_argument("--version", action="version", version=f"engine-mount-aca {__version__}")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    parser.commands = {}
     for name, (module, help_text) in COMMANDS.items():
         subparser = commands.add_parser(name, help=help_text, description=help_text)
+        parser.commands[name] = subparser
         if name == command:
             importlib.import_module(f".{module}", __name__).register(subparser, name)
     return parser
 
 
+def _options(parser: argparse.ArgumentParser) -> dict[str, str]:
+    """dest -> the long option string of each option of ``parser``."""
+    return {a.dest: max(a.option_strings, key=len) for a in parser._actions if a.option_strings}
+
+
+def given_options(parser: argparse.ArgumentParser, tokens: list[str]) -> dict[str, str]:
+    """dest -> option string of the options given in ``tokens`` (not left at their defaults): a
+    second parse with every default suppressed, so that only what was given lands in it."""
+    saved = [(a, a.default) for a in parser._actions]
+    saved_defaults = dict(parser._defaults)
+    try:
+        for action in parser._actions:
+            action.default = argparse.SUPPRESS
+        parser._defaults.clear()
+        namespace, _ = parser.parse_known_args(tokens)
+    finally:
+        for action, default in saved:
+            action.default = default
+        parser._defaults.update(saved_defaults)
+    options = _options(parser)
+    return {dest: options[dest] for dest in vars(namespace) if dest in options}
+
+
+def unrecognized(parser: argparse.ArgumentParser, extras: list[str]) -> str:
+    """argparse's message for arguments it does not know, with the closest option of the command."""
+    options = [s for a in parser._actions for s in a.option_strings if s.startswith("--")]
+    hints = []
+    for extra in extras:
+        if extra.startswith("--"):
+            close = difflib.get_close_matches(extra.split("=", 1)[0], options, n=1, cutoff=0.6)
+            if close:
+                hints.append(f"{extra}: did you mean {close[0]}?")
+    return f"unrecognized arguments: {' '.join(extras)}" + (f" ({'; '.join(hints)})" if hints else "")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = next((a for a in argv if not a.startswith("-")), None)
-    args = build_parser(command if command in COMMANDS else None).parse_args(argv)
+    parser = build_parser(command if command in COMMANDS else None)
+    args, extras = parser.parse_known_args(argv)
+    subparser = parser.commands[args.command]
+    if extras:
+        subparser.error(unrecognized(subparser, extras))  # the command's usage, not the top level's
+    tokens = argv[argv.index(args.command) + 1:]
+    args.given = given_options(subparser, tokens)
     return args.func(args)
 
 
 def entry() -> None:
-    """Console-script and ``python -m optimize`` entry."""
-    sys.exit(main())
+    """Console-script and ``python -m optimize`` entry. Ctrl-C and SIGTERM are handled from here
+    on, before the first heavy import (numpy, scipy, fmpy: the commands import them)."""
+    interrupts.install()
+    try:
+        status = main()
+    except KeyboardInterrupt as error:  # before a command took over its own reporting (start-up)
+        print(f"engine-mount: {interrupts.verb(error)}; nothing was saved", file=sys.stderr)
+        status = interrupts.exit_status(error)
+    # the command has ended and said how: a signal now would only interrupt the interpreter's
+    # own clean-up (and print from there); the status stands
+    interrupts.ignore()
+    sys.exit(status)

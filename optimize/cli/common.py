@@ -1,21 +1,26 @@
 """What the subcommands share: option parsers, the FMU option, ``--set``, ``--out`` with
-``--overwrite``, and one way of reporting errors (one line, exit status 2; Ctrl-C one line,
-exit status 130)."""
+``--overwrite`` and its lock, and one way of reporting errors (one line, exit status 2; a full
+disk or another failing system call one line, exit status 1; Ctrl-C or SIGTERM one line, exit
+status 130 or 143)."""
 from __future__ import annotations
 
 import argparse
 import contextlib
 import math
 import os
+import re
 import shutil
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from ..fmu.description import FMUError, ModelInterface
+from ..io import LOCK_NAME, DirectoryLock, DirectoryLocked, remove_stale_temporaries
+from .interrupts import exit_status, verb
 
 # Files an engine-mount command leaves in its --out directory: a directory holding any of them
 # is an output of this tool (which --overwrite may replace).
+LOCK_FILE = LOCK_NAME
 TOOL_OUTPUTS = ("checkpoint.json", "results.json", "comparison.json", "significance.json", "sweep.csv",
                 "sweep.json", "orders.json", "campbell.csv", "campbell.json")
 EXTRAS = {"distributed": "dask", "dask": "dask"}  # optional module -> the extra that installs it
@@ -26,13 +31,21 @@ class UsageError(Exception):
 
 
 def report_errors(command: str, function, args, resumable: Path | None = None) -> int:
-    """Run a command; bad input becomes one line on stderr and exit status 2, Ctrl-C one line
-    and exit status 130 (with the way to continue, if ``resumable`` holds a checkpoint)."""
+    """Run a command; bad input becomes one line on stderr and exit status 2, a failing system
+    call (a full disk in --out or $TMPDIR, an I/O error) one line and exit status 1, Ctrl-C or
+    SIGTERM one line and exit status 130 or 143 (with the way to continue, if ``resumable``
+    holds a checkpoint)."""
     try:
         return function(args)
     except UsageError as error:
         print(f"engine-mount {command}: error: {error}", file=sys.stderr)
         return 2
+    except OSError as error:
+        # not the command's fault nor the input's: say which file and why, and what is kept
+        where = f" ({error.filename})" if error.filename else ""
+        print(f"engine-mount {command}: error: {error.strerror or error}{where}; {_what_is_kept(command, resumable)}",
+              file=sys.stderr)
+        return 1
     except ModuleNotFoundError as error:
         extra = EXTRAS.get((error.name or "").split(".")[0])
         if extra is None:
@@ -40,19 +53,41 @@ def report_errors(command: str, function, args, resumable: Path | None = None) -
         print(f"engine-mount {command}: error: this needs the optional package {error.name!r}: "
               f"pip install 'engine-mount-aca[{extra}]'", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        if resumable is not None and (resumable / "checkpoint.json").is_file():
-            after = f"continue with: engine-mount {command} --resume {resumable}"
-        else:
-            after = "nothing was saved"
-        print(f"engine-mount {command}: interrupted; {after}", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as error:  # Ctrl-C, or SIGTERM (interrupts.Interrupted)
+        print(f"engine-mount {command}: {verb(error)}; {_what_is_kept(command, resumable)}", file=sys.stderr)
+        return exit_status(error)
+
+
+def _what_is_kept(command: str, resumable: Path | None) -> str:
+    if resumable is not None and (resumable / "checkpoint.json").is_file():
+        return f"continue with: engine-mount {command} --resume {resumable}"
+    return "nothing was saved"
 
 
 # -- option types --------------------------------------------------------------------------------
+# What a number on the command line may look like: Python's float() and int() also take "1_000",
+# " 7 " and non-ASCII digits, which a typo ("0_0_7" for 0.007) turns into a valid, wrong value.
+DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE)
+INTEGER = re.compile(r"[+-]?\d+")
+
+
+def strict_float(text: str) -> float:
+    """``text`` as a float if it is written as a plain decimal number; ValueError otherwise."""
+    if not isinstance(text, str) or not DECIMAL.fullmatch(text.strip()) or not text.strip().isascii():
+        raise ValueError(f"{text!r} is not a number")
+    return float(text)
+
+
+def strict_int(text: str) -> int:
+    """``text`` as an int if it is written as plain ASCII digits; ValueError otherwise."""
+    if not isinstance(text, str) or not INTEGER.fullmatch(text.strip()) or not text.strip().isascii():
+        raise ValueError(f"{text!r} is not an integer")
+    return int(text)
+
+
 def probability(text: str) -> float:
     try:
-        value = float(text)
+        value = strict_float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
     if not 0.0 <= value <= 1.0:
@@ -60,9 +95,34 @@ def probability(text: str) -> float:
     return value
 
 
+def significance_level(text: str) -> float:
+    """A significance level: a number strictly between 0 and 1."""
+    try:
+        value = strict_float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"{value:g} is outside (0, 1): a significance level is a probability "
+                                         "strictly between 0 and 1 (0.05 is usual)")
+    return value
+
+
+SCHEDULER_SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
+
+
+def scheduler_address(text: str) -> str:
+    """A Dask scheduler address, SCHEME://HOST:PORT (the scheme one Dask knows, the port a number)."""
+    match = re.fullmatch(r"([a-z]+)://(\[[0-9a-fA-F:]+\]|[^\s:/\[\]]+):(\d{1,5})", text.strip())
+    if match is None or match.group(1) not in SCHEDULER_SCHEMES or not 0 < int(match.group(3)) < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a scheduler address: give SCHEME://HOST:PORT with SCHEME "
+                                         f"one of {', '.join(SCHEDULER_SCHEMES)} and PORT in 1..65535, e.g. "
+                                         "tcp://127.0.0.1:8786")
+    return text.strip()
+
+
 def _integer_at_least(text: str, smallest: int) -> int:
     try:
-        value = int(text)
+        value = strict_int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
     if value < smallest:
@@ -149,8 +209,15 @@ def add_workers_option(parser: argparse.ArgumentParser) -> None:
                              "same results)")
 
 
-def add_out_options(parser: argparse.ArgumentParser, produces: str, required: bool = True) -> None:
-    parser.add_argument("--out", type=Path, required=required, metavar="DIR", help=f"output directory ({produces})")
+def add_out_options(parser: argparse.ArgumentParser, produces: str, resume: str | None = None) -> None:
+    """--out (required) and --overwrite; with ``resume`` (its help), --out or --resume DIR, one of
+    the two required (the usage line shows that)."""
+    if resume is None:
+        parser.add_argument("--out", type=Path, required=True, metavar="DIR", help=f"output directory ({produces})")
+    else:
+        where = parser.add_mutually_exclusive_group(required=True)
+        where.add_argument("--out", type=Path, metavar="DIR", help=f"output directory ({produces})")
+        where.add_argument("--resume", type=Path, default=None, metavar="DIR", help=resume)
     parser.add_argument("--overwrite", action="store_true",
                         help="replace the results an earlier command left in --out (default: refuse)")
 
@@ -235,55 +302,127 @@ def _holds_results(out: Path) -> bool:
     return any((out / name).exists() for name in TOOL_OUTPUTS)
 
 
+def lock(directory: Path, option: str) -> DirectoryLock:
+    """The exclusive lock of an output directory, or a one-line refusal naming its holder."""
+    try:
+        return DirectoryLock(directory).acquire()
+    except DirectoryLocked as error:
+        holder = f"process {error.pid}" if error.pid is not None else "another process"
+        raise UsageError(f"{option} {str(directory)!r} is in use by {holder} (another engine-mount command writing "
+                         "there); wait for it to finish or choose another directory (nothing was changed)") from None
+
+
+def _replaced_copies(out: Path) -> list[Path]:
+    return sorted(out.parent.glob(f".{out.name}.replaced-*"))
+
+
+def _recover_replaced(out: Path) -> None:
+    """Deal with the ``.OUT.replaced-PID`` copy an --overwrite leaves when its process is killed
+    (an interrupt it survives puts the copy back itself): if the new command wrote no result, the
+    earlier results are put back, else the copy is removed. A copy whose process still runs (its
+    lock is held) is left alone."""
+    for earlier in _replaced_copies(out):
+        pid = earlier.name.rsplit("-", 1)[-1]
+        if not pid.isdigit() or not earlier.is_dir():
+            continue
+        try:
+            held = DirectoryLock(earlier).acquire()
+        except DirectoryLocked:
+            continue
+        held.release()
+        try:
+            if out.is_dir() and _holds_results(out):
+                shutil.rmtree(earlier, ignore_errors=True)
+            elif not out.exists() or _only_debris(out):
+                shutil.rmtree(out, ignore_errors=True)
+                earlier.rename(out)
+        except OSError:
+            continue
+
+
+def _only_debris(directory: Path) -> bool:
+    """True when ``directory`` holds nothing but what this tool leaves when it is killed."""
+    return all(p.name in (LOCK_FILE, ".write-test") or (p.name.startswith(".") and p.name.endswith(".tmp"))
+               for p in directory.iterdir())
+
+
 @contextlib.contextmanager
 def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[Path]:
-    """The checked ``--out`` directory for a new result. It is refused if it holds an earlier
-    result, unless ``overwrite``: then the earlier directory is moved aside and removed once the
-    command has finished, or put back if the command ends before it wrote a result. Directories
-    made here are removed again in that case, so a rejected run leaves nothing and loses nothing."""
+    """The checked, locked ``--out`` directory for a new result. It is refused while another
+    command holds its lock, and if it holds an earlier result, unless ``overwrite``: then the
+    earlier directory is moved aside and removed once the command has finished, or put back if
+    the command ends before it wrote a result. Directories made here are removed again in that
+    case, so a rejected run leaves nothing and loses nothing. Stale temporary files of a killed
+    command are removed."""
     if out is None:
-        raise UsageError(f"--out DIR is required (where {what} goes)")
+        raise UsageError(f"--out DIR is required (the directory for {what})")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {str(out)!r} is not a directory")
+    _recover_replaced(out)
     earlier = None
-    if out.is_dir() and _holds_results(out):
-        if not overwrite:
-            found = ", ".join(name for name in TOOL_OUTPUTS if (out / name).exists())
-            resume = (f"; it is a study: continue it with --resume {out}" if (out / "checkpoint.json").exists()
-                      else "")
-            raise UsageError(f"--out {str(out)!r} already holds {found} of an earlier command{resume}; add "
-                             "--overwrite to replace it, or choose another directory (nothing was changed)")
-        earlier = out.with_name(f".{out.name}.replaced-{os.getpid()}")
-        out.rename(earlier)
-    first_made = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
+    held: list[DirectoryLock] = []
     try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as error:
-        if earlier is not None:
-            earlier.rename(out)
-        raise UsageError(f"--out {str(out)!r} is not a writable directory: {error.strerror or error}") from None
-    try:
-        yield out
-    except BaseException:
-        if not _holds_results(out):
-            if first_made is not None:
-                shutil.rmtree(first_made, ignore_errors=True)
+        if out.is_dir():
+            held.append(lock(out, "--out"))
+        if out.is_dir() and _holds_results(out):
+            if not overwrite:
+                found = ", ".join(name for name in TOOL_OUTPUTS if (out / name).exists())
+                resume = (f"; it is a study: continue it with --resume {out}" if (out / "checkpoint.json").exists()
+                          else "")
+                raise UsageError(f"--out {str(out)!r} already holds {found} of an earlier command{resume}; add "
+                                 "--overwrite to replace it, or choose another directory (nothing was changed)")
+            earlier = out.with_name(f".{out.name}.replaced-{os.getpid()}")
+            out.rename(earlier)  # the lock moves with it: nobody else takes the earlier results meanwhile
+        first_made = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / ".write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as error:
             if earlier is not None:
                 earlier.rename(out)
-        elif earlier is not None:  # the new command wrote results (a checkpoint to resume): they stay
+                earlier = None
+            raise UsageError(f"--out {str(out)!r} is not a writable directory: {error.strerror or error}") from None
+        if earlier is not None or first_made is not None or not held:
+            held.append(lock(out, "--out"))
+        remove_stale_temporaries(out)
+        try:
+            yield out
+        except BaseException:
+            if not _holds_results(out):
+                if first_made is not None:
+                    shutil.rmtree(first_made, ignore_errors=True)
+                if earlier is not None:
+                    shutil.rmtree(out, ignore_errors=True)
+                    earlier.rename(out)
+                    earlier = None
+            raise
+    finally:
+        if earlier is not None:  # the new command wrote results (a checkpoint to resume, at least): they stay
             shutil.rmtree(earlier, ignore_errors=True)
-        raise
-    if earlier is not None:
-        shutil.rmtree(earlier, ignore_errors=True)
+        for directory_lock in reversed(held):
+            directory_lock.release()
 
 
-def resume_directory(resume: Path, out: Path | None) -> Path:
-    """The directory of a study to continue: it must hold a checkpoint (nothing is created)."""
-    if out is not None and out.resolve() != resume.resolve():
-        raise UsageError(f"--out {out} and --resume {resume} differ; a resumed study stays in its directory")
+@contextlib.contextmanager
+def resume_directory(resume: Path) -> Iterator[Path]:
+    """The locked directory of a study to continue: it must hold a checkpoint (nothing is
+    created). Stale temporary files of a killed command are removed."""
+    _recover_replaced(resume)
     if not (resume / "checkpoint.json").is_file():
         raise UsageError(f"--resume {str(resume)!r}: no checkpoint.json there (was a study started in it?)")
-    return resume
+    with lock(resume, "--resume"):
+        remove_stale_temporaries(resume)
+        yield resume
+
+
+def refuse_with_resume(args, allowed: Iterable[str]) -> None:
+    """--resume takes the study's settings from its checkpoint: any other option that would
+    change them is refused, by name (``args.given``: the options given on the command line)."""
+    given = getattr(args, "given", {}) or {}
+    conflicting = [option for dest, option in given.items() if dest not in set(allowed)]
+    if conflicting:
+        raise UsageError(f"--resume continues a study with the settings of its checkpoint; {', '.join(conflicting)} "
+                         f"cannot change them (leave {'it' if len(conflicting) == 1 else 'them'} out, or start a new "
+                         "study with --out)")

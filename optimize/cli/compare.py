@@ -17,12 +17,14 @@ from .common import (
     add_set_option,
     add_workers_option,
     fixed_parameters,
+    non_negative_int,
     objective_of,
     output_directory,
     positive_int,
     read_interface,
     report_errors,
     resolve_fmu,
+    significance_level,
 )
 
 
@@ -32,7 +34,8 @@ def register(parser, command: str) -> None:
             "--study", type=Path, required=True, help="directory of a complete study (its results.json)"
         )
         add_out_options(parser, "significance.json, significance.md")
-        parser.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+        parser.add_argument("--alpha", type=significance_level, default=0.05,
+                            help="significance level, in (0, 1) (default 0.05)")
         parser.set_defaults(func=lambda args: report_errors("significance", run_significance, args))
         return
     add_fmu_option(parser)
@@ -42,7 +45,8 @@ def register(parser, command: str) -> None:
                         help="evaluation budgets (default 200 500 1000 5000)")
     parser.add_argument("--seeds", type=positive_int, default=compare.DEFAULT_SEEDS,
                         help=f"seeds per optimiser and budget (default {compare.DEFAULT_SEEDS})")
-    parser.add_argument("--seed", type=int, default=0, help="first seed; seeds are SEED .. SEED+SEEDS-1 (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="first seed >= 0; seeds are SEED .. SEED+SEEDS-1 (default 0)")
     parser.add_argument("--optimizers", nargs="+", choices=compare.OPTIMIZERS, default=list(compare.OPTIMIZERS),
                         help="which optimisers (default all)")
     add_workers_option(parser)

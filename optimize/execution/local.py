@@ -19,9 +19,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing.context
 import os
-import shutil
 import signal
-import tempfile
 import threading
 import time
 from collections.abc import Mapping
@@ -35,8 +33,10 @@ from threadpoolctl import threadpool_limits
 
 from ..fmu.description import DEFAULT_OBJECTIVE, ModelInterface
 from ..fmu.driver import FMUDriver
+from ..io import extraction_directory, remove_extraction
 from .backend import Future, MapBackend, run_task
 from .objective import DesignEvaluator, OperatingPoint, operating_points
+from .orphans import exit_with_parent
 
 # Worker processes must not fight over the cores with BLAS threads, and single-threaded BLAS
 # keeps results bit-identical between one process and several (this process is limited with
@@ -78,6 +78,7 @@ def _worker_start(settings: EvaluationSettings) -> None:
     # Ctrl-C reaches the whole process group: the parent handles it and shuts the pool down, so a
     # worker finishes its task quietly instead of dying with a KeyboardInterrupt traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent()
     os.environ.update(SINGLE_THREAD_ENV)
     _WORKER["evaluator"] = design_evaluator(settings, instance_name=f"worker-{os.getpid()}")
 
@@ -163,12 +164,12 @@ class _LocalBackend(MapBackend):
         if workers < 1:
             raise ValueError(f"--workers = {workers}: must be >= 1")
         self.workers = workers
-        self._directory = tempfile.mkdtemp(prefix="engine_mount_fmu_")
+        self._directory = extraction_directory()
         try:
             interface = settings.interface or ModelInterface.read(settings.fmu)
             fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
         except BaseException:
-            shutil.rmtree(self._directory, ignore_errors=True)
+            remove_extraction(self._directory)
             raise
         self.settings = dataclasses.replace(settings, fixed=dict(settings.fixed), unzip_directory=self._directory,
                                             interface=interface)
@@ -176,7 +177,7 @@ class _LocalBackend(MapBackend):
         self.peak_names = interface.peak_outputs()
 
     def close(self) -> None:
-        shutil.rmtree(self._directory, ignore_errors=True)
+        remove_extraction(self._directory)
 
 
 class InProcessBackend(_LocalBackend):

@@ -18,8 +18,6 @@ carries the FMU's own words instead of a bare status code. What pythonfmu's stoc
 from __future__ import annotations
 
 import math
-import shutil
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -38,6 +36,7 @@ from fmpy.fmi2 import (
     fmi2ValueReference,
 )
 
+from ..io import extraction_directory, remove_extraction
 from .description import SPEED_INPUT, FMUError, ModelInterface
 
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
@@ -85,9 +84,14 @@ class FMUDriver:
                  unzip_directory: str | Path | None = None, interface: ModelInterface | None = None):
         self.interface = interface if interface is not None else ModelInterface.read(fmu)
         self._owns_directory = unzip_directory is None
-        self.unzip_directory = Path(unzip_directory or tempfile.mkdtemp(prefix="engine_mount_fmu_"))
+        self.unzip_directory = Path(unzip_directory or extraction_directory())
         if self._owns_directory or not (self.unzip_directory / "modelDescription.xml").exists():
-            fmpy.extract(str(self.interface.path), str(self.unzip_directory))
+            try:
+                fmpy.extract(str(self.interface.path), str(self.unzip_directory))
+            except BaseException:
+                if self._owns_directory:
+                    remove_extraction(self.unzip_directory)
+                raise
         self.instance_name = instance_name
         self.messages: list[tuple[int, str, str]] = []  # (status, category, text) of the current run
         self._callbacks = make_callbacks(self.messages)
@@ -301,7 +305,7 @@ class FMUDriver:
                 pass
             self._discard_instance()
         if self._owns_directory:
-            shutil.rmtree(self.unzip_directory, ignore_errors=True)
+            remove_extraction(self.unzip_directory)
 
     def __enter__(self) -> FMUDriver:
         return self
