@@ -102,6 +102,27 @@ def check_finite(array: np.ndarray, values: Mapping[str, Any], what: str) -> Non
         raise non_finite_error(values, what)
 
 
+def _well_conditioned(stiffness: np.ndarray) -> bool:
+    """True when the stiffness matrix, scaled to a unit diagonal (units aside), is far from singular."""
+    diagonal = np.diag(stiffness)
+    if not (np.all(np.isfinite(stiffness)) and np.all(diagonal > 0.0)):
+        return False
+    scaled = stiffness / np.sqrt(np.outer(diagonal, diagonal))
+    eigenvalues = np.linalg.eigvalsh(scaled)
+    return bool(eigenvalues[0] > 0.0 and eigenvalues[-1] / eigenvalues[0] <= MAX_STIFFNESS_CONDITION)
+
+
+def _piston_area(bore: float) -> float:
+    """pi bore^2 / 4 [m^2], refused by name when it is not a finite number (bore beyond ~1e154 m)."""
+    try:
+        area = math.pi * bore**2 / 4.0
+    except OverflowError:
+        area = math.inf
+    if not math.isfinite(area):
+        raise ParameterError("bore", bore, "a finite number > 0 m whose piston area pi bore^2 / 4 is finite", "m")
+    return area
+
+
 def validate(values: Mapping[str, Any]) -> dict[str, Any]:
     """Every per-parameter and cross-parameter rule that does not involve the engine speed."""
     P.check_names(values)
@@ -191,6 +212,15 @@ class EngineMountModel:
             [[v[f"mount_{i}_k{axis}"] for axis in "xyz"] for i in range(1, 4)],
             [[v[f"mount_{i}_c{axis}"] for axis in "xyz"] for i in range(1, 4)])
         condition = self.system.stiffness_condition()
+        if not condition <= MAX_STIFFNESS_CONDITION and _well_conditioned(self.system.stiffness_matrix):
+            # the mounts are fine (their stiffness matrix alone is well conditioned): the mass
+            # weighting broke it, so the mass or the inertias are what is out of proportion
+            raise ParameterError(
+                "engine_mass", v["engine_mass"],
+                "a mass and inertias in proportion to the mounts: the ratio of the highest to the lowest "
+                f"squared natural frequency must be at most {MAX_STIFFNESS_CONDITION:.3g}, found {condition:.3g} "
+                f"(engine_mass = {v['engine_mass']:.4g} kg, engine_Jxx/_Jyy/_Jzz = {v['engine_Jxx']:.4g}, "
+                f"{v['engine_Jyy']:.4g}, {v['engine_Jzz']:.4g} kg m^2)", "kg")
         if not condition <= MAX_STIFFNESS_CONDITION:
             raise ParameterError(
                 "mount_{1..3}_x/_y/_z", condition,
@@ -212,7 +242,7 @@ class EngineMountModel:
             cylinder_z=np.array(_group(v, "cylinder_{}_z", 4)),
             crank_phase=np.radians(_group(v, "crank_phase_{}", 4)),
             firing_angle_deg=np.array(_group(v, "firing_angle_{}", 4)),
-            piston_area=math.pi * v["bore"] ** 2 / 4.0,
+            piston_area=_piston_area(v["bore"]),
             gas_pressure_scale=v["gas_pressure_scale"],
             pressure=self._pressure_source(v),
             balancer_radius=v["balancer_radius"],

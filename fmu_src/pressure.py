@@ -12,8 +12,10 @@ pressure between exhaust valve opening and bottom dead centre.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
+import stat
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +23,9 @@ import numpy as np
 from .parameters import ParameterError
 
 CYCLE_DEGREES = 720.0
+# The largest trace file read [bytes]: a trace at 0.01 deg over the whole cycle (72,000 rows) is
+# about 2 MB; anything much bigger is not a pressure trace (/dev/zero, a disk image, a log).
+MAX_TRACE_BYTES = 16 * 1024 * 1024
 
 
 def _centred(psi_deg: np.ndarray) -> np.ndarray:
@@ -91,30 +96,63 @@ class PressureTrace:
         return np.interp(np.mod(psi_deg, CYCLE_DEGREES), self.angle_deg, self.pressure_pa, period=CYCLE_DEGREES)
 
 
+def _read_trace_text(path: str, parameter: str) -> str:
+    """The text of a regular file of at most MAX_TRACE_BYTES. Opened without blocking (a FIFO
+    would wait for a writer forever) and checked before reading (a device would never end)."""
+    try:
+        descriptor = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
+    except OSError as error:
+        raise ParameterError(parameter, path, f"a readable CSV file ({error.__class__.__name__}: "
+                                              f"{error.strerror or error})") from None
+    try:
+        info = os.fstat(descriptor)
+        if not stat.S_ISREG(info.st_mode):
+            raise ParameterError(parameter, path, "a regular file (this is a directory, device, FIFO or socket)")
+        if info.st_size > MAX_TRACE_BYTES:
+            raise ParameterError(parameter, path, f"a CSV file of at most {MAX_TRACE_BYTES} bytes "
+                                                  f"(this one has {info.st_size})")
+        with os.fdopen(descriptor, "rb", closefd=False) as handle:
+            data = handle.read(MAX_TRACE_BYTES + 1)
+    except OSError as error:
+        raise ParameterError(parameter, path, f"a readable CSV file ({error.__class__.__name__}: "
+                                              f"{error.strerror or error})") from None
+    finally:
+        os.close(descriptor)
+    if len(data) > MAX_TRACE_BYTES:  # it grew while being read
+        raise ParameterError(parameter, path, f"a CSV file of at most {MAX_TRACE_BYTES} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise ParameterError(parameter, path, f"a text (UTF-8) CSV file; byte {error.start} is not text") from None
+
+
 def load_pressure_trace(path: str | os.PathLike, parameter: str = "pressure_trace_file") -> PressureTrace:
     """Read a CSV of (crank degrees after firing TDC, gauge pressure in Pa).
 
-    Rules: two numeric columns; an optional header line; angles strictly increasing, starting at
-    0 and not beyond 720 (a row at 720 must repeat the value at 0); at least 8 rows; finite
-    values. Any violation raises ParameterError naming ``parameter`` and the file.
+    Rules: a regular file of at most MAX_TRACE_BYTES (16 MiB); two numeric columns; an optional
+    header line; angles strictly increasing, starting at 0 and not beyond 720 (a row at 720 must
+    repeat the value at 0); at least 8 rows; finite values. Any violation raises ParameterError
+    naming ``parameter``, the file and the broken rule, and never the file's content: a host
+    that forwards this parameter must not become a way to read other files.
     """
     path = str(path)
+    text = _read_trace_text(path, parameter)
     try:
-        with open(path, newline="", encoding="utf-8") as handle:
-            rows = [row for row in csv.reader(handle) if row and any(cell.strip() for cell in row)]
-    except (OSError, UnicodeDecodeError) as error:
-        raise ParameterError(parameter, path, f"a readable CSV file ({error.__class__.__name__}: {error})") from None
+        rows = [(number, row) for number, row in enumerate(csv.reader(io.StringIO(text, newline="")), start=1)
+                if row and any(cell.strip() for cell in row)]
+    except csv.Error:
+        raise ParameterError(parameter, path, "a CSV file (this one is not: binary or malformed)") from None
     angles, pressures = [], []
-    for line_number, row in enumerate(rows, start=1):
+    for line_number, row in rows:
         try:
-            angle, pressure = (float(cell) for cell in row[:2])
             if len(row) < 2:
                 raise ValueError
+            angle, pressure = (float(cell) for cell in row[:2])
         except ValueError:
-            if line_number == 1 and not angles:
+            if not angles and line_number == rows[0][0]:
                 continue  # header
             raise ParameterError(
-                parameter, path, f"two numeric columns (crank deg, Pa); line {line_number} is {row!r}"
+                parameter, path, f"two numeric columns (crank deg, Pa) on every line; line {line_number} is not"
             ) from None
         angles.append(angle)
         pressures.append(pressure)

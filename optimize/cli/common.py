@@ -14,7 +14,7 @@ import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from ..fmu.description import FMUError, ModelInterface
+from ..fmu.description import FMUError, ModelInterface, strict_float, strict_int
 from ..io import LOCK_NAME, DirectoryLock, DirectoryLocked, remove_stale_temporaries
 from .interrupts import exit_status, verb
 
@@ -65,26 +65,6 @@ def _what_is_kept(command: str, resumable: Path | None) -> str:
 
 
 # -- option types --------------------------------------------------------------------------------
-# What a number on the command line may look like: Python's float() and int() also take "1_000",
-# " 7 " and non-ASCII digits, which a typo ("0_0_7" for 0.007) turns into a valid, wrong value.
-DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE)
-INTEGER = re.compile(r"[+-]?\d+")
-
-
-def strict_float(text: str) -> float:
-    """``text`` as a float if it is written as a plain decimal number; ValueError otherwise."""
-    if not isinstance(text, str) or not DECIMAL.fullmatch(text.strip()) or not text.strip().isascii():
-        raise ValueError(f"{text!r} is not a number")
-    return float(text)
-
-
-def strict_int(text: str) -> int:
-    """``text`` as an int if it is written as plain ASCII digits; ValueError otherwise."""
-    if not isinstance(text, str) or not INTEGER.fullmatch(text.strip()) or not text.strip().isascii():
-        raise ValueError(f"{text!r} is not an integer")
-    return int(text)
-
-
 def probability(text: str) -> float:
     try:
         value = strict_float(text)
@@ -150,7 +130,7 @@ def speeds(text: str, unit: str = "rad/s") -> tuple[float, ...]:
     values = []
     for item in text.split(","):
         try:
-            value = float(item)
+            value = strict_float(item)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{item.strip()!r} is not a speed in {unit} (give W1,W2,...)") from None
         if not (math.isfinite(value) and value > 0.0):

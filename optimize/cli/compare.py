@@ -111,13 +111,19 @@ def run_significance(args) -> int:
         results = read_json(args.study / "results.json")
     except (OSError, ValueError) as error:
         raise UsageError(f"--study {str(args.study)!r}: cannot read results.json: {error}") from None
-    if results.get("status") != "complete":
-        raise UsageError(f"--study {str(args.study)!r}: the study is not complete (continue it with --resume)")
+    try:  # checked before D* is solved for: a study the tests cannot use is refused at once
+        compare.significance_samples(results)
+    except compare.SignificanceError as error:
+        raise UsageError(f"--study {str(args.study)!r}: {error}") from None
     settings = results["settings"]
-    fixed = dict(settings.get("fixed_parameters") or {})
-    problem = reduced_problem({k: v for k, v in fixed.items() if k != "omega"}, settings.get("horizons_s"),
-                              objective=compare.study_objective(results),
-                              speeds=settings.get("speeds_rad_s") or None)
+    try:
+        fixed = dict(settings.get("fixed_parameters") or {})
+        problem = reduced_problem({k: v for k, v in fixed.items() if k != "omega"}, settings.get("horizons_s"),
+                                  objective=compare.study_objective(results),
+                                  speeds=settings.get("speeds_rad_s") or None)
+    except (TypeError, ValueError, AttributeError) as error:
+        raise UsageError(f"--study {str(args.study)!r}: its settings do not describe a study of this tool "
+                         f"({error})") from None
     d_star = solve_reference(problem, starts=20, grid=False).value
     record = compare.significance(results, args.alpha, d_star)
     record["study"] = str(args.study)

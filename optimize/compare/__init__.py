@@ -109,12 +109,22 @@ from .optimizers import (
     version_of,
 )
 from .reporting import LABELS, figure, markdown, significance_markdown
-from .statistics import SIGNIFICANCE_SCHEMA, aca_against_best_baseline, holm, significance, study_objective, summarise
+from .statistics import (
+    SIGNIFICANCE_SCHEMA,
+    SignificanceError,
+    aca_against_best_baseline,
+    holm,
+    significance,
+    significance_samples,
+    study_objective,
+    summarise,
+)
 
 __all__ = ["ACA_CROSSOVER", "ACA_MUTATION", "OPTIMIZERS", "LABELS", "SCHEMA", "SIGNIFICANCE_SCHEMA", "Budget",
            "BudgetExhausted", "ComparisonError", "aca_against_best_baseline", "calibrate_aca_iterations",
            "comparison", "figure", "holm", "markdown", "optimizer_settings", "run_aca", "run_comparison",
-           "significance", "significance_markdown", "study_objective", "summarise"]
+           "significance", "significance_markdown", "significance_samples", "SignificanceError", "study_objective",
+           "summarise"]
 
 SCHEMA = "engine-mount-aca/comparison/1"
 DEFAULT_BUDGETS = (200, 500, 1000, 5000)

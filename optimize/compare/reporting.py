@@ -183,11 +183,13 @@ def significance_markdown(report: dict) -> str:  # noqa: F811 - the significance
                      f"{factor * c['median']:.{decimals}f} | {factor * c['q25']:.{decimals}f} – "
                      f"{factor * c['q75']:.{decimals}f} | {factor * c['mean']:.{decimals}f} | {gap} |")
     kw = report["kruskal_wallis"]
-    lines += ["", f"Kruskal-Wallis across the {len(report['combinations'])} combinations: H = {kw['H']:.3f}, "
-              f"p = {kw['p']:.3g}."]
+    lines += ["", f"Kruskal-Wallis across the {len(report['combinations'])} combinations: "
+              f"H = {_number(kw['H'], '.3f')}, p = {_number(kw['p'], '.3g')}"
+              + (f" ({kw['note']})." if kw.get("note") else ".")]
     if report["friedman"] is not None:
         fr = report["friedman"]
-        lines.append(f"Friedman (paired by run/seed): chi2 = {fr['chi2']:.3f}, p = {fr['p']:.3g}.")
+        lines.append(f"Friedman (paired by run/seed): chi2 = {_number(fr['chi2'], '.3f')}, "
+                     f"p = {_number(fr['p'], '.3g')}.")
     b = report["best_by_median"]
     lines += ["", f"Best by median: Pc {b['crossover']:g}, Pm {b['mutation']:g}; against each other combination "
               "(two-sided; Holm-adjusted over the comparisons):", "",
@@ -195,7 +197,12 @@ def significance_markdown(report: dict) -> str:  # noqa: F811 - the significance
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for p in report["best_vs_others"]:
         lines.append(f"| {p['crossover']:g} | {p['mutation']:g} | {p['mann_whitney_u']:.0f} | "
-                     f"{p['mann_whitney_p']:.3g} | "
-                     f"{p.get('mann_whitney_p_holm', float('nan')):.3g} | {p['probability_best_lower']:.2f} | "
-                     f"{p.get('wilcoxon_p', float('nan')):.3g} | {p.get('wilcoxon_p_holm', float('nan')):.3g} |")
+                     f"{_number(p['mann_whitney_p'], '.3g')} | "
+                     f"{_number(p.get('mann_whitney_p_holm'), '.3g')} | {p['probability_best_lower']:.2f} | "
+                     f"{_number(p.get('wilcoxon_p'), '.3g')} | {_number(p.get('wilcoxon_p_holm'), '.3g')} |")
     return "\n".join(lines) + "\n"
+
+
+def _number(value, spec: str) -> str:
+    """``value`` formatted, or "–" where a test gave no number (None in the JSON)."""
+    return "–" if value is None else format(value, spec)

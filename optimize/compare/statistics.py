@@ -10,6 +10,45 @@ from ..fmu.description import LITERAL_OBJECTIVE
 SIGNIFICANCE_SCHEMA = "engine-mount-aca/significance/1"
 
 
+class SignificanceError(ValueError):
+    """A study the tests cannot say anything about (the message says why)."""
+
+
+def significance_samples(results: dict) -> dict[tuple[float, float], tuple[np.ndarray, list]]:
+    """(crossover, mutation) -> (final best objective values of its runs in run order, their
+    seeds), checked: the study is complete, the records have the expected types, there are at
+    least two combinations and at least two runs in each (with fewer, a rank test has no
+    variance to work with and its p-value is undefined)."""
+    if not isinstance(results, dict) or results.get("status") != "complete":
+        raise SignificanceError("the study is not complete (continue it with --resume)")
+    try:
+        grid = [(float(pc), float(pm)) for pc, pm in results["settings"]["grid"]]
+        objective = study_objective(results)
+        by_combo = {}
+        for pc, pm in grid:
+            members = sorted((r for r in results["runs"] if (r["crossover"], r["mutation"]) == (pc, pm)),
+                             key=lambda r: r["run"])
+            values = np.array([float(r["best"][objective]) for r in members], dtype=float)
+            by_combo[(pc, pm)] = (values, [r["seed"] for r in members])
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise SignificanceError(f"results.json is not the results of a study of this tool ({error!r})") from None
+    if len(by_combo) < 2:
+        raise SignificanceError(f"the tests compare crossover x mutation combinations: the study has "
+                                f"{len(by_combo)}; run a study over at least two")
+    fewest = min(values.size for values, _ in by_combo.values())
+    if fewest < 2:
+        raise SignificanceError(f"the tests need at least 2 runs per combination; the study has {fewest} "
+                                "(run it with --runs 2 or more; 5 or more for tests with any power)")
+    if not all(np.isfinite(values).all() for values, _ in by_combo.values()):
+        raise SignificanceError("a run's best value is not a finite number")
+    return by_combo
+
+
+def _finite_or_none(value: float) -> float | None:
+    value = float(value)
+    return value if np.isfinite(value) else None
+
+
 def summarise(runs: list[dict], d_star: float) -> list[dict]:
     out = []
     for name in dict.fromkeys(r["optimizer"] for r in runs):
@@ -78,16 +117,8 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
     """
     from scipy import stats
 
-    if results.get("status") != "complete":
-        raise ValueError("the study is not complete")
-    grid = [tuple(p) for p in results["settings"]["grid"]]
+    by_combo = significance_samples(results)
     objective = study_objective(results)
-    by_combo = {}
-    for pc, pm in grid:
-        members = sorted((r for r in results["runs"] if (r["crossover"], r["mutation"]) == (pc, pm)),
-                         key=lambda r: r["run"])
-        by_combo[(pc, pm)] = (np.array([r["best"][objective] for r in members]),
-                              [r["seed"] for r in members])
     combos = []
     for (pc, pm), (values, _seeds) in by_combo.items():
         q25, median, q75 = np.percentile(values, [25, 50, 75])
@@ -103,9 +134,11 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
     best = ranked[0]
     best_key = (best["crossover"], best["mutation"])
     samples = [by_combo[k][0] for k in by_combo]
-    kruskal = stats.kruskal(*samples)
+    identical = len({float(v) for sample in samples for v in sample}) == 1
+    # every run of every combination at the same value: no rank test can tell them apart (scipy refuses)
+    kruskal = None if identical else stats.kruskal(*samples)
     seeds_equal = all(by_combo[k][1] == by_combo[best_key][1] for k in by_combo)
-    friedman = stats.friedmanchisquare(*samples) if seeds_equal and len(samples) >= 3 else None
+    friedman = stats.friedmanchisquare(*samples) if seeds_equal and len(samples) >= 3 and not identical else None
     pairs = []
     for key in by_combo:
         if key == best_key:
@@ -113,7 +146,7 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
         a, b = by_combo[best_key][0], by_combo[key][0]
         mwu = stats.mannwhitneyu(a, b, alternative="two-sided")
         pair = {"crossover": key[0], "mutation": key[1], "mann_whitney_u": float(mwu.statistic),
-                "mann_whitney_p": float(mwu.pvalue),
+                "mann_whitney_p": _finite_or_none(mwu.pvalue),
                 # U is the best's count of pairs (best > other) + ties / 2, so this is P(best < other)
                 # + P(tie) / 2 for a random run of each
                 "probability_best_lower": float(1.0 - mwu.statistic / (a.size * b.size)),
@@ -122,12 +155,13 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
             differences = b - a
             if np.any(differences != 0):
                 wilcoxon = stats.wilcoxon(a, b, alternative="two-sided")
-                pair.update(wilcoxon_statistic=float(wilcoxon.statistic), wilcoxon_p=float(wilcoxon.pvalue))
+                pair.update(wilcoxon_statistic=_finite_or_none(wilcoxon.statistic),
+                            wilcoxon_p=_finite_or_none(wilcoxon.pvalue))
             else:
                 pair.update(wilcoxon_statistic=None, wilcoxon_p=1.0)
         pairs.append(pair)
     for key, adjusted in zip(("mann_whitney_p", "wilcoxon_p"), ("mann_whitney_p_holm", "wilcoxon_p_holm")):
-        if pairs and all(key in p for p in pairs):
+        if pairs and all(p.get(key) is not None for p in pairs):
             for p, value in zip(pairs, holm([p[key] for p in pairs])):
                 p[adjusted] = value
     paper = next((c for c in combos if (c["crossover"], c["mutation"]) == PAPER_CHOICE), None)
@@ -140,9 +174,12 @@ def significance(results: dict, alpha: float = 0.05, d_star: float | None = None
         "D_star": d_star,
         "combinations": combos,
         "best_by_median": {"crossover": best["crossover"], "mutation": best["mutation"]},
-        "kruskal_wallis": {"H": float(kruskal.statistic), "p": float(kruskal.pvalue),
-                           "significant": bool(kruskal.pvalue < alpha)},
-        "friedman": None if friedman is None else {"chi2": float(friedman.statistic), "p": float(friedman.pvalue),
+        "kruskal_wallis": ({"H": None, "p": 1.0, "significant": False, "note": "every run has the same value"}
+                           if kruskal is None else
+                           {"H": _finite_or_none(kruskal.statistic), "p": _finite_or_none(kruskal.pvalue),
+                            "significant": bool(kruskal.pvalue < alpha)}),
+        "friedman": None if friedman is None else {"chi2": _finite_or_none(friedman.statistic),
+                                                   "p": _finite_or_none(friedman.pvalue),
                                                    "significant": bool(friedman.pvalue < alpha)},
         "best_vs_others": pairs,
         "paper_choice": {"crossover": 0.6, "mutation": 0.05, "in_study": paper is not None,

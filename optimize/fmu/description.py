@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
@@ -26,6 +27,29 @@ DEFAULT_OBJECTIVE = "peak_dynamic_mount_displacement"  # the vibration amplitude
 LITERAL_OBJECTIVE = "peak_mount_displacement"          # the paper's objective (mostly static sag)
 SPEED_INPUT = "omega"
 CYCLE_ANGLE = 4.0 * math.pi             # one four-stroke engine cycle of the crank [rad]
+
+
+# What a number on the command line may look like (also as a --set value): Python's float() and int() also take "1_000",
+# " 7 " and non-ASCII digits, which a typo ("0_0_7" for 0.007) turns into a valid, wrong value.
+DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE)
+INTEGER = re.compile(r"[+-]?\d+")
+
+
+def strict_float(text: str) -> float:
+    """``text`` as a float if it is written as a plain decimal number; ValueError otherwise."""
+    if not isinstance(text, str) or not DECIMAL.fullmatch(text.strip()) or not text.strip().isascii():
+        raise ValueError(f"{text!r} is not a number")
+    return float(text)
+
+
+def strict_int(text: str) -> int:
+    """``text`` as an int if it is written as plain ASCII digits; ValueError otherwise."""
+    if not isinstance(text, str) or not INTEGER.fullmatch(text.strip()) or not text.strip().isascii():
+        raise ValueError(f"{text!r} is not an integer")
+    return int(text)
+
+
+INT32 = (-(2**31), 2**31 - 1)           # an FMI 2.0 Integer is a 32-bit signed int (fmi2Integer)
 
 
 def cycle_duration(omega: float) -> float:
@@ -222,20 +246,33 @@ class ModelInterface:
             raise ValueError(f"{name!r} is an {variable.causality} of {self.model_identifier} and cannot be set")
         try:
             if variable.type == "Real":
-                return float(value)
+                if isinstance(value, bool):
+                    raise TypeError
+                return strict_float(value) if isinstance(value, str) else float(value)
             if variable.type == "Boolean":
-                if isinstance(value, str):
-                    lowered = value.strip().lower()
-                    if lowered in ("true", "1", "yes", "on"):
-                        return True
-                    if lowered in ("false", "0", "no", "off"):
-                        return False
-                    raise ValueError
-                return bool(value)
+                # FMI's own spelling only (docs/reliability.md): "yes" or "on" would be a guess
+                if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+                    return value.strip().lower() == "true"
+                if isinstance(value, bool):
+                    return value
+                raise ValueError
             if variable.type == "Integer":
-                return int(value)
+                if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                    raise TypeError
+                number = strict_int(value) if isinstance(value, str) else int(value)
+                if not INT32[0] <= number <= INT32[1]:
+                    # fmi2Integer is 32 bits: a larger value would wrap around (2**32 to 0) in the FMU
+                    raise ValueError(f"{name} = {value}: {name} is an FMI Integer, so the value must be in "
+                                     f"[{INT32[0]}, {INT32[1]}]")
+                return number
             return str(value)
-        except (TypeError, ValueError):
+        except ValueError as error:
+            if str(error).startswith(f"{name} = "):
+                raise
+            kinds = {"Real": "a number", "Boolean": "true or false", "Integer": "an integer", "String": "a string"}
+            raise ValueError(f"{name} = {value!r}: {name} is {variable.type}, so the value must be "
+                             f"{kinds.get(variable.type, variable.type)}") from None
+        except (TypeError, OverflowError):
             kinds = {"Real": "a number", "Boolean": "true or false", "Integer": "an integer", "String": "a string"}
             raise ValueError(f"{name} = {value!r}: {name} is {variable.type}, so the value must be "
                              f"{kinds.get(variable.type, variable.type)}") from None
