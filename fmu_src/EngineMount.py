@@ -152,6 +152,9 @@ class EngineMount(Fmi2Slave):
         values = self._values
         out = []
         for vr in vrs:
+            if not 0 <= vr < len(_KIND):  # (a bare IndexError would name nothing the master knows)
+                raise TypeError(f"value reference {vr} is not a variable of EngineMount (it has 0 to "
+                                f"{len(_KIND) - 1})")
             if _KIND[vr] is not kind:
                 raise TypeError(f"Variable with valueReference={vr} is not of type {kind.__name__}!")
             out.append(values[vr])

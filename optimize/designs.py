@@ -41,6 +41,7 @@ class StudyDesign:
     mutation: float
     run: int
     fixed_parameters: dict[str, Any]   # the study's --set values
+    status: str = "complete"           # the study's status when it was read ("running": its best so far)
 
     def engine_parameters(self, convert: Callable[[str, Any], Any] | None = None) -> dict[str, Any]:
         """The study's fixed parameters without its evaluation settings (EVALUATION_SETTINGS),
@@ -109,8 +110,9 @@ def best_design(results: Mapping[str, Any], space: DesignSpace, source: str = "r
     except ValueError as error:
         raise DesignError(f"{source}: the best run's record: {error}") from None
     fixed = (results.get("settings") or {}).get("fixed_parameters") or {}
-    return StudyDesign(tuple(design), objective, value,
-                       float(best["crossover"]), float(best["mutation"]), int(run.get("run", 0)), dict(fixed))
+    status = results.get("status", "complete")
+    return StudyDesign(tuple(design), objective, value, float(best["crossover"]), float(best["mutation"]),
+                       int(run.get("run", 0)), dict(fixed), status if isinstance(status, str) else repr(status))
 
 
 def load_best_design(directory: str | Path, space: DesignSpace) -> StudyDesign:
@@ -124,4 +126,10 @@ def load_best_design(directory: str | Path, space: DesignSpace) -> StudyDesign:
         raise DesignError(f"{str(path)!r} is not valid JSON: {error}") from None
     if not isinstance(results, Mapping):
         raise DesignError(f"{str(path)!r} is not a results.json of a study")
-    return best_design(results, space, str(path))
+    try:
+        return best_design(results, space, str(path))
+    except DesignError:
+        raise
+    except (AttributeError, KeyError, TypeError, ValueError) as error:  # valid JSON, wrong shape
+        raise DesignError(f"{str(path)!r} is not a results.json of this tool: a field has the wrong type "
+                          f"({error.__class__.__name__}: {error})") from None

@@ -238,18 +238,24 @@ def read_interface(fmu: Path) -> ModelInterface:
         raise UsageError(str(error)) from None
 
 
-def study_design(path: Path | None, interface: ModelInterface):
+def study_design(path: Path | None, interface: ModelInterface, command: str = ""):
     """(the best design of the study in ``path``, its engine parameters checked against the
-    FMU), or (None, {}) without ``--design``."""
+    FMU), or (None, {}) without ``--design``. An unfinished study's best design so far is used,
+    with a warning that says so."""
     if path is None:
         return None, {}
     from ..designs import DesignError, load_best_design
 
     try:
         study = load_best_design(path, interface.design)
-        return study, study.engine_parameters(interface.convert)
+        parameters = study.engine_parameters(interface.convert)
     except DesignError as error:
         raise UsageError(f"--design {error}") from None
+    if study.status != "complete":
+        print(f"engine-mount {command or 'command'}: warning: --design {path} is an unfinished study (status "
+              f"{study.status!r}): using its best design so far; complete it with: engine-mount study --resume "
+              f"{path}", file=sys.stderr)
+    return study, parameters
 
 
 def objective_of(interface: ModelInterface, name: str) -> str:

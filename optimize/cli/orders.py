@@ -47,7 +47,7 @@ def run(args) -> int:
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
-    study, fixed = study_design(args.design, interface)
+    study, fixed = study_design(args.design, interface, "orders")
     omega = None if given is None else factor * given
     if omega is None and study is not None and SPEED_INPUT in study.fixed_parameters:
         omega = float(study.fixed_parameters[SPEED_INPUT])

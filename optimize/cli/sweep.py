@@ -53,7 +53,7 @@ def run(args) -> int:
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
-    study, fixed = study_design(args.design, interface)
+    study, fixed = study_design(args.design, interface, "sweep")
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
     designs = {"unbalanced": space.unbalanced}
     if study is not None:
