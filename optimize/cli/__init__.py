@@ -112,7 +112,9 @@ def entry() -> None:
     try:
         status = main()
     except KeyboardInterrupt as error:  # before a command took over its own reporting (start-up)
-        print(f"engine-mount: {interrupts.verb(error)}; nothing was saved", file=sys.stderr)
+        command = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
+        name = f"engine-mount {command}" if command in COMMANDS else "engine-mount"
+        print(f"{name}: {interrupts.verb(error)}; nothing was saved", file=sys.stderr)
         status = interrupts.exit_status(error)
     # the command has ended and said how: a signal now would only interrupt the interpreter's
     # own clean-up (and print from there); the status stands

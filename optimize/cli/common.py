@@ -360,6 +360,8 @@ def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[P
             earlier = out.with_name(f".{out.name}.replaced-{os.getpid()}")
             out.rename(earlier)  # the lock moves with it: nobody else takes the earlier results meanwhile
         first_made = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
+        if first_made is None and earlier is None and _only_debris(out):
+            first_made = out  # what a killed command left: removed again if this one writes nothing either
         try:
             out.mkdir(parents=True, exist_ok=True)
             probe = out / ".write-test"
