@@ -139,7 +139,8 @@ def test_sigterm_is_one_line_status_143_and_leaves_nothing(fmu_path, tmp_path, w
     assert process.returncode == 143, err
     assert err.strip().splitlines() == [f"engine-mount study: terminated; continue with: engine-mount study "
                                         f"--resume {out}"]
-    assert not any(alive(p) for p in family)
+    # the resource tracker ends when the last holder of its pipe has gone: a moment after the parent
+    assert wait_until(lambda: not any(alive(p) for p in family), 10), [p for p in family if alive(p)]
     assert leftovers(temporary, out) == []
 
 
@@ -165,9 +166,13 @@ def test_an_interrupted_overwrite_puts_the_earlier_results_back_and_leaves_nothi
     out = tmp_path / "out"
     out.mkdir()
     (out / "results.json").write_text("earlier")
-    with pytest.raises(KeyboardInterrupt), output_directory(out, True, "results.json"):
-        (out / "partial.png").write_text("half a figure")
-        raise KeyboardInterrupt
+    def interrupted_command():
+        with output_directory(out, True, "results.json"):
+            (out / "partial.png").write_text("half a figure")
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        interrupted_command()
     assert sorted(p.name for p in out.iterdir()) == ["results.json"]
     assert (out / "results.json").read_text() == "earlier"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]  # no .out.replaced-PID copy
@@ -351,7 +356,8 @@ def test_significance_refuses_a_study_it_cannot_test(tmp_path, capsys, values, f
 def test_significance_of_identical_runs_is_valid_json_without_a_test():
     record = significance(study_results({(0.6, 0.05): [1e-3, 1e-3], (0.7, 0.05): [1e-3, 1e-3],
                                          (0.8, 0.05): [1e-3, 1e-3]}))
-    assert record["kruskal_wallis"] == {"H": None, "p": 1.0, "significant": False, "note": "every run has the same value"}
+    assert record["kruskal_wallis"] == {"H": None, "p": 1.0, "significant": False,
+                                        "note": "every run has the same value"}
     assert record["friedman"] is None
     io.dumps(record)  # strict JSON: no NaN anywhere
 

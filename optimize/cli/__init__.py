@@ -112,6 +112,7 @@ def entry() -> None:
     try:
         status = main()
     except KeyboardInterrupt as error:  # before a command took over its own reporting (start-up)
+        interrupts.reported()
         command = next((a for a in sys.argv[1:] if not a.startswith("-")), None)
         name = f"engine-mount {command}" if command in COMMANDS else "engine-mount"
         print(f"{name}: {interrupts.verb(error)}; nothing was saved", file=sys.stderr)

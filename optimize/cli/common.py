@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ..fmu.description import FMUError, ModelInterface, strict_float, strict_int
 from ..io import LOCK_NAME, DirectoryLock, DirectoryLocked, remove_stale_temporaries
-from .interrupts import exit_status, verb
+from .interrupts import exit_status, reported, verb
 
 # Files an engine-mount command leaves in its --out directory: a directory holding any of them
 # is an output of this tool (which --overwrite may replace).
@@ -54,6 +54,7 @@ def report_errors(command: str, function, args, resumable: Path | None = None) -
               f"pip install 'engine-mount-aca[{extra}]'", file=sys.stderr)
         return 2
     except KeyboardInterrupt as error:  # Ctrl-C, or SIGTERM (interrupts.Interrupted)
+        reported()
         print(f"engine-mount {command}: {verb(error)}; {_what_is_kept(command, resumable)}", file=sys.stderr)
         return exit_status(error)
 

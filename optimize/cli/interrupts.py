@@ -30,13 +30,25 @@ def verb(error: BaseException) -> str:
     return "terminated" if getattr(error, "signum", signal.SIGINT) == signal.SIGTERM else "interrupted"
 
 
+_state = {"first": None, "reported": False}
+
+
 def _stop(signum, frame) -> None:
-    # Only the first signal unwinds the command: while it cleans up (workers stopped, temporary
-    # files removed, the directory lock released) a second Ctrl-C or SIGTERM would cut that
-    # short and print a traceback from inside the cleanup. kill -9 still ends it at once.
-    for other in SIGNALS:
-        signal.signal(other, signal.SIG_IGN)
-    raise Interrupted(signum)
+    # Until the command has reported the interrupt, every signal raises again, as the first one:
+    # the FMU's binary catches a KeyboardInterrupt raised inside the model, ends that call with
+    # fmi2Error and re-arms it (PyErr_SetInterrupt, which runs this handler as for SIGINT), so
+    # the interrupt must not be lost there, and a SIGTERM must stay a SIGTERM. Once reported,
+    # further signals are ignored: they could only cut the last clean-up short and print from it.
+    if _state["reported"]:
+        return
+    if _state["first"] is None:
+        _state["first"] = signum
+    raise Interrupted(_state["first"])
+
+
+def reported() -> None:
+    """The command has said it was interrupted (one line): signals from now on are ignored."""
+    _state["reported"] = True
 
 
 def install() -> None:
