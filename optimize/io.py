@@ -178,7 +178,7 @@ class DirectoryLock:
         return self._fd is not None
 
     def __enter__(self) -> DirectoryLock:
-        return self.acquire()
+        return self if self.held else self.acquire()
 
     def __exit__(self, *exc) -> None:
         self.release()

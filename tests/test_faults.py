@@ -479,10 +479,22 @@ def test_the_fmu_refuses_dev_zero_as_pressure_trace(fmu_path):
 
 
 # -- 13: usability -------------------------------------------------------------------------------------------
-def test_resume_refuses_options_it_would_ignore_naming_them(tmp_path, capsys):
-    code, err = cli(capsys, "study", "--resume", str(tmp_path), "--seed", "3", "--set", "bore=0.08",
-                    "--iterations", "9")
-    assert code == 2 and "--seed, --set, --iterations cannot change them" in err, err
+def test_resume_refuses_options_that_would_change_the_study_naming_them(fmu_path, tmp_path, capsys):
+    out = tmp_path / "study"
+    short = ["--iterations", "2", "--runs", "1", "--crossover", "0.6", "--mutation", "0.05", "--no-progress"]
+    assert main(["run", "--fmu", str(fmu_path), "--out", str(out), "--polish", "0", *short]) == 0
+    checkpoint = (out / "checkpoint.json").read_bytes()
+    capsys.readouterr()
+    code, err = cli(capsys, "run", "--fmu", str(fmu_path), "--resume", str(out), "--seed", "3", "--set",
+                    "bore=0.08", "--iterations", "2", "--overwrite")
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert ("--seed (the study's: 0), --set (the study's: {'bore': None}), --overwrite (no such setting) would "
+            "change them") in err, err
+    assert "--iterations" not in err  # the study's own value may be repeated
+    # the same settings again are no conflict: the complete study says so and is left alone
+    code, err = cli(capsys, "run", "--fmu", str(fmu_path), "--resume", str(out), "--polish", "0", *short)
+    assert code == 0 and "is complete; nothing to continue" in err, err
+    assert (out / "checkpoint.json").read_bytes() == checkpoint
 
 
 def test_the_usage_line_shows_out_or_resume_as_required(capsys):

@@ -406,12 +406,13 @@ def resume_directory(resume: Path) -> Iterator[Path]:
         yield resume
 
 
-def refuse_with_resume(args, allowed: Iterable[str]) -> None:
-    """--resume takes the study's settings from its checkpoint: any other option that would
-    change them is refused, by name (``args.given``: the options given on the command line)."""
-    given = getattr(args, "given", {}) or {}
-    conflicting = [option for dest, option in given.items() if dest not in set(allowed)]
-    if conflicting:
-        raise UsageError(f"--resume continues a study with the settings of its checkpoint; {', '.join(conflicting)} "
-                         f"cannot change them (leave {'it' if len(conflicting) == 1 else 'them'} out, or start a new "
-                         "study with --out)")
+def refuse_with_resume(args, allowed: Iterable[str], conflicts: dict[str, str]) -> None:
+    """--resume takes the study's settings from its checkpoint: an option given with it that
+    would change them (``conflicts``: dest -> what the study has) is refused, by name."""
+    if not conflicts:
+        return
+    options = getattr(args, "given", {}) or {}
+    named = [f"{options.get(dest, dest)} ({why})" for dest, why in conflicts.items()]
+    raise UsageError(f"--resume continues a study with the settings of its checkpoint; {', '.join(named)} "
+                     f"would change them: leave {'it' if len(named) == 1 else 'them'} out, or start a new study with "
+                     "--out")
