@@ -328,9 +328,10 @@ def _recover_replaced(out: Path) -> None:
 
 
 def _only_debris(directory: Path) -> bool:
-    """True when ``directory`` holds nothing but what this tool leaves when it is killed."""
-    return all(p.name in (LOCK_FILE, ".write-test") or (p.name.startswith(".") and p.name.endswith(".tmp"))
-               for p in directory.iterdir())
+    """True when ``directory`` holds something, and nothing but what this tool leaves when it is killed."""
+    debris = [p.name in (LOCK_FILE, ".write-test") or (p.name.startswith(".") and p.name.endswith(".tmp"))
+              for p in directory.iterdir()]
+    return bool(debris) and all(debris)
 
 
 @contextlib.contextmanager
@@ -346,11 +347,12 @@ def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[P
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {str(out)!r} is not a directory")
     _recover_replaced(out)
+    left_by_a_killed_command = out.is_dir() and _only_debris(out)  # (before this command's lock file is in it)
     earlier = None
     held: list[DirectoryLock] = []
     try:
         if out.is_dir():
-            held.append(lock(out, "--out"))
+            held.append(lock(out, "--out"))  # (moves with the directory if it is replaced)
         if out.is_dir() and _holds_results(out):
             if not overwrite:
                 found = ", ".join(name for name in TOOL_OUTPUTS if (out / name).exists())
@@ -361,7 +363,7 @@ def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[P
             earlier = out.with_name(f".{out.name}.replaced-{os.getpid()}")
             out.rename(earlier)  # the lock moves with it: nobody else takes the earlier results meanwhile
         first_made = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
-        if first_made is None and earlier is None and _only_debris(out):
+        if first_made is None and earlier is None and left_by_a_killed_command:
             first_made = out  # what a killed command left: removed again if this one writes nothing either
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -373,7 +375,7 @@ def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[P
                 earlier.rename(out)
                 earlier = None
             raise UsageError(f"--out {str(out)!r} is not a writable directory: {error.strerror or error}") from None
-        if earlier is not None or first_made is not None or not held:
+        if earlier is not None or not held:  # a new directory: its own lock
             held.append(lock(out, "--out"))
         remove_stale_temporaries(out)
         try:

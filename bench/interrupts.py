@@ -1,0 +1,176 @@
+"""Ctrl-C and SIGTERM at random moments of a short study: how many end cleanly.
+
+    .venv/bin/python bench/interrupts.py [--trials 20] [--fmu PATH] [--seed 1]
+
+For each signal (SIGINT to the process group, as a terminal's Ctrl-C; SIGTERM to the process,
+as `kill`) ``--trials`` studies are started, half with 1 worker and half with 2, each in its own
+session, $TMPDIR and --out. The moment is random: a quarter of the trials within the first
+second (start-up: the imports of numpy, scipy and fmpy), a quarter in the last fifth of an
+uninterrupted run's wall time (the finishing phase: certified optimum, order analysis, figures),
+the rest anywhere in between. A trial is clean when the process exits 130 (SIGINT) or 143
+(SIGTERM), writes exactly one line on stderr and no traceback, and leaves no process (the
+workers and the resource tracker, read from /proc), nothing in its $TMPDIR and no temporary
+file, lock file or .replaced copy around --out. A study that finished before its signal arrived
+is counted apart. Linux only (reads /proc). Runs for several minutes: not part of the test suite.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+STUDY = ["--iterations", "10", "--runs", "1", "--crossover", "0.6", "0.7", "--mutation", "0.05", "--no-progress"]
+LOCK_NAME = ".engine-mount.lock"
+
+
+def children(pid: int) -> set[int]:
+    found = set()
+    try:
+        for task in os.listdir(f"/proc/{pid}/task"):
+            with open(f"/proc/{pid}/task/{task}/children") as handle:
+                found.update(int(p) for p in handle.read().split())
+    except OSError:
+        pass
+    return found
+
+
+def descendants(pid: int) -> set[int]:
+    found, todo = set(), [pid]
+    while todo:
+        for child in children(todo.pop()):
+            if child not in found:
+                found.add(child)
+                todo.append(child)
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def launch(fmu: str, workers: int, base: Path) -> tuple[subprocess.Popen, Path, Path]:
+    temporary, out = base / "tmp", base / "parent" / "study"
+    temporary.mkdir(parents=True)
+    out.parent.mkdir()
+    process = subprocess.Popen([sys.executable, "-m", "optimize", "study", "--fmu", fmu, "--out", str(out),
+                                "--workers", str(workers), *STUDY], cwd=ROOT, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(temporary)},
+                               start_new_session=True)
+    return process, temporary, out
+
+
+def uninterrupted(fmu: str, workers: int) -> float:
+    with tempfile.TemporaryDirectory(prefix="interrupts_") as base:
+        started = time.perf_counter()
+        process, _, _ = launch(fmu, workers, Path(base))
+        _, err = process.communicate(timeout=600)
+        if process.returncode != 0:
+            raise SystemExit(f"the uninterrupted study failed: {err}")
+        return time.perf_counter() - started
+
+
+def trial(fmu: str, workers: int, signum: int, delay: float) -> dict:
+    base = Path(tempfile.mkdtemp(prefix="interrupts_"))
+    try:
+        process, temporary, out = launch(fmu, workers, base)
+        family: set[int] = set()
+        deadline = time.perf_counter() + delay
+        while time.perf_counter() < deadline and process.poll() is None:
+            family |= descendants(process.pid)
+            time.sleep(0.02)
+        family |= descendants(process.pid)
+        if process.poll() is None:
+            if signum == signal.SIGINT:
+                os.killpg(process.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group
+            else:
+                os.kill(process.pid, signal.SIGTERM)
+        try:
+            _, err = process.communicate(timeout=300)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGKILL)
+            _, err = process.communicate()
+            return {"clean": False, "why": "did not end within 300 s", "delay": delay}
+        end = time.monotonic() + 10  # the resource tracker ends a moment after its last client
+        while time.monotonic() < end and any(alive(p) for p in family):
+            time.sleep(0.05)
+        left_processes = sorted(p for p in family if alive(p))
+        for pid in left_processes:
+            os.kill(pid, signal.SIGKILL)
+        left_files = [p.name for p in temporary.iterdir()]
+        if out.exists():
+            left_files += [p.name for p in out.iterdir() if p.name.endswith(".tmp") or p.name == LOCK_NAME]
+        left_files += [p.name for p in out.parent.glob(".*replaced-*")]
+        lines = err.strip().splitlines()
+        if process.returncode == 0:
+            return {"clean": None, "why": "finished before the signal", "delay": delay}
+        problems = []
+        if process.returncode != 128 + signum:
+            problems.append(f"exit {process.returncode}")
+        if len(lines) != 1 or "Traceback" in err:
+            problems.append(f"{len(lines)} lines on stderr: {err[-300:]!r}")
+        if left_processes:
+            problems.append(f"processes left: {left_processes}")
+        if left_files:
+            problems.append(f"files left: {left_files}")
+        return {"clean": not problems, "why": "; ".join(problems), "delay": delay, "line": lines[:1]}
+    finally:
+        shutil.rmtree(base, ignore_errors=True)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--trials", type=int, default=20, help="trials per signal (default 20)")
+    parser.add_argument("--fmu", default=None, help="the FMU (default: this installation's)")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the random moments (default 1)")
+    args = parser.parse_args()
+    if not sys.platform.startswith("linux"):
+        raise SystemExit("reads /proc: Linux only")
+    fmu = args.fmu
+    if fmu is None:
+        from optimize.fmu.cache import cached_fmu
+
+        fmu = str(cached_fmu(report=lambda text: print(text, file=sys.stderr)))
+    durations = {w: uninterrupted(fmu, w) for w in (1, 2)}
+    print("uninterrupted study: " + ", ".join(f"{w} worker(s) {d:.1f} s" for w, d in durations.items()))
+    rng = random.Random(args.seed)
+    totals = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        name = signal.Signals(signum).name
+        counts = {"clean": 0, "not clean": 0, "finished before the signal": 0}
+        for k in range(args.trials):
+            workers = 1 + k % 2
+            total = durations[workers]
+            phase = ("start-up", "finishing", "middle", "middle")[k % 4]
+            delay = {"start-up": rng.uniform(0.0, 1.0), "finishing": rng.uniform(0.8 * total, total),
+                     "middle": rng.uniform(1.0, 0.8 * total)}[phase]
+            result = trial(fmu, workers, signum, delay)
+            key = {True: "clean", False: "not clean", None: "finished before the signal"}[result["clean"]]
+            counts[key] += 1
+            print(f"{name} #{k + 1:2d} {workers} worker(s) {phase:9s} at {delay:6.2f} s: {key}"
+                  + (f" ({result['why']})" if result["why"] and result["clean"] is not True else "")
+                  + (f" {result['line'][0]!r}" if result.get("line") and result["clean"] else ""), flush=True)
+        totals[name] = counts
+    for name, counts in totals.items():
+        interrupted = counts["clean"] + counts["not clean"]
+        print(f"{name}: {counts['clean']} of {interrupted} interrupted studies ended cleanly (one line, exit "
+              f"{130 if name == 'SIGINT' else 143}, no process or temporary file left); "
+              f"{counts['finished before the signal']} finished before the signal")
+    return 0 if all(c["not clean"] == 0 for c in totals.values()) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
