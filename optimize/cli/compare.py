@@ -117,11 +117,12 @@ def run_significance(args) -> int:
         raise UsageError(f"--study {str(args.study)!r}: {error}") from None
     settings = results["settings"]
     try:
+        str(settings["units"][compare.study_objective(results)]), int(settings["iterations"])  # the report shows them
         fixed = dict(settings.get("fixed_parameters") or {})
         problem = reduced_problem({k: v for k, v in fixed.items() if k != "omega"}, settings.get("horizons_s"),
                                   objective=compare.study_objective(results),
                                   speeds=settings.get("speeds_rad_s") or None)
-    except (TypeError, ValueError, AttributeError) as error:
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
         raise UsageError(f"--study {str(args.study)!r}: its settings do not describe a study of this tool "
                          f"({error})") from None
     d_star = solve_reference(problem, starts=20, grid=False).value

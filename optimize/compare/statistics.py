@@ -24,7 +24,6 @@ def significance_samples(results: dict) -> dict[tuple[float, float], tuple[np.nd
     try:
         grid = [(float(pc), float(pm)) for pc, pm in results["settings"]["grid"]]
         objective = study_objective(results)
-        str(results["settings"]["units"][objective]), int(results["settings"]["iterations"])  # (the report shows them)
         by_combo = {}
         for pc, pm in grid:
             members = sorted((r for r in results["runs"] if (r["crossover"], r["mutation"]) == (pc, pm)),
