@@ -375,10 +375,10 @@ def output_directory(out: Path | None, overwrite: bool, what: str) -> Iterator[P
                 earlier.rename(out)
                 earlier = None
             raise UsageError(f"--out {str(out)!r} is not a writable directory: {error.strerror or error}") from None
-        if earlier is not None or not held:  # a new directory: its own lock
-            held.append(lock(out, "--out"))
-        remove_stale_temporaries(out)
         try:
+            if earlier is not None or not held:  # a new directory: its own lock
+                held.append(lock(out, "--out"))
+            remove_stale_temporaries(out)
             yield out
         except BaseException:
             if not _holds_results(out):
