@@ -8,6 +8,7 @@ scipy or fmpy, so a Ctrl-C during start-up is as quiet as one during the study.
 from __future__ import annotations
 
 import signal
+import sys
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -43,7 +44,39 @@ def _stop(signum, frame) -> None:
         return
     if _state["first"] is None:
         _state["first"] = signum
-    raise Interrupted(_state["first"])
+    outer = frame
+    while outer is not None and _inside_model(outer):
+        outer = outer.f_back
+    if outer is frame or outer is None:
+        raise Interrupted(_state["first"])
+    _raise_on_return_to(outer)
+
+
+# Python code that C calls while the FMU runs in this process: the model itself (run by the FMU's
+# binary, which turns an exception into fmi2Error) and the logger callback (ctypes prints an
+# exception raised in a callback and drops it). An interrupt that lands there is raised in the
+# first frame outside, when it next runs a line.
+MODEL_MODULES = ("EngineMount", "fmu_src", "pythonfmu")
+CALLBACKS = {("optimize.fmu.driver", "logger")}
+
+
+def _inside_model(frame) -> bool:
+    module = frame.f_globals.get("__name__", "")
+    return (module.split(".")[0] in MODEL_MODULES or (module, frame.f_code.co_name) in CALLBACKS
+            or "/resources/" in frame.f_code.co_filename.replace("\\", "/"))
+
+
+def _raise_on_return_to(outer) -> None:
+    def local(traced, event, arg):
+        if traced is outer and event in ("line", "return", "exception"):
+            sys.settrace(None)
+            outer.f_trace = None
+            raise Interrupted(_state["first"])
+        return local
+
+    outer.f_trace = local
+    outer.f_trace_lines = True
+    sys.settrace(lambda traced, event, arg: None)  # tracing on; frames other than ``outer`` untraced
 
 
 def reported() -> None:
