@@ -408,7 +408,7 @@ def resume_directory(resume: Path) -> Iterator[Path]:
         yield resume
 
 
-def refuse_with_resume(args, allowed: Iterable[str], conflicts: dict[str, str]) -> None:
+def refuse_with_resume(args, conflicts: dict[str, str]) -> None:
     """--resume takes the study's settings from its checkpoint: an option given with it that
     would change them (``conflicts``: dest -> what the study has) is refused, by name."""
     if not conflicts:
