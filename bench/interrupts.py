@@ -5,17 +5,19 @@
 For each signal (SIGINT to the process group, as a terminal's Ctrl-C; SIGTERM to the process,
 as `kill`) ``--trials`` studies are started, half with 1 worker and half with 2, each in its own
 session, $TMPDIR and --out. The moment is random: a quarter of the trials within the first
-second (start-up: the imports of numpy, scipy and fmpy), a quarter in the last fifth of an
-uninterrupted run's wall time (the finishing phase: certified optimum, order analysis, figures),
-the rest anywhere in between. A trial is clean when the process exits 130 (SIGINT) or 143
-(SIGTERM), writes exactly one line on stderr and no traceback, and leaves no process (the
-workers and the resource tracker, read from /proc), nothing in its $TMPDIR and no temporary
-file, lock file or .replaced copy around --out. A study that finished before its signal arrived
+second (start-up: the imports of numpy, scipy and fmpy), a quarter in the finishing phase
+(certified optimum, order analysis, figures: 0 to 4 s after the checkpoint holds the last
+generation), the rest anywhere in between (1 s to 80 % of an uninterrupted run's wall time).
+A trial is clean when the process exits 130 (SIGINT) or 143 (SIGTERM), writes exactly one
+line on stderr and no traceback, and leaves no process (the workers and the resource tracker,
+read from /proc), nothing in its $TMPDIR and no temporary file, lock file or .replaced copy
+around --out. A study that finished before its signal arrived
 is counted apart. Linux only (reads /proc). Runs for several minutes: not part of the test suite.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import random
 import shutil
@@ -29,7 +31,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-STUDY = ["--iterations", "10", "--runs", "1", "--crossover", "0.6", "0.7", "--mutation", "0.05", "--no-progress"]
+ITERATIONS = 10
+STUDY = ["--iterations", str(ITERATIONS), "--runs", "1", "--crossover", "0.6", "0.7", "--mutation", "0.05",
+         "--no-progress"]
 LOCK_NAME = ".engine-mount.lock"
 
 
@@ -83,12 +87,27 @@ def uninterrupted(fmu: str, workers: int) -> float:
         return time.perf_counter() - started
 
 
-def trial(fmu: str, workers: int, signum: int, delay: float) -> dict:
+def last_generation_saved(out: Path) -> bool:
+    try:
+        return json.loads((out / "checkpoint.json").read_text())["generation"] > ITERATIONS
+    except (OSError, ValueError, KeyError):
+        return False  # not written yet (writes are atomic: never torn)
+
+
+def trial(fmu: str, workers: int, signum: int, delay: float, finishing: bool = False) -> dict:
+    """The signal ``delay`` s after the start, or with ``finishing``, ``delay`` s after the
+    checkpoint holds the last generation."""
     base = Path(tempfile.mkdtemp(prefix="interrupts_"))
     try:
         process, temporary, out = launch(fmu, workers, base)
         family: set[int] = set()
-        deadline = time.perf_counter() + delay
+        started = time.perf_counter()
+        while finishing and process.poll() is None and not last_generation_saved(out):
+            family |= descendants(process.pid)
+            time.sleep(0.02)
+        if finishing:
+            delay += time.perf_counter() - started
+        deadline = started + delay
         while time.perf_counter() < deadline and process.poll() is None:
             family |= descendants(process.pid)
             time.sleep(0.02)
@@ -155,9 +174,9 @@ def main() -> int:
             workers = 1 + k % 2
             total = durations[workers]
             phase = ("start-up", "finishing", "middle", "middle")[k % 4]
-            delay = {"start-up": rng.uniform(0.0, 1.0), "finishing": rng.uniform(0.8 * total, total),
+            delay = {"start-up": rng.uniform(0.0, 1.0), "finishing": rng.uniform(0.0, 4.0),
                      "middle": rng.uniform(1.0, 0.8 * total)}[phase]
-            result = trial(fmu, workers, signum, delay)
+            result = trial(fmu, workers, signum, delay, finishing=phase == "finishing")
             key = {True: "clean", False: "not clean", None: "finished before the signal"}[result["clean"]]
             counts[key] += 1
             print(f"{name} #{k + 1:2d} {workers} worker(s) {phase:9s} at {delay:6.2f} s: {key}"
