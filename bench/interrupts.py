@@ -12,7 +12,8 @@ A trial is clean when the process exits 130 (SIGINT) or 143 (SIGTERM), writes ex
 line on stderr and no traceback, and leaves no process (the workers and the resource tracker,
 read from /proc), nothing in its $TMPDIR and no temporary file, lock file or .replaced copy
 around --out. A study that finished before its signal arrived
-is counted apart. Linux only (reads /proc). Runs for several minutes: not part of the test suite.
+is counted apart (one that was still running when the signal was sent and then exits 0 lost
+the signal: not clean). Linux only (reads /proc). Runs for several minutes: not part of the test suite.
 """
 from __future__ import annotations
 
@@ -112,7 +113,8 @@ def trial(fmu: str, workers: int, signum: int, delay: float, finishing: bool = F
             family |= descendants(process.pid)
             time.sleep(0.02)
         family |= descendants(process.pid)
-        if process.poll() is None:
+        sent = process.poll() is None
+        if sent:
             if signum == signal.SIGINT:
                 os.killpg(process.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group
             else:
@@ -134,7 +136,7 @@ def trial(fmu: str, workers: int, signum: int, delay: float, finishing: bool = F
             left_files += [p.name for p in out.iterdir() if p.name.endswith(".tmp") or p.name == LOCK_NAME]
         left_files += [p.name for p in out.parent.glob(".*replaced-*")]
         lines = err.strip().splitlines()
-        if process.returncode == 0:
+        if process.returncode == 0 and not sent:
             return {"clean": None, "why": "finished before the signal", "delay": delay}
         problems = []
         if process.returncode != 128 + signum:

@@ -44,19 +44,23 @@ def _stop(signum, frame) -> None:
         return
     if _state["first"] is None:
         _state["first"] = signum
-    outer = frame
-    while outer is not None and _inside_model(outer):
-        outer = outer.f_back
-    if outer is frame or outer is None:
+    # the outermost frame of model code on the stack (the model imports, calls numpy, logs...)
+    outermost, here = None, frame
+    while here is not None:
+        if _inside_model(here):
+            outermost = here
+        here = here.f_back
+    if outermost is None or outermost.f_back is None:
         raise Interrupted(_state["first"])
-    _raise_on_return_to(outer)
+    _raise_on_return_to(outermost.f_back)
 
 
 # Python code that C calls while the FMU runs in this process: the model itself (run by the FMU's
 # binary, which turns an exception into fmi2Error) and the logger callback (ctypes prints an
 # exception raised in a callback and drops it). An interrupt that lands there is raised in the
 # first frame outside, when it next runs a line.
-MODEL_MODULES = ("EngineMount", "fmu_src", "pythonfmu")
+# (The physics package alone is not the FMU: this process imports it for the certified optimum.)
+MODEL_MODULES = ("EngineMount", "pythonfmu")
 CALLBACKS = {("optimize.fmu.driver", "logger")}
 
 
