@@ -41,7 +41,7 @@ def run(args) -> int:
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
-    study, fixed = study_design(args.design, interface)
+    study, fixed = study_design(args.design, interface, "campbell")
     # --preset arrives with --set (add_set_option) in an installation that has presets
     preset = getattr(args, "preset", None)
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED, **({"preset": preset} if preset else {})))
