@@ -24,9 +24,11 @@ from .common import (
     positive_int,
     probability,
     read_interface,
+    refuse_with_resume,
     report_errors,
     resolve_fmu,
     resume_directory,
+    scheduler_address,
 )
 
 # evaluations of the pattern-search polish after a run's iterations (docs/optimization.md, "Polish"):
@@ -41,15 +43,16 @@ def register(parser, command: str) -> None:
     parser.add_argument("--polish", type=non_negative_int, default=DEFAULT_POLISH[command], metavar="N",
                         help="then at most N evaluations of a pattern search from each run's best design "
                              f"(default {DEFAULT_POLISH[command]}; 0 = the paper's ACA alone)")
-    parser.add_argument("--seed", type=int, default=0, help="base seed; run r uses seed + r - 1 (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="base seed >= 0; run r uses seed + r - 1 (default 0)")
     add_workers_option(parser)
-    add_out_options(parser, "results.json, table2.md/csv, figures", required=False)
+    add_out_options(parser, "results.json, table2.md/csv, figures",
+                    resume="continue the study saved in DIR with the settings of its checkpoint (--fmu, --workers, "
+                           "--scheduler and --no-progress may be given; a setting only with the study's value)")
     add_set_option(parser, " (--set omega=W: the single start speed)")
     parser.add_argument("--horizon", type=float, default=None,
                         help="simulated time per evaluation [s] (default one 720 deg cycle at each speed)")
-    parser.add_argument("--resume", type=Path, default=None, metavar="DIR",
-                        help="continue the study saved in DIR (settings are taken from its checkpoint)")
-    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+    parser.add_argument("--scheduler", type=scheduler_address, default=None, metavar="tcp://HOST:PORT",
                         help="evaluate on the Dask cluster of this scheduler instead of local workers "
                              "(needs the [dask] extra)")
     add_progress_option(parser)
@@ -96,6 +99,55 @@ class Progress:
             self.bar.close()
 
 
+# -- settings ------------------------------------------------------------------------------------
+def new_config(args, interface, sha256: str):
+    """The settings of a new study from the options."""
+    grid = ([(args.crossover, args.mutation)] if args.command == "run"
+            else [(c, m) for c in args.crossover for m in args.mutation])
+    return workflow.study_config(
+        interface, sha256, fixed=fixed_parameters(interface, args.fixed),
+        objective=objective_of(interface, args.objective), omega=args.omega, horizon=args.horizon,
+        iterations=args.iterations, runs=args.runs, seed=args.seed, grid=grid, polish=args.polish)
+
+
+# what may accompany --resume whatever its value: where and how to evaluate, not what (the results
+# do not depend on them); a setting of the study may be repeated, with the study's value
+RESUME_OPTIONS = ("resume", "fmu", "workers", "scheduler", "no_progress")
+
+
+def resume_conflicts(args, config, interface, sha256: str) -> dict[str, str]:
+    """dest -> what the study has, for each option given with --resume whose value differs from
+    the study's (an option with no counterpart in the study, such as --overwrite, always differs)."""
+    given = getattr(args, "given", {}) or {}
+    if not set(given) - set(RESUME_OPTIONS):
+        return {}
+    try:
+        asked = new_config(args, interface, sha256)
+    except UsageError as error:
+        return {dest: f"not a valid setting: {error}" for dest in given if dest not in RESUME_OPTIONS}
+    study = {
+        "iterations": (asked.iterations, config.iterations),
+        "runs": (asked.runs, config.runs),
+        "seed": (asked.seed, config.seed),
+        "objective": (asked.objective, config.objective),
+        "crossover": (sorted({c for c, _ in asked.grid}), sorted({c for c, _ in config.grid})),
+        "mutation": (sorted({m for _, m in asked.grid}), sorted({m for _, m in config.grid})),
+        "polish": (asked.aca.get("polish_evaluations", 0), config.aca.get("polish_evaluations", 0)),
+        "omega": (list(asked.speeds), list(config.speeds)),
+        "horizon": (sorted(set(asked.horizons)), sorted(set(config.horizons))),
+        "fixed": (asked.fixed, {k: config.fixed.get(k) for k in asked.fixed}),
+    }
+    conflicts = {}
+    for dest in given:
+        if dest in RESUME_OPTIONS:
+            continue
+        if dest not in study:
+            conflicts[dest] = "no such setting"
+        elif study[dest][0] != study[dest][1]:
+            conflicts[dest] = f"the study's: {study[dest][1]}"
+    return conflicts
+
+
 # -- the command ---------------------------------------------------------------------------------
 def optimise(args) -> int:
     started = time.perf_counter()
@@ -103,19 +155,15 @@ def optimise(args) -> int:
     interface = read_interface(fmu)
     try:
         if args.resume is not None:
-            out = resume_directory(args.resume, args.out)
-            study = workflow.resume(fmu, out)
-            if study.complete:
-                print(f"engine-mount {args.command}: the study in {out} is complete; nothing to continue (its "
-                      "results are unchanged)", file=sys.stderr)
-                return 0
-            return execute(args, fmu, out, started, study=study, interface=interface)
-        grid = ([(args.crossover, args.mutation)] if args.command == "run"
-                else [(c, m) for c in args.crossover for m in args.mutation])
-        config = workflow.study_config(
-            interface, file_sha256(fmu), fixed=fixed_parameters(interface, args.fixed),
-            objective=objective_of(interface, args.objective), omega=args.omega, horizon=args.horizon,
-            iterations=args.iterations, runs=args.runs, seed=args.seed, grid=grid, polish=args.polish)
+            with resume_directory(args.resume) as out:
+                study = workflow.resume(fmu, out)
+                refuse_with_resume(args, resume_conflicts(args, study.config, interface, file_sha256(fmu)))
+                if study.complete:
+                    print(f"engine-mount {args.command}: the study in {out} is complete; nothing to continue (its "
+                          "results are unchanged)", file=sys.stderr)
+                    return 0
+                return execute(args, fmu, out, started, study=study, interface=interface)
+        config = new_config(args, interface, file_sha256(fmu))
         with output_directory(args.out, args.overwrite, "results.json, table2.md and the figures") as out:
             return execute(args, fmu, out, started, config=config, interface=interface)
     except StudyError as error:
