@@ -20,7 +20,7 @@ import difflib
 import importlib
 import sys
 
-from . import interrupts
+from .. import interrupts
 
 # name -> (module in this package, one-line help)
 COMMANDS = {

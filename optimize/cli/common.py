@@ -15,8 +15,8 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from ..fmu.description import FMUError, ModelInterface, strict_float, strict_int
+from ..interrupts import exit_status, reported, verb
 from ..io import LOCK_NAME, DirectoryLock, DirectoryLocked, remove_stale_temporaries
-from .interrupts import exit_status, reported, verb
 
 # Files an engine-mount command leaves in its --out directory: a directory holding any of them
 # is an output of this tool (which --overwrite may replace).
