@@ -1,28 +1,33 @@
-"""Forces on the block: reciprocating and rotating inertia (eq. 5-6), piston slap (eq. 7-8) and
-balancer discs (eq. 10, with the lead-angle convention of docs/model.md).
+"""Forces on the block: reciprocating and rotating inertia (eq. 5-6), piston slap (eq. 7-8),
+balancer discs (eq. 10, with the lead-angle convention of docs/model.md) and the second-order
+(Lanchester) balancer shafts (docs/inline_four.md).
 
 Every force acts at an axial station ``z`` on the crank axis and has no z component, so its
 generalised force is ``T(0, 0, z)^T f = (fx, fy, 0, -z fy, z fx, 0)``. With
 ``side_force_model = 1`` the gas and piston forces reach the block as a free couple about the
 crank axis instead (generalised component 5) and eq. 7-8's side forces are left out.
 
-The balancers enter only through four real numbers (see :func:`balancer_coefficients`), so the
-forcing is returned as five columns: the engine's own forces and the balancer forces per unit of
-each coefficient. The response to a design is the same combination of the five column responses
-(the model is linear), which is what makes one design evaluation cheap.
+The balancers enter only through four real numbers (see :func:`balancer_coefficients`) and the
+two shafts through four more (:func:`lanchester_coefficients`), so the forcing is returned as
+nine columns: the engine's own forces, the balancer forces per unit of each disc coefficient and
+the shaft forces per unit of each shaft coefficient. The response to a design is the same
+combination of the column responses (the model is linear), which is what makes one design
+evaluation cheap.
 """
 from __future__ import annotations
 
 import cmath
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
 
 from .pressure import BuiltinPressureCycle, PressureTrace
 
-N_COLUMNS = 5  # engine forcing + four balancer coefficients
+CRANK_COLUMNS = 5  # engine forcing + four balancer-disc coefficients (the paper's design)
+N_COLUMNS = CRANK_COLUMNS + 4  # + two coefficients per second-order balancer shaft
+LANCHESTER_SENSE = (1.0, -1.0)  # shaft 1 turns with the crank, shaft 2 against it
 CYCLE_ANGLE_RAD = 4.0 * math.pi  # one four-stroke cycle of the crank
 
 
@@ -34,6 +39,21 @@ def balancer_coefficients(masses, lead_angles_deg, stations) -> np.ndarray:
         resultant += phasor
         moment += phasor * station
     return np.array([1.0, resultant.real, resultant.imag, moment.real, moment.imag])
+
+
+def lanchester_coefficients(unbalances, phases_deg) -> tuple[float, float, float, float]:
+    """``(c1, d1, c2, d2)``: ``c_j + i d_j = U_j e^{i psi_j}`` [kg m] of the two shafts."""
+    out = []
+    for unbalance, phase in zip(unbalances, phases_deg):
+        angle = math.radians(phase)
+        out += [unbalance * math.cos(angle), unbalance * math.sin(angle)]
+    return tuple(out)
+
+
+def design_coefficients(masses, lead_angles_deg, stations, unbalances, phases_deg) -> np.ndarray:
+    """The nine coefficients ``(1, a0, b0, a1, b1, c1, d1, c2, d2)`` a design enters the forcing by."""
+    return np.concatenate([balancer_coefficients(masses, lead_angles_deg, stations),
+                           lanchester_coefficients(unbalances, phases_deg)])
 
 
 def _generalised(fx: np.ndarray, fy: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -64,6 +84,10 @@ class EngineExcitation:
     pressure: BuiltinPressureCycle | PressureTrace
     balancer_radius: float
     side_force_model: int = 0     # 0: eq. 7-8 as printed; 1: reaction couple about the crank axis
+    # (4,) each cylinder's pressure multiplier on top of gas_pressure_scale
+    cylinder_pressure_scale: np.ndarray = field(default_factory=lambda: np.ones(4))
+    # (2, 3) where each second-order shaft's force acts, block frame [m]
+    lanchester_position: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))
 
     @property
     def a2(self) -> float:
@@ -80,10 +104,12 @@ class EngineExcitation:
         if self.gas_pressure_scale == 0.0:
             return np.zeros((4, theta.size))
         theta_deg = np.degrees(theta)
-        # cylinders that fire together share one evaluation of the cycle
+        # cylinders that fire together share one evaluation of the cycle; each then takes its
+        # own scale, so a weak cylinder does not weaken its partner
         unique, inverse = np.unique(self.firing_angle_deg, return_inverse=True)
         per_firing = np.stack([self.pressure.gauge(theta_deg - angle) for angle in unique])
-        return self.gas_pressure_scale * per_firing[inverse]
+        scale = self.gas_pressure_scale * np.asarray(self.cylinder_pressure_scale, dtype=float)
+        return scale[:, None] * per_firing[inverse]
 
     def _cylinder_trig(self, theta: np.ndarray):
         """cos, sin of each cylinder's crank angle (4, T); cylinders in phase share their
@@ -151,8 +177,28 @@ class EngineExcitation:
         gas, inertia = self.mean_force_parts
         return (gas if omega != 0.0 else 0.0) + omega * omega * inertia
 
+    def lanchester_force(self, theta, omega: float, coefficients) -> np.ndarray:
+        """Generalised force (6, T) of the two shafts with ``(c1, d1, c2, d2)``
+        (:func:`lanchester_coefficients`) at crank angles ``theta``: shaft j at its position
+        ``(x, y, z)`` puts ``fx = U (2w)^2 cos(2 theta + psi)``, ``fy = s_j U (2w)^2 sin(2 theta + psi)``
+        on the block, whose generalised force is ``(fx, fy, 0, -z fy, z fx, x fy - y fx)``."""
+        theta = np.atleast_1d(np.asarray(theta, dtype=float))
+        c = np.asarray(coefficients, dtype=float)
+        out = np.zeros((6, theta.size))
+        for j, sense in enumerate(LANCHESTER_SENSE):
+            x, y, z = self.lanchester_position[j]
+            phasor = complex(c[2 * j], c[2 * j + 1]) * np.exp(2j * theta) * (2.0 * omega) ** 2
+            fx, fy = phasor.real, sense * phasor.imag
+            out[0] += fx
+            out[1] += fy
+            out[3] -= z * fy
+            out[4] += z * fx
+            out[5] += x * fy - y * fx
+        return out
+
     def columns(self, theta, omega: float) -> np.ndarray:
-        """Generalised forcing (6, 5, T): engine forces, then balancer forces per unit coefficient."""
+        """Generalised forcing (6, 9, T): engine forces, then the balancer discs' forces per unit
+        coefficient (a0, b0, a1, b1), then the shafts' per unit coefficient (c1, d1, c2, d2)."""
         theta = np.atleast_1d(np.asarray(theta, dtype=float))
         out = np.zeros((6, N_COLUMNS, theta.size))
         out[:, 0, :] = self.engine_force(theta, omega)
@@ -162,4 +208,15 @@ class EngineExcitation:
         out[0, 2], out[1, 2] = -sin1, cos1   # b0
         out[3, 3], out[4, 3] = -sin1, cos1   # a1
         out[3, 4], out[4, 4] = -cos1, -sin1  # b1
+        # shaft j, coefficient c_j: fx = S cos 2theta, fy = s_j S sin 2theta; d_j: fx = -S sin 2theta,
+        # fy = s_j S cos 2theta (S = (2 omega)^2), at the shaft's position
+        scale2 = 4.0 * omega * omega
+        cos2, sin2 = scale2 * np.cos(2.0 * theta), scale2 * np.sin(2.0 * theta)
+        for j, sense in enumerate(LANCHESTER_SENSE):
+            x, y, z = self.lanchester_position[j]
+            for column, (fx, fy) in enumerate(((cos2, sense * sin2), (-sin2, sense * cos2)),
+                                              CRANK_COLUMNS + 2 * j):
+                out[0, column], out[1, column] = fx, fy
+                out[3, column], out[4, column] = -z * fy, z * fx
+                out[5, column] = x * fy - y * fx
         return out

@@ -111,24 +111,25 @@ def validate(values: Mapping[str, Any]) -> dict[str, Any]:
 
 
 class Trajectory:
-    """Grid points of the five forcing columns' response at one speed: the modal states, the
+    """Grid points of the nine forcing columns' response at one speed: the modal states, the
     mount deflections, and the bases of the other peak quantities (:meth:`basis`)."""
 
     keeps_bases = False  # whether the derived bases are kept once computed
 
     def __init__(self, model: EngineMountModel, omega: float, modal: np.ndarray, mount_displacement: np.ndarray):
         self.model, self.omega = model, omega
-        self.modal = modal                            # (modes, 5, n + 1)
-        self.mount_displacement = mount_displacement  # (5, 3, 3, n + 1): column, mount, axis, point
+        self.modal = modal                            # (modes, 9, n + 1)
+        self.mount_displacement = mount_displacement  # (9, 3, 3, n + 1): column, mount, axis, point
         for array in (modal, mount_displacement):
             array.setflags(write=False)
         self._bases: dict[int, np.ndarray] = {0: mount_displacement}
 
     def basis(self, quantity: int) -> np.ndarray:
-        """(5, 3, 3, n + 1) basis of quantity 0 (mount deflection u), 1 (u - u_static) or 2
+        """(9, 3, 3, n + 1) basis of quantity 0 (mount deflection u), 1 (u - u_static) or 2
         (k (u - u_static) + c u', the dynamic force on the chassis): the quantity for a design
-        is the basis contracted with its coefficients (1, a0, b0, a1, b1). Only column 0 (the
-        engine's own forcing) carries the static part, since the balancer forces have zero mean."""
+        is the basis contracted with its nine coefficients (fmu_src.forces.design_coefficients).
+        Only column 0 (the engine's own forcing) carries the static part, since the balancer and
+        shaft forces have zero mean."""
         found = self._bases.get(quantity)
         if found is not None:
             return found
@@ -171,7 +172,7 @@ class Orbit(Trajectory):
 
 
 class Segment(Trajectory):
-    """Response of the five forcing columns over ``n`` grid steps from a modal start state."""
+    """Response of the nine forcing columns over ``n`` grid steps from a modal start state."""
 
     @property
     def end_state(self) -> np.ndarray:
@@ -216,7 +217,9 @@ class EngineMountModel:
             gas_pressure_scale=v["gas_pressure_scale"],
             pressure=self._pressure_source(v),
             balancer_radius=v["balancer_radius"],
-            side_force_model=v["side_force_model"])
+            side_force_model=v["side_force_model"],
+            cylinder_pressure_scale=np.array(_group(v, "cylinder_pressure_scale_{}", 4)),
+            lanchester_position=np.array([[v[f"lanchester_{j}_{axis}"] for axis in "xyz"] for j in (1, 2)]))
         self.balancer_z = np.array(_group(v, "balancer_{}_z", 4))
         a, b = self.system.state_matrices()
         mass = self.system.mass_diagonal
@@ -273,12 +276,12 @@ class EngineMountModel:
 
     # -- cached responses --------------------------------------------------------------------
     def half_step_forcing(self, theta0: float, omega: float, h: float, n: int) -> np.ndarray:
-        """Forcing columns (6, 5, 2n + 1) at the grid points and midpoints of n steps from theta0."""
+        """Forcing columns (6, 9, 2n + 1) at the grid points and midpoints of n steps from theta0."""
         theta = theta0 + (omega * h / 2.0) * np.arange(2 * n + 1)
         return self.excitation.columns(theta, omega)
 
     def mount_basis(self, z: np.ndarray, velocity: bool = False) -> np.ndarray:
-        """Mount deflections (5, 3, 3, n + 1) of the five columns from a modal trajectory (modes, 5, n + 1),
+        """Mount deflections (9, 3, 3, n + 1) of the nine columns from a modal trajectory (modes, 9, n + 1),
         or their rates with ``velocity``."""
         parts = self._rate_parts if velocity else self._mount_parts
         flat = z.reshape(z.shape[0], -1)

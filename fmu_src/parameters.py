@@ -55,6 +55,7 @@ class ParameterSpec:
     choices: tuple = ()    # for an Integer parameter: its allowed values, with their meaning below
     choice_text: str = ""
     period: float | None = None  # a periodic design variable: its values modulo ``period`` are the same design
+    group: str = ""              # a design variable's design-space group (DESIGN_GROUPS)
 
     def allowed_text(self) -> str:
         if self.kind is bool:
@@ -142,6 +143,14 @@ PAPER_CRANK_PHASES = (0.0, 0.0, 0.0, 0.0)
 PAPER_FIRING_ANGLES = (0.0, 360.0, 360.0, 0.0)
 INLINE_FOUR_CRANK_PHASES = (0.0, 180.0, 180.0, 0.0)
 INLINE_FOUR_FIRING_ANGLES = (0.0, 540.0, 180.0, 360.0)  # firing order 1-3-4-2
+# Second-order (Lanchester) balancer shafts (docs/inline_four.md): in the sump below the crank
+# axis, either side of the cylinder plane, midway along the block where the in-line four's
+# secondary force acts, so that an equal pair gives a pure vertical force and no pitch or yaw.
+_LANCHESTER_POSITIONS = {1: (-0.12, 0.08, 0.0), 2: (-0.12, -0.08, 0.0)}
+# The design box of a shaft's unbalance [kg m]: about three times what the default engine needs
+# (U = m_rec r A2 / 2 = 0.0070 kg m per shaft), so that the optimum is not cut off by the box.
+LANCHESTER_UNBALANCE_MAX = 0.02
+CRANK_GROUP, LANCHESTER_GROUP = "crank", "lanchester"
 SIDE_FORCE_PRINTED = 0  # side_force_model: eq. 7-8 as printed
 SIDE_FORCE_COUPLE = 1   # side_force_model: reaction couple about the crank axis
 
@@ -152,13 +161,13 @@ def _build_table() -> tuple[ParameterSpec, ...]:
         specs.append(ParameterSpec(
             f"balancer_mass_{j}", 0.0, "kg",
             f"Mass of balancer disc {j} (design variable; 0 = no disc)",
-            minimum=0.0, maximum=1.0, design=True, tunable=True))
+            minimum=0.0, maximum=1.0, design=True, tunable=True, group=CRANK_GROUP))
     for j in range(1, 5):
         specs.append(_finite(
             f"balancer_lead_angle_{j}", 180.0, "deg",
             f"Lead angle of balancer disc {j} from cylinder 1's crank throw, in the direction of "
             "rotation (design variable, periodic over 360 deg; 180 = opposite the throw)",
-            design=True, tunable=True, period=360.0))
+            design=True, tunable=True, period=360.0, group=CRANK_GROUP))
     specs += [
         _positive("crank_mass", 3.5, "kg", "Crank mass per cylinder, taken at the crank radius (Table 1 m1)"),
         _positive("rod_mass", 1.02, "kg", "Connecting-rod mass per cylinder (Table 1 m2)"),
@@ -254,12 +263,41 @@ def _build_table() -> tuple[ParameterSpec, ...]:
                       kind=int, choices=(SIDE_FORCE_PRINTED, SIDE_FORCE_COUPLE),
                       choice_text="0 (eq. 7-8 as printed) or 1 (reaction couple about the crank axis)"),
     ]
+    # Added after every earlier parameter, so that the earlier value references do not move.
+    for j in range(1, 3):
+        specs.append(ParameterSpec(
+            f"lanchester_unbalance_{j}", 0.0, "kg.m",
+            f"Unbalance of second-order balancer shaft {j} (mass times eccentricity; design variable; "
+            f"0 = no shaft); shaft {j} turns at twice crank speed, "
+            + ("with the crank" if j == 1 else "against the crank"),
+            minimum=0.0, maximum=LANCHESTER_UNBALANCE_MAX, design=True, tunable=True, group=LANCHESTER_GROUP))
+    for j in range(1, 3):
+        specs.append(_finite(
+            f"lanchester_phase_{j}", 180.0, "deg",
+            f"Phase psi_{j} of balancer shaft {j}: its unbalance points along angle 2 theta + psi_{j} "
+            "(design variable, periodic over 360 deg; 180 = against the secondary force)",
+            design=True, tunable=True, period=360.0, group=LANCHESTER_GROUP))
+    for j in range(1, 3):
+        for axis_index, axis in enumerate("xyz"):
+            specs.append(_finite(
+                f"lanchester_{j}_{axis}", _LANCHESTER_POSITIONS[j][axis_index], "m",
+                f"Position of balancer shaft {j}'s unbalance along {axis} from the block's centre of mass"))
+    for i in range(1, 5):
+        specs.append(_nonnegative(
+            f"cylinder_pressure_scale_{i}", 1.0, "1",
+            f"Multiplier on cylinder {i}'s gas pressure, on top of gas_pressure_scale "
+            "(cylinder-to-cylinder variation; 0.9 = a weak cylinder)", tunable=True))
     return tuple(specs)
 
 
 PARAMETERS: tuple[ParameterSpec, ...] = _build_table()
 SPECS: dict[str, ParameterSpec] = {spec.name: spec for spec in PARAMETERS}
 DESIGN_PARAMETERS: tuple[str, ...] = tuple(spec.name for spec in PARAMETERS if spec.design)
+# The design-space groups, each in the optimiser's order (magnitudes, then angles).
+DESIGN_GROUPS: dict[str, tuple[str, ...]] = {
+    group: tuple(spec.name for spec in PARAMETERS if spec.design and spec.group == group)
+    for group in (CRANK_GROUP, LANCHESTER_GROUP)}
+DEFAULT_DESIGN_GROUPS: tuple[str, ...] = (CRANK_GROUP,)
 DEFAULTS: dict[str, Any] = {spec.name: spec.default for spec in PARAMETERS}
 
 OMEGA_START = 159.0  # rad/s, Table 1 (1500 rpm); the FMU's input ``omega`` starts here

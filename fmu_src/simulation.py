@@ -7,8 +7,9 @@ gives the same values at the same times whatever the communication step (tiny, h
 multiple of the solver step). The grid is re-anchored, committing that shortened step, only
 where the forcing changes: when the speed input ``omega`` or a tunable parameter changes.
 
-The state is carried as a basis of five columns (engine forcing, four balancer coefficients,
-see :mod:`fmu_src.forces`); the physical state is the basis times ``(1, a0, b0, a1, b1)``.
+The state is carried as a basis of nine columns (engine forcing, four balancer-disc and four
+shaft coefficients, see :mod:`fmu_src.forces`); the physical state is the basis times
+``(1, a0, b0, a1, b1, c1, d1, c2, d2)``.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from . import parameters as P
-from .forces import balancer_coefficients
+from .forces import design_coefficients
 from .model import (
     CHUNK_STEPS,
     MIN_STEPS_PER_PERIOD,
@@ -64,29 +65,65 @@ OMEGA_INPUT = ("rad/s", "Crankshaft speed, held constant over each communication
 GRID_TOLERANCE = 1e-9  # in steps: a time this close to a grid point is on it
 
 
-_MASS_NAMES, _ANGLE_NAMES = P.DESIGN_PARAMETERS[:4], P.DESIGN_PARAMETERS[4:]
+class DesignTable:
+    """The design variables' defaults and checks, derived from a parameter table (name -> spec).
+
+    :meth:`check` has a fast path for the common, valid case (plain numbers inside each
+    variable's closed range, periodic ones finite); anything else goes through the specs' own
+    checks, which give the error message."""
+
+    def __init__(self, specs: Mapping[str, P.ParameterSpec], names: tuple[str, ...] = P.DESIGN_PARAMETERS):
+        self.names = names
+        self.specs = tuple(specs[name] for name in names)
+        self.defaults = tuple(spec.default for spec in self.specs)
+        self.bounds = tuple(self._closed_range(spec) for spec in self.specs)
+
+    @staticmethod
+    def _closed_range(spec: P.ParameterSpec) -> tuple[float, float]:
+        low = -math.inf if spec.minimum is None else spec.minimum
+        high = math.inf if spec.maximum is None else spec.maximum
+        if spec.exclusive_minimum:
+            low = math.nextafter(low, math.inf)
+        if spec.exclusive_maximum:
+            high = math.nextafter(high, -math.inf)
+        return low, high
+
+    def check(self, values: Mapping[str, Any]) -> tuple[float, ...]:
+        """Checked design values in the order of ``names`` (missing ones take their defaults)."""
+        design = tuple(values.get(name, default) for name, default in zip(self.names, self.defaults))
+        try:
+            if all(low <= x <= high and x == x for x, (low, high) in zip(design, self.bounds)) and \
+                    all(math.isfinite(x) for x in design):
+                return tuple(map(float, design))
+        except TypeError:
+            pass
+        return tuple(spec.check(x) for spec, x in zip(self.specs, design))
 
 
-def _design(values: Mapping[str, Any]) -> tuple[tuple[float, ...], tuple[float, ...]]:
-    """Checked balancer masses and lead angles (missing ones take their defaults)."""
-    masses = tuple(values.get(name, 0.0) for name in _MASS_NAMES)
-    angles = tuple(values.get(name, 180.0) for name in _ANGLE_NAMES)
-    try:  # fast path for the common, valid case; the spec checks below give the error message
-        if all(0.0 <= m <= 1.0 for m in masses) and all(math.isfinite(a) for a in angles):
-            return tuple(map(float, masses)), tuple(map(float, angles))
-    except TypeError:
-        pass
-    return (tuple(P.SPECS[n].check(m) for n, m in zip(_MASS_NAMES, masses)),
-            tuple(P.SPECS[n].check(a) for n, a in zip(_ANGLE_NAMES, angles)))
+DESIGN_TABLE = DesignTable(P.SPECS)
+
+
+def _slice(names: tuple[str, ...]) -> slice:
+    """Where consecutive design variables sit in DESIGN_PARAMETERS."""
+    first = P.DESIGN_PARAMETERS.index(names[0])
+    assert P.DESIGN_PARAMETERS[first:first + len(names)] == names
+    return slice(first, first + len(names))
+
+
+_CRANK, _SHAFTS = P.DESIGN_GROUPS[P.CRANK_GROUP], P.DESIGN_GROUPS[P.LANCHESTER_GROUP]
+_MASSES, _ANGLES = _slice(_CRANK[:4]), _slice(_CRANK[4:])
+_UNBALANCES, _PHASES = _slice(_SHAFTS[:2]), _slice(_SHAFTS[2:])
 
 
 def _configure(values: Mapping[str, Any], model: EngineMountModel | None = None
-               ) -> tuple[EngineMountModel, tuple, tuple, np.ndarray]:
-    """Model, balancer masses, lead angles and balancer coefficients for these parameter values
+               ) -> tuple[EngineMountModel, tuple[float, ...], np.ndarray]:
+    """Model, design values (DESIGN_PARAMETERS order) and their nine forcing coefficients
     (``model``, if given, is the one for their non-design values)."""
     model = model_for(values) if model is None else model
-    masses, angles = _design(values)
-    return model, masses, angles, balancer_coefficients(masses, angles, model.balancer_z)
+    design = DESIGN_TABLE.check(values)
+    coefficients = design_coefficients(design[_MASSES], design[_ANGLES], model.balancer_z,
+                                       design[_UNBALANCES], design[_PHASES])
+    return model, design, coefficients
 
 
 class _Window:
@@ -149,7 +186,7 @@ class Simulation:
         P.check_names(values)
         if not math.isfinite(start_time):
             raise ParameterError("start_time", start_time, "a finite time", "s")
-        self.model, self.masses, self.lead_angles, self.coefficients = _configure(values, model)
+        self.model, self.design, self.coefficients = _configure(values, model)
         v = self.model.values
         self.steady_start = bool(v["start_in_steady_state"])
         self.omega = self.model.check_omega(omega)
@@ -298,7 +335,8 @@ class Simulation:
             spec = P.SPECS.get(name)
             if spec is None or not spec.tunable:
                 raise ParameterError(name, value, "a tunable parameter (balancer_mass_*, balancer_lead_angle_*, "
-                                     "gas_pressure_scale) while the simulation runs")
+                                     "lanchester_unbalance_*, lanchester_phase_*, gas_pressure_scale, "
+                                     "cylinder_pressure_scale_*) while the simulation runs")
             merged[name] = value
         configuration = _configure(merged)
         self._reanchor()
@@ -307,13 +345,19 @@ class Simulation:
         collapsed[:, 0] = self.state @ self.coefficients
         self.state = collapsed
         self._output_state = collapsed
-        self.model, self.masses, self.lead_angles, self.coefficients = configuration
+        self.model, self.design, self.coefficients = configuration
+
+    @property
+    def masses(self) -> tuple[float, ...]:
+        return self.design[_MASSES]
+
+    @property
+    def lead_angles(self) -> tuple[float, ...]:
+        return self.design[_ANGLES]
 
     def parameter_values(self) -> dict[str, Any]:
         """Every parameter of this run, design variables included."""
-        return {**self.model.values,
-                **{f"balancer_mass_{j}": m for j, m in enumerate(self.masses, 1)},
-                **{f"balancer_lead_angle_{j}": a for j, a in enumerate(self.lead_angles, 1)}}
+        return {**self.model.values, **dict(zip(P.DESIGN_PARAMETERS, self.design))}
 
     # -- peaks ---------------------------------------------------------------------------------
     @property
@@ -438,8 +482,7 @@ class Simulation:
     @classmethod
     def restore(cls, snapshot: Mapping[str, Any]) -> Simulation:
         simulation = cls.__new__(cls)
-        simulation.model, simulation.masses, simulation.lead_angles, simulation.coefficients = \
-            _configure(snapshot["values"])
+        simulation.model, simulation.design, simulation.coefficients = _configure(snapshot["values"])
         v = simulation.model.values
         simulation.steady_start = bool(v["start_in_steady_state"])
         simulation.settle_time = float(v["settle_time"])
@@ -510,11 +553,11 @@ def peak_outputs(values: Mapping[str, Any], omega: float = P.OMEGA_START, horizo
 
 def response_basis(values: Mapping[str, Any], objective: str, omega: float = P.OMEGA_START,
                    horizon: float | None = None) -> np.ndarray:
-    """The five-column basis (5, 3, 3, m) of a peak output at the m grid points its running peak
+    """The nine-column basis (9, 3, 3, m) of a peak output at the m grid points its running peak
     covers in one step over ``horizon`` from t = 0 (default one cycle).
 
-    The quantity at grid point p and mount i is ``basis[:, i, :, p].T @ (1, a0, b0, a1, b1)``
-    (:func:`fmu_src.forces.balancer_coefficients`) for any design, and the peak output is the
+    The quantity at grid point p and mount i is ``basis[:, i, :, p].T @ (1, a0, b0, a1, b1, c1, d1,
+    c2, d2)`` (:func:`fmu_src.forces.design_coefficients`) for any design, and the peak output is the
     largest norm over p and i: the linear structure :mod:`optimize.reduced` certifies optima with.
     """
     quantity = PEAK_OUTPUTS.index(objective)

@@ -28,7 +28,8 @@ def matrices(v):
 
 
 def force_without_gas(v, theta, omega):
-    """Generalised force (6, T) of inertia, slap or couple (gas off) and balancers, per the spec's
+    """Generalised force (6, T) of inertia, slap or couple (gas off), balancer discs and the
+    second-order balancer shafts (force at the shaft's position, moment r x f), per the spec's
     formulas (side_force_model 0: eq. 7-8 as printed; 1: the reaction couple about the crank axis)."""
     theta = np.asarray(theta, dtype=float)
     r, rod = v["crank_radius"], v["rod_length"]
@@ -61,6 +62,12 @@ def force_without_gas(v, theta, omega):
         fx = m * v["balancer_radius"] * omega ** 2 * np.cos(theta + lead)
         fy = m * v["balancer_radius"] * omega ** 2 * np.sin(theta + lead)
         out += np.stack([fx, fy, 0 * fx, -z * fy, z * fx, 0 * fx])
+    for j, sense in ((1, 1.0), (2, -1.0)):  # second-order shafts: 1 with the crank, 2 against it
+        unbalance = v.get(f"lanchester_unbalance_{j}", 0.0)
+        alpha = 2 * theta + math.radians(v.get(f"lanchester_phase_{j}", 180.0))
+        force = unbalance * (2 * omega) ** 2 * np.stack([np.cos(alpha), sense * np.sin(alpha), 0 * alpha])
+        position = np.array([v.get(f"lanchester_{j}_{a}", 0.0) for a in "xyz"])
+        out += np.concatenate([force, np.cross(position, force, axis=0)])
     return out
 
 
