@@ -21,6 +21,8 @@ from .fmu.description import LITERAL_OBJECTIVE, DesignSpace
 # Run 1 of the paper's Table 2 (its best combination, crossover 0.6 and mutation 0.05):
 # masses 0.50, 0.39, 0.42, 0.40 kg, lead angles 171, 176, 179, 172 deg (docs/optimization.md).
 PAPER_TABLE2_RUN1 = (0.50, 0.39, 0.42, 0.40, 171.0, 176.0, 179.0, 172.0)
+PAPER_DESIGN_NAMES = tuple(f"balancer_mass_{j}" for j in range(1, 5)) + tuple(
+    f"balancer_lead_angle_{j}" for j in range(1, 5))  # the variables PAPER_TABLE2_RUN1 gives, in order
 # Settings of a study that describe how it evaluated a design, not the engine: the speed views
 # define their own (each speed in steady state, one cycle).
 EVALUATION_SETTINGS = ("omega", "start_in_steady_state", "settle_time")

@@ -39,7 +39,7 @@ import numpy as np
 from fmu_src.model import steady_grid_step
 
 from .designs import EVALUATION_SETTINGS, check_design
-from .fmu.description import CYCLE_ANGLE, SPEED_INPUT
+from .fmu.description import CYCLE_ANGLE, SPEED_INPUT, ModelInterface
 from .fmu.driver import EvaluationError, FMUDriver
 
 SCHEMA = "engine-mount-aca/order-analysis/1"
@@ -117,12 +117,13 @@ def _mount_records(displacement: np.ndarray, force: np.ndarray) -> list[dict]:
 
 
 def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
-                   designs: Mapping[str, Sequence[float]]) -> dict:
+                   designs: Mapping[str, Sequence[float]], design_space: tuple[str, ...] | None = None) -> dict:
     """Order amplitudes of every mount for each labelled design (8-vector [m1..m4 kg, Δ1..Δ4 deg])
     over one steady-state cycle at ``omega`` [rad/s], with the FMU parameters ``fixed`` (a study's
     --set values as results.json records them: an ``omega`` among them must equal ``omega``, and
     ``start_in_steady_state`` and ``settle_time`` are left out, since the analysis is always of the
-    whole steady-state cycle). Returns the JSON-ready dictionary
+    whole steady-state cycle). The design vectors are of the design-space groups ``design_space``
+    (None: the FMU's default). Returns the JSON-ready dictionary
     of :data:`LAYOUT`. Raises OrderAnalysisError if the FMU rejects an evaluation."""
     omega = float(omega)
     if not (math.isfinite(omega) and omega > 0.0):
@@ -135,7 +136,7 @@ def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
         fixed.pop(name, None)
     result = {"schema": SCHEMA, "omega_rad_s": omega, "speed_rpm": omega * 30.0 / math.pi,
               "fixed_parameters": fixed, "orders": list(ORDERS), "designs": {}}
-    with FMUDriver(fmu, instance_name="orders") as driver:
+    with FMUDriver(fmu, instance_name="orders", interface=ModelInterface.read(fmu, design_space)) as driver:
         space = driver.interface.design
         checked = {label: check_design(design, space, label) for label, design in designs.items()}
         h = steady_grid_step(omega, solver_step_of(driver, fixed))

@@ -61,38 +61,65 @@ import numpy as np
 from scipy.optimize import minimize
 
 from fmu_src import parameters as P
-from fmu_src.forces import balancer_coefficients
+from fmu_src.forces import N_COLUMNS, design_coefficients
 from fmu_src.model import model_for
 from fmu_src.simulation import PEAK_OUTPUTS, cycle_duration, peak_outputs, response_basis
 
 from .fmu.description import DEFAULT_OBJECTIVE
 from .io import jsonable
 
-__all__ = ["ReducedProblem", "Reference", "reduced_problem", "solve_reference", "design_values",
-           "LOCAL_AGREEMENT_RTOL", "SELF_CHECK_RTOL"]
+__all__ = ["ReducedProblem", "Reference", "reduced_problem", "solve_reference", "design_values", "group_names",
+           "groups_of", "LOCAL_AGREEMENT_RTOL", "SELF_CHECK_RTOL"]
 
-def design_values(design) -> dict[str, float]:
-    """A design vector (the physics' design parameters in their table order) as parameter values."""
-    return dict(zip(P.DESIGN_PARAMETERS, (float(v) for v in design), strict=True))
+def design_values(design, groups: Sequence[str] = P.DEFAULT_DESIGN_GROUPS) -> dict[str, float]:
+    """A design vector (the design parameters of ``groups``, each group in its table order) as
+    parameter values."""
+    return dict(zip(group_names(groups), (float(v) for v in design), strict=True))
+
+
+def group_names(groups: Sequence[str]) -> tuple[str, ...]:
+    """The design variables of ``groups``, in the order a design vector lists them."""
+    unknown = [g for g in groups if g not in P.DESIGN_GROUPS]
+    if unknown or not groups or len(set(groups)) != len(groups):
+        raise ValueError(f"design-space groups {list(groups)!r}: each of {', '.join(P.DESIGN_GROUPS)} at most once")
+    return tuple(name for group in P.DESIGN_GROUPS if group in groups for name in P.DESIGN_GROUPS[group])
+
+
+def groups_of(names: Sequence[str]) -> tuple[str, ...]:
+    """The groups a design space's variable names make up (ValueError if they are not whole groups)."""
+    groups = tuple(g for g, members in P.DESIGN_GROUPS.items() if members[0] in names)
+    if tuple(names) != group_names(groups):
+        raise ValueError(f"design variables {list(names)!r} are not whole design-space groups")
+    return groups
 
 
 LOCAL_AGREEMENT_RTOL = 1e-9   # the local solves' optimal values must agree to this (relative)
 SELF_CHECK_RTOL = 1e-10       # reduced model vs the full simulation on random designs
 DUAL_GAP_RTOL = 1e-7          # certified bound: (D(w) - dual lower bound) / D(w) must be below this
 
+# Where each group's coefficients sit among the nine forcing columns (fmu_src.forces), and how
+# many complex phasors it has: the crank group's four discs give S0 = sum w_j, S1 = sum z_j w_j
+# (columns a0, b0, a1, b1); the shafts' two phasors v_j = U_j e^{i psi_j} are their own
+# coefficients (c_j, d_j).
+_GROUP_COLUMNS = {P.CRANK_GROUP: (1, 2, 3, 4), P.LANCHESTER_GROUP: (5, 6, 7, 8)}
+_GROUP_PHASORS = {P.CRANK_GROUP: 4, P.LANCHESTER_GROUP: 2}
+
 
 @dataclass
 class ReducedProblem:
-    """``D(s) = max_p ||g_p + H_p s||`` with ``s = (a0, b0, a1, b1)``, and its w-space form."""
+    """``D(s) = max_p ||g_p + H_p s||`` with ``s`` the groups' coefficients (crank: (a0, b0, a1,
+    b1); shafts: (c1, d1, c2, d2)), and its w-space form: ``w`` the groups' K complex phasors as
+    2K reals (x_1..x_K, y_1..y_K), each within its disc ``|w_k| <= radius_k``."""
 
-    offset: np.ndarray        # (P, 3) engine-only quantity g_p [unit of the objective: m or N]
-    matrix: np.ndarray        # (P, 3, 4) quantity per unit coefficient H_p
+    offset: np.ndarray        # (P, 3) quantity without the groups' forcing g_p [unit of the objective: m or N]
+    matrix: np.ndarray        # (P, 3, n_s) quantity per unit coefficient H_p
     stations: np.ndarray      # (4,) balancer stations z_j [m]
     speeds: tuple[float, ...]   # [rad/s]
     horizons: tuple[float, ...]  # simulated time at each speed [s]
     point_speed: np.ndarray   # (P,) index into speeds of each point
     objective: str = DEFAULT_OBJECTIVE
     values: dict = field(default_factory=dict)  # the model parameters (omega excluded)
+    groups: tuple[str, ...] = P.DEFAULT_DESIGN_GROUPS
 
     @property
     def grid_points(self) -> list[int]:
@@ -106,8 +133,42 @@ class ReducedProblem:
             raise ValueError(f"a problem over {len(self.speeds)} speeds has no single omega")
         return self.speeds[0]
 
+    @property
+    def names(self) -> tuple[str, ...]:
+        return group_names(self.groups)
+
+    @property
+    def radii(self) -> np.ndarray:
+        """(K,) the largest modulus of each phasor: the table's upper bound of its magnitude."""
+        magnitudes = [name for g in self.names_by_group() for name in g[:len(g) // 2]]
+        return np.array([P.SPECS[name].maximum for name in magnitudes], dtype=float)
+
+    def names_by_group(self) -> list[tuple[str, ...]]:
+        return [P.DESIGN_GROUPS[g] for g in P.DESIGN_GROUPS if g in self.groups]
+
+    @property
+    def complex_map(self) -> np.ndarray:
+        """(n_s / 2, K) real A with the complex coefficients C = A w (s = Re C_1, Im C_1, ...)."""
+        blocks = []
+        for group in (g for g in P.DESIGN_GROUPS if g in self.groups):
+            if group == P.CRANK_GROUP:
+                blocks.append(np.vstack([np.ones(4), self.stations]))
+            else:
+                blocks.append(np.eye(_GROUP_PHASORS[group]))
+        rows, cols = sum(b.shape[0] for b in blocks), sum(b.shape[1] for b in blocks)
+        a = np.zeros((rows, cols))
+        r = c = 0
+        for b in blocks:
+            a[r:r + b.shape[0], c:c + b.shape[1]] = b
+            r, c = r + b.shape[0], c + b.shape[1]
+        return a
+
+    @property
+    def phasors(self) -> int:
+        return self.complex_map.shape[1]
+
     def peak_per_speed(self, s) -> np.ndarray:
-        """(S,) the objective at each speed for one s (4,)."""
+        """(S,) the objective at each speed for one s (n_s,)."""
         s = np.asarray(s, dtype=float)
         r = self.offset + self.matrix @ s
         norms = np.sqrt(np.einsum("pa,pa->p", r, r))
@@ -118,27 +179,27 @@ class ReducedProblem:
     def simulate(self, design) -> float:
         """The objective of a design through the full in-process simulation (independent of the
         reduced form): the largest over the speeds of the peak output."""
-        values = {**self.values, **design_values(design)}
+        values = {**self.values, **design_values(design, self.groups)}
         return max(peak_outputs(values, omega=w, horizon=h)[self.objective]
                    for w, h in zip(self.speeds, self.horizons))
 
     @property
     def to_s(self) -> np.ndarray:
-        """(4, 8) map from w = (x1..x4, y1..y4) (w_j = x_j + i y_j) to s = (a0, b0, a1, b1)."""
-        t = np.zeros((4, 8))
-        t[0, :4] = 1.0
-        t[1, 4:] = 1.0
-        t[2, :4] = self.stations
-        t[3, 4:] = self.stations
+        """(n_s, 2K) map from w = (x1..xK, y1..yK) (w_k = x_k + i y_k) to s."""
+        a = self.complex_map
+        k = a.shape[1]
+        t = np.zeros((2 * a.shape[0], 2 * k))
+        t[0::2, :k] = a
+        t[1::2, k:] = a
         return t
 
     def peak(self, s) -> np.ndarray | float:
-        """D for one s (4,) or many (N, 4), vectorised in chunks."""
+        """D for one s (n_s,) or many (N, n_s), vectorised in chunks."""
         s = np.asarray(s, dtype=float)
         single = s.ndim == 1
         s = np.atleast_2d(s)
         flat_g = self.offset.reshape(-1)            # (3P,)
-        flat_h = self.matrix.reshape(-1, 4)         # (3P, 4)
+        flat_h = self.matrix.reshape(-1, self.matrix.shape[-1])  # (3P, n_s)
         out = np.empty(len(s))
         chunk = max(1, 2_000_000 // flat_g.size)
         for start in range(0, len(s), chunk):
@@ -148,41 +209,71 @@ class ReducedProblem:
         return float(out[0]) if single else out
 
     def s_of_design(self, design) -> np.ndarray:
-        design = np.asarray(design, dtype=float)
-        return balancer_coefficients(design[:4], design[4:], self.stations)[1:]
+        return self.to_s @ self.w_of_design(design)
 
     def peak_of_design(self, design) -> float:
         return self.peak(self.s_of_design(design))
 
-    def w_of_design(self, design) -> np.ndarray:
+    def _split(self, design) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(magnitudes, angles [deg]) of each group of a design vector."""
         design = np.asarray(design, dtype=float)
-        angle = np.radians(design[4:])
-        return np.concatenate([design[:4] * np.cos(angle), design[:4] * np.sin(angle)])
+        out, at = [], 0
+        for names in self.names_by_group():
+            half = len(names) // 2
+            out.append((design[at:at + half], design[at + half:at + 2 * half]))
+            at += 2 * half
+        if at != design.size:
+            raise ValueError(f"a design of the groups {list(self.groups)} has {at} values, not {design.size}")
+        return out
 
-    @staticmethod
-    def design_of_w(w) -> np.ndarray:
-        """(m, Delta) of Cartesian balancer coordinates; masses clipped into [0, 1]."""
+    def w_of_design(self, design) -> np.ndarray:
+        parts = self._split(design)
+        magnitude = np.concatenate([m for m, _ in parts])
+        angle = np.radians(np.concatenate([a for _, a in parts]))
+        return np.concatenate([magnitude * np.cos(angle), magnitude * np.sin(angle)])
+
+    def design_of_w(self, w) -> np.ndarray:
+        """(magnitudes, angles) per group of Cartesian phasor coordinates; magnitudes clipped to
+        their discs."""
         w = np.asarray(w, dtype=float)
-        x, y = w[:4], w[4:]
-        masses = np.minimum(np.hypot(x, y), 1.0)
+        k = self.phasors
+        x, y = w[:k], w[k:]
+        magnitudes = np.minimum(np.hypot(x, y), self.radii)
         angles = np.mod(np.degrees(np.arctan2(y, x)), 360.0)
         angles = np.where(angles >= 360.0, 0.0, angles)
-        return np.concatenate([masses, angles])
+        out, at = [], 0
+        for names in self.names_by_group():
+            half = len(names) // 2
+            out += [magnitudes[at:at + half], angles[at:at + half]]
+            at += half
+        return np.concatenate(out)
+
+    def random_design(self, rng) -> np.ndarray:
+        """A design drawn uniformly from the box (magnitudes in [0, radius], angles in [0, 360))."""
+        out, at = [], 0
+        radii = self.radii
+        for names in self.names_by_group():
+            half = len(names) // 2
+            out += [radii[at:at + half] * rng.random(half), 360.0 * rng.random(half)]
+            at += half
+        return np.concatenate(out)
 
     def min_norm_w(self, s) -> np.ndarray:
-        """The least-squares w (real 8-vector) with the coefficients s."""
-        m = np.vstack([np.ones(4), self.stations])
-        pinv = m.T @ np.linalg.inv(m @ m.T)          # (4, 2)
-        x = pinv @ np.array([s[0], s[2]])
-        y = pinv @ np.array([s[1], s[3]])
-        return np.concatenate([x, y])
+        """The least-squares w (real 2K-vector) with the coefficients s."""
+        m = self.complex_map
+        pinv = m.T @ np.linalg.inv(m @ m.T)          # (K, n_s / 2)
+        s = np.asarray(s, dtype=float)
+        return np.concatenate([pinv @ s[0::2], pinv @ s[1::2]])
 
 
 def reduced_problem(fixed: Mapping[str, Any] | None = None, horizon: float | Sequence[float] | None = None,
                     check_designs: int = 8, seed: int = 12345, objective: str = DEFAULT_OBJECTIVE,
-                    speeds: Sequence[float] | None = None) -> ReducedProblem:
+                    speeds: Sequence[float] | None = None,
+                    groups: Sequence[str] = P.DEFAULT_DESIGN_GROUPS) -> ReducedProblem:
     """The reduced model of ``objective`` for the FMU's settings ``fixed`` (``--set`` values;
-    ``omega`` = the start speed), worst case over ``speeds`` [rad/s] (default: the start speed).
+    ``omega`` = the start speed), worst case over ``speeds`` [rad/s] (default: the start speed),
+    with the design variables of ``groups`` free (the other design variables keep their values
+    in ``fixed``, or their defaults).
 
     At each speed the grid points are those the FMU's peak covers for one ``fmi2DoStep`` over
     ``horizon`` (one value for every speed, or one per speed; default one 720 deg cycle at each
@@ -192,6 +283,8 @@ def reduced_problem(fixed: Mapping[str, Any] | None = None, horizon: float | Seq
     """
     if objective not in PEAK_OUTPUTS:
         raise ValueError(f"{objective!r} is not a peak output; allowed: {', '.join(PEAK_OUTPUTS)}")
+    free = set(group_names(groups))
+    groups = tuple(g for g in P.DESIGN_GROUPS if g in groups)
     fixed = dict(fixed or {})
     start_speed = float(fixed.pop("omega", P.OMEGA_START))
     if speeds is not None and len(speeds) == 0:
@@ -199,7 +292,7 @@ def reduced_problem(fixed: Mapping[str, Any] | None = None, horizon: float | Seq
     speeds = tuple(float(w) for w in (speeds if speeds is not None else [start_speed]))
     if not all(math.isfinite(w) and w > 0.0 for w in speeds):
         raise ValueError(f"speeds {list(speeds)}: every speed must be finite and > 0 rad/s (a steady-state cycle)")
-    values = fixed
+    values = {k: v for k, v in fixed.items() if k not in free}
     if horizon is None:
         horizons = tuple(cycle_duration(w) for w in speeds)
     elif np.ndim(horizon) == 0:
@@ -209,21 +302,37 @@ def reduced_problem(fixed: Mapping[str, Any] | None = None, horizon: float | Seq
         if len(horizons) != len(speeds):
             raise ValueError(f"{len(horizons)} horizons for {len(speeds)} speeds")
     bases = [response_basis(values, objective, omega=w, horizon=h) for w, h in zip(speeds, horizons)]
-    # (5, mount, axis, point) -> (point, mount) rows of (axis, column), speed after speed
-    u = np.concatenate([b.transpose(3, 1, 2, 0).reshape(-1, 3, 5) for b in bases])
+    # (9, mount, axis, point) -> (point, mount) rows of (axis, column), speed after speed
+    u = np.concatenate([b.transpose(3, 1, 2, 0).reshape(-1, 3, N_COLUMNS) for b in bases])
     point_speed = np.concatenate([np.full(3 * b.shape[-1], k) for k, b in enumerate(bases)])
-    problem = ReducedProblem(offset=np.ascontiguousarray(u[:, :, 0]), matrix=np.ascontiguousarray(u[:, :, 1:]),
-                             stations=np.array(model_for(values).balancer_z, dtype=float), speeds=speeds,
-                             horizons=horizons, point_speed=point_speed, objective=objective, values=values)
+    model = model_for(values)
+    # the design variables not optimised enter the offset with their fixed coefficients
+    held = _held_coefficients(values, model.balancer_z)
+    free_columns = [c for g in groups for c in _GROUP_COLUMNS[g]]
+    for g in groups:
+        held[list(_GROUP_COLUMNS[g])] = 0.0
+    problem = ReducedProblem(offset=np.ascontiguousarray(u @ held), matrix=np.ascontiguousarray(u[:, :, free_columns]),
+                             stations=np.array(model.balancer_z, dtype=float), speeds=speeds,
+                             horizons=horizons, point_speed=point_speed, objective=objective, values=values,
+                             groups=groups)
     rng = np.random.default_rng(seed)
     for _ in range(check_designs):
-        design = np.concatenate([rng.random(4), 360.0 * rng.random(4)])
+        design = problem.random_design(rng)
         full = problem.simulate(design)
         reduced = problem.peak_of_design(design)
         if not abs(full - reduced) <= SELF_CHECK_RTOL * full:
             raise ValueError(f"reduced model disagrees with the simulation: {reduced!r} vs {full!r} "
                              f"for design {design.tolist()}")
     return problem
+
+
+def _held_coefficients(values: Mapping[str, Any], stations) -> np.ndarray:
+    """The nine forcing coefficients of the design values in ``values`` (defaults elsewhere)."""
+    v = {name: values.get(name, P.DEFAULTS[name]) for name in P.DESIGN_PARAMETERS}
+    return design_coefficients([v[f"balancer_mass_{j}"] for j in range(1, 5)],
+                               [v[f"balancer_lead_angle_{j}"] for j in range(1, 5)], stations,
+                               [v[f"lanchester_unbalance_{j}"] for j in (1, 2)],
+                               [v[f"lanchester_phase_{j}"] for j in (1, 2)])
 
 
 # -- local solves ----------------------------------------------------------------------------------
@@ -237,8 +346,12 @@ class LocalSolve:
     iterations: int
 
 
+RESTARTS = 4  # SLSQP runs per local solve at most (see _continued)
+
+
 def _epigraph_solve(problem: ReducedProblem, w0: np.ndarray, scale: float, block: int = 64) -> LocalSolve:
-    """SLSQP on min tau s.t. ||g_p + G_p w||^2 <= tau, |w_j|^2 <= 1 (deflections scaled by 1/scale).
+    """SLSQP on min tau s.t. ||g_p + G_p w||^2 <= tau, |w_k|^2 <= radius_k^2 (deflections scaled
+    by 1/scale, phasors by 1/radius, so that every disc is the unit disc).
 
     Solved by constraint generation: SLSQP on the ``block`` largest peaks at the start, then the
     largest violated peaks are added until the solution satisfies every peak constraint. The
@@ -246,65 +359,92 @@ def _epigraph_solve(problem: ReducedProblem, w0: np.ndarray, scale: float, block
     one, so it is the full problem's solution (no approximation).
     """
     to_s = problem.to_s
+    k = problem.phasors
+    radii = np.concatenate([problem.radii, problem.radii])                 # (2K,)
     g_all = problem.offset / scale                                       # (P, 3)
-    gw_all = np.einsum("pak,kw->paw", problem.matrix, to_s) / scale      # (P, 3, 8)
-    idx = np.arange(4)
+    gw_all = np.einsum("pak,kw->paw", problem.matrix, to_s) * radii / scale  # (P, 3, 2K), unit discs
+    idx = np.arange(k)
+    n = 2 * k
 
     def squared(w, g, gw):
         r = g + gw @ w
         return np.einsum("pa,pa->p", r, r)
 
     def discs(x):
-        return 1.0 - x[:4] ** 2 - x[4:8] ** 2
+        return 1.0 - x[:k] ** 2 - x[k:n] ** 2
 
     def discs_jac(x):
-        jac = np.zeros((4, 9))
-        jac[idx, idx] = -2.0 * x[:4]
-        jac[idx, 4 + idx] = -2.0 * x[4:8]
+        jac = np.zeros((k, n + 1))
+        jac[idx, idx] = -2.0 * x[:k]
+        jac[idx, k + idx] = -2.0 * x[k:n]
         return jac
 
-    objective_grad = np.zeros(9)
-    objective_grad[8] = 1.0
-    active = np.argsort(squared(w0, g_all, gw_all))[-block:]
-    x = np.concatenate([w0, [float(squared(w0, g_all, gw_all).max())]])
+    objective_grad = np.zeros(n + 1)
+    objective_grad[n] = 1.0
+    x0 = w0 / radii
+    active = np.argsort(squared(x0, g_all, gw_all))[-block:]
+    x = np.concatenate([x0, [float(squared(x0, g_all, gw_all).max())]])
     iterations = 0
     for _ in range(100):
         g, gw = g_all[active], gw_all[active]
 
         def peaks(x, g=g, gw=gw):
-            return x[8] - squared(x[:8], g, gw)
+            return x[n] - squared(x[:n], g, gw)
 
         def peaks_jac(x, g=g, gw=gw):
-            r = g + gw @ x[:8]
-            jac = np.empty((len(g), 9))
-            jac[:, :8] = -2.0 * np.einsum("pa,paw->pw", r, gw)
-            jac[:, 8] = 1.0
+            r = g + gw @ x[:n]
+            jac = np.empty((len(g), n + 1))
+            jac[:, :n] = -2.0 * np.einsum("pa,paw->pw", r, gw)
+            jac[:, n] = 1.0
             return jac
 
-        x[8] = max(x[8], float(squared(x[:8], g, gw).max()))
-        result = minimize(lambda x: x[8], x, jac=lambda x: objective_grad, method="SLSQP",
+        x[n] = max(x[n], float(squared(x[:n], g, gw).max()))
+        result = minimize(lambda x: x[n], x, jac=lambda x: objective_grad, method="SLSQP",
                           constraints=[{"type": "ineq", "fun": peaks, "jac": peaks_jac},
                                        {"type": "ineq", "fun": discs, "jac": discs_jac}],
                           options={"maxiter": 1000, "ftol": 1e-15})
         iterations += int(result.nit)
         x = result.x.copy()
-        all_squared = squared(x[:8], g_all, gw_all)
-        violated = np.setdiff1d(np.flatnonzero(all_squared > x[8] * (1.0 + 1e-13)), active)
+        all_squared = squared(x[:n], g_all, gw_all)
+        violated = np.setdiff1d(np.flatnonzero(all_squared > x[n] * (1.0 + 1e-13)), active)
         if violated.size == 0:
             break
         worst = violated[np.argsort(all_squared[violated])[-block:]]
         active = np.concatenate([active, worst])
-    w = x[:8].copy()
+    w = x[:n].copy()
     # SLSQP may end a hair outside a disc: pull back onto it, so the solution is feasible
-    modulus = np.hypot(w[:4], w[4:])
+    modulus = np.hypot(w[:k], w[k:])
     shrink = np.where(modulus > 1.0, 1.0 / np.maximum(modulus, 1e-300), 1.0)
-    w[:4] *= shrink
-    w[4:] *= shrink
+    w[:k] *= shrink
+    w[k:] *= shrink
+    w *= radii
     weights = np.zeros(len(g_all))
     multipliers = getattr(result, "multipliers", None)
     if multipliers is not None and np.size(multipliers) >= active.size:
         weights[active] = np.clip(np.asarray(multipliers)[:active.size], 0.0, None)
     return LocalSolve(w0, w, problem.peak(to_s @ w), weights, int(result.status), iterations)
+
+
+def _continued(problem: ReducedProblem, solve: LocalSolve, scale: float, target: float) -> LocalSolve:
+    """The local solve ``solve`` continued: SLSQP restarted from its own solution while it stays
+    above ``target`` (the lowest value of the other solves, up to LOCAL_AGREEMENT_RTOL) and the
+    restart lowers it.
+
+    A start far from the optimum (a heavy balancer on an engine whose optimum is no balancer: D
+    at the start many times D*) leaves SLSQP's quasi-Newton model scaled for the start, and it
+    can stop with "success" well above D*; a fresh run from that point, with a model built
+    there, goes on. Only solves that disagree are continued, each from its own point, so each
+    local solve still starts from its own random design."""
+    start, iterations = solve.start, solve.iterations
+    for _ in range(RESTARTS - 1):
+        if solve.value <= target * (1.0 + LOCAL_AGREEMENT_RTOL):
+            break
+        again = _epigraph_solve(problem, solve.w, scale)
+        iterations += again.iterations
+        if not again.value < solve.value * (1.0 - 1e-12):
+            break
+        solve = again
+    return LocalSolve(start, solve.w, solve.value, solve.multipliers, solve.status, iterations)
 
 
 def dual_lower_bound(problem: ReducedProblem, w: np.ndarray, weights: np.ndarray) -> float:
@@ -317,15 +457,17 @@ def dual_lower_bound(problem: ReducedProblem, w: np.ndarray, weights: np.ndarray
     if not weights.sum() > 0:
         return -math.inf
     lam = weights / weights.sum()
-    gw = np.einsum("pak,kw->paw", problem.matrix, problem.to_s)   # (P, 3, 8)
+    gw = np.einsum("pak,kw->paw", problem.matrix, problem.to_s)   # (P, 3, 2K)
     r = problem.offset + gw @ w
     norm = np.sqrt(np.einsum("pa,pa->p", r, r))
     keep = lam > 0
     u = r[keep] / norm[keep, None]
     y = lam[keep, None] * u                                       # (k, 3), sum ||y_p|| = 1
     linear = float(np.einsum("pa,pa->", y, problem.offset[keep]))
-    a = np.einsum("pa,paw->w", y, gw[keep])                       # sum_p G_p^T y_p, (8,)
-    return linear - float(np.hypot(a[:4], a[4:]).sum())
+    a = np.einsum("pa,paw->w", y, gw[keep])                       # sum_p G_p^T y_p, (2K,)
+    k = problem.phasors
+    # the support function of the disc of radius R_k is R_k times the Euclidean norm
+    return linear - float((problem.radii * np.hypot(a[:k], a[k:])).sum())
 
 
 def _multiplier_weights(problem: ReducedProblem, solve: LocalSolve) -> np.ndarray:
@@ -364,41 +506,55 @@ def _polish_dual(problem: ReducedProblem, w: np.ndarray, weights: np.ndarray, ac
 
 # -- feasibility in the reduced space ---------------------------------------------------------------
 def _directions(problem: ReducedProblem, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Unit directions d (count, 4) in s-space and their support values h(d) = sum_j |d0 + z_j d1|."""
+    """Unit directions d (count, n_s) in s-space and their support values over the feasible set,
+    h(d) = max <d, T w> over the discs = sum_k R_k |(T^T d)_k| (crank: sum_j |d0 + z_j d1|)."""
     rng = np.random.default_rng(seed)
-    d = rng.normal(size=(count, 4))
+    d = rng.normal(size=(count, problem.to_s.shape[0]))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    z = problem.stations
-    re = d[:, [0]] + z[None, :] * d[:, [2]]       # Re(d0 + z_j d1), d0 = d[0] + i d[1], d1 = d[2] + i d[3]
-    im = d[:, [1]] + z[None, :] * d[:, [3]]
-    return d, np.hypot(re, im).sum(axis=1)
+    a = d @ problem.to_s
+    k = problem.phasors
+    return d, (problem.radii[None, :] * np.hypot(a[:, :k], a[:, k:])).sum(axis=1)
 
 
 def feasible_exact(problem: ReducedProblem, s: np.ndarray) -> tuple[bool, float, np.ndarray]:
-    """Is there w with |w_j| <= 1 and coefficients s? Returns (feasible, min max_j |w_j|, that w).
+    """Is there w with |w_k| <= radius_k and coefficients s? Returns (feasible, min max_k
+    |w_k| / radius_k, that w).
 
-    Solves the small convex problem min_v max_j |w0 + N v|_j over the null space N of the map
-    w -> s (w0 the least-norm solution), in epigraph form with SLSQP.
+    Solves the small convex problem min_v max_k |w0 + N v|_k / R_k over the null space N of the
+    map w -> s (w0 the least-norm solution), in epigraph form with SLSQP.
     """
     w0 = problem.min_norm_w(s)
-    m = np.vstack([np.ones(4), problem.stations])
-    null = np.linalg.svd(m)[2][2:].T               # (4, 2) real null space
-    if np.hypot(w0[:4], w0[4:]).max() <= 1.0:
-        return True, float(np.hypot(w0[:4], w0[4:]).max()), w0
+    k = problem.phasors
+    radii = problem.radii
+    m = problem.complex_map
+    null = np.linalg.svd(m)[2][m.shape[0]:].T      # (K, K - rank) real null space
+    if null.shape[1] == 0 or (np.hypot(w0[:k], w0[k:]) / radii).max() <= 1.0:
+        worst = float((np.hypot(w0[:k], w0[k:]) / radii).max())
+        return worst <= 1.0 + 1e-9, worst, w0
+    dim = null.shape[1]
 
     def w_of(v):
-        return np.concatenate([w0[:4] + null @ v[:2], w0[4:] + null @ v[2:4]])
+        return np.concatenate([w0[:k] + null @ v[:dim], w0[k:] + null @ v[dim:2 * dim]])
 
     def cons(x):
-        w = w_of(x[:4])
-        return x[4] - w[:4] ** 2 - w[4:] ** 2
+        w = w_of(x[:2 * dim])
+        return x[2 * dim] - (w[:k] ** 2 + w[k:] ** 2) / radii ** 2
 
-    x0 = np.concatenate([np.zeros(4), [float((w0[:4] ** 2 + w0[4:] ** 2).max())]])
-    result = minimize(lambda x: x[4], x0, method="SLSQP", constraints=[{"type": "ineq", "fun": cons}],
+    x0 = np.concatenate([np.zeros(2 * dim), [float(((w0[:k] ** 2 + w0[k:] ** 2) / radii ** 2).max())]])
+    result = minimize(lambda x: x[2 * dim], x0, method="SLSQP", constraints=[{"type": "ineq", "fun": cons}],
                       options={"maxiter": 500, "ftol": 1e-14})
-    w = w_of(result.x[:4])
-    worst = float(np.hypot(w[:4], w[4:]).max())
+    w = w_of(result.x[:2 * dim])
+    worst = float((np.hypot(w[:k], w[k:]) / radii).max())
     return worst <= 1.0 + 1e-9, worst, w
+
+
+GRID_POINTS_LIMIT = 15 ** 4  # the crank group's global grid; more coefficients get fewer points per axis
+
+
+def _points_per_axis(requested: int, dimensions: int) -> int:
+    """Points per axis within GRID_POINTS_LIMIT, odd (so that the box centre is on the grid), >= 3."""
+    points = min(requested, int(math.floor(GRID_POINTS_LIMIT ** (1.0 / dimensions) + 1e-9)))
+    return max(3, points - (1 - points % 2))
 
 
 def grid_search(problem: ReducedProblem, s_star: np.ndarray, d_star: float, points_per_axis: int = 15,
@@ -406,24 +562,27 @@ def grid_search(problem: ReducedProblem, s_star: np.ndarray, d_star: float, poin
                 seed: int = 0) -> dict:
     """Derivative-free checks of a candidate optimum ``s_star`` (value ``d_star``) on grids.
 
-    Global: a ``points_per_axis``^4 grid over the box |a0|, |b0| <= 4 kg, |a1|, |b1| <= sum |z_j|
-    (which contains the feasible set). Grid points with a separating direction
+    Global: a grid of ``points_per_axis`` points per axis of s (at most GRID_POINTS_LIMIT
+    points: fewer per axis for more coefficients) over the box that contains the feasible set
+    (crank: |a0|, |b0| <= 4 kg, |a1|, |b1| <= sum |z_j|; a shaft: |c_j|, |d_j| <= U_max). Grid points with a separating direction
     (``<d, s> > h(d)`` for a sampled d: a certificate of infeasibility) are dropped; every
     remaining point with D below ``d_star`` is checked with :func:`feasible_exact` (it must be
     infeasible), and the best feasible grid point is reported.
 
-    Local: grids of ``local_points``^4 points over boxes of half-width ``radius`` x the box's
+    Local: grids of ``local_points`` per axis (within the same limit) over boxes of half-width ``radius`` x the box's
     half-widths around ``s_star``: no grid point may have D below ``d_star``. For a convex D this
     is the discrete form of the shell argument (if D >= D(s*) on a closed surface around s*,
     s* is a global minimiser: a lower point outside would make the segment to it cross the
     surface below D(s*)).
     """
-    z = problem.stations
-    half = np.array([4.0, 4.0, float(np.abs(z).sum()), float(np.abs(z).sum())])
+    half = np.abs(problem.to_s) @ np.concatenate([problem.radii, problem.radii])
+    n_s = half.size
+    points_per_axis = _points_per_axis(points_per_axis, n_s)
+    local_points = _points_per_axis(local_points, n_s)
     d, h = _directions(problem, directions, seed)
     started = time.perf_counter()
     axes = [np.linspace(-w, w, points_per_axis) for w in half]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 4)
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, n_s)
     separated = (grid @ d.T > h[None, :] * (1.0 + 1e-12)).any(axis=1)
     candidates = grid[~separated]
     values = problem.peak(candidates)
@@ -438,8 +597,8 @@ def grid_search(problem: ReducedProblem, s_star: np.ndarray, d_star: float, poin
             best_value, best_s = float(values[i]), candidates[i].tolist()
             break
     local = []
-    offsets = np.stack(np.meshgrid(*[np.linspace(-1.0, 1.0, local_points)] * 4, indexing="ij"),
-                       axis=-1).reshape(-1, 4)
+    offsets = np.stack(np.meshgrid(*[np.linspace(-1.0, 1.0, local_points)] * n_s, indexing="ij"),
+                       axis=-1).reshape(-1, n_s)
     for radius in local_radii:
         around = np.asarray(s_star) + offsets[np.any(offsets != 0.0, axis=1)] * (radius * half)  # s* left out
         around_values = problem.peak(around)
@@ -460,12 +619,12 @@ def grid_search(problem: ReducedProblem, s_star: np.ndarray, d_star: float, poin
 @dataclass
 class Reference:
     value: float                  # D* [unit of the objective: m or N]
-    coefficients: np.ndarray      # c* = (1, a0, b0, a1, b1)
-    design: np.ndarray            # (m1..m4 [kg], Delta1..Delta4 [deg]) achieving D*
+    coefficients: np.ndarray      # c* = (1, s*): crank (1, a0, b0, a1, b1); with the shafts also (c1, d1, c2, d2)
+    design: np.ndarray            # the groups' design values achieving D* (crank: m1..m4 [kg], Delta1..Delta4 [deg])
     design_value: float           # D of that design through the full in-process simulation [m]
     lower_bound: float            # certified dual lower bound on D* [m]
     local_values: np.ndarray      # optimal value of each local solve [m]
-    local_coefficients: np.ndarray  # (starts, 4) s of each local solve
+    local_coefficients: np.ndarray  # (starts, n_s) s of each local solve
     grid: dict
     unbalanced: float             # D of the design without balancers (all masses 0)
     seconds: float
@@ -473,6 +632,7 @@ class Reference:
     speeds: tuple[float, ...] = ()
     value_per_speed: np.ndarray | None = None       # the objective of c* at each speed
     unbalanced_per_speed: np.ndarray | None = None  # the objective without balancers at each speed
+    groups: tuple[str, ...] = P.DEFAULT_DESIGN_GROUPS
 
     @property
     def certified_gap(self) -> float:
@@ -491,10 +651,9 @@ class Reference:
             "D_star_lower_bound": self.lower_bound,
             "certified_gap": self.certified_gap,
             "certified_gap_relative": self.certified_gap / self.value,
-            "coefficients": {"a0_kg": self.coefficients[1], "b0_kg": self.coefficients[2],
-                             "a1_kg_m": self.coefficients[3], "b1_kg_m": self.coefficients[4]},
-            "design": {"balancer_mass": self.design[:4].tolist(),
-                       "balancer_lead_angle": self.design[4:].tolist()},
+            "design_space": list(self.groups),
+            "coefficients": dict(zip(_coefficient_names(self.groups), self.coefficients[1:].tolist())),
+            "design": _design_record(self.design, self.groups),
             "design_value_simulation": self.design_value,
             "unbalanced": self.unbalanced,
             "reduction_vs_unbalanced_percent": 100.0 * (1.0 - self.value / self.unbalanced),
@@ -511,18 +670,35 @@ class Reference:
         }
 
 
+def _coefficient_names(groups) -> list[str]:
+    names = {P.CRANK_GROUP: ["a0_kg", "b0_kg", "a1_kg_m", "b1_kg_m"],
+             P.LANCHESTER_GROUP: ["c1_kg_m", "d1_kg_m", "c2_kg_m", "d2_kg_m"]}
+    return [name for group in P.DESIGN_GROUPS if group in groups for name in names[group]]
+
+
+def _design_record(design, groups) -> dict[str, list[float]]:
+    """``balancer_mass``: [...], ``balancer_lead_angle``: [...], ... (as results.json records designs)."""
+    record: dict[str, list[float]] = {}
+    for name, value in zip(group_names(groups), np.asarray(design, dtype=float).tolist(), strict=True):
+        record.setdefault(name.rsplit("_", 1)[0], []).append(value)
+    return record
+
+
 def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, grid: bool = True,
                     grid_options: Mapping[str, Any] | None = None) -> Reference:
     """D* with its evidence; raises RuntimeError if the pieces of evidence disagree."""
     started = time.perf_counter()
     rng = np.random.default_rng(seed)
-    unbalanced = problem.peak(np.zeros(4))
+    n_s = problem.to_s.shape[0]
+    unbalanced = problem.peak(np.zeros(n_s))
     scale = unbalanced
     to_s = problem.to_s
     solves = []
     for _ in range(starts):
-        design = np.concatenate([rng.random(4), 360.0 * rng.random(4)])   # a random design
+        design = problem.random_design(rng)
         solves.append(_epigraph_solve(problem, problem.w_of_design(design), scale))
+    lowest = min(s.value for s in solves)
+    solves = [_continued(problem, s, scale, lowest) for s in solves]
     values = np.array([s.value for s in solves])
     best = solves[int(np.argmin(values))]
     spread = values.max() - values.min()
@@ -546,7 +722,7 @@ def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, gr
     feasible, _, w_design = feasible_exact(problem, s_star)
     if not feasible:
         w_design = best.w
-    design = ReducedProblem.design_of_w(w_design)
+    design = problem.design_of_w(w_design)
     design_value = problem.simulate(design)
     if not abs(design_value - d_star) <= 1e-9 * d_star:
         raise RuntimeError(f"the optimal design gives {design_value!r} in the simulation, not D* = {d_star!r}")
@@ -560,4 +736,4 @@ def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, gr
     return Reference(d_star, coefficients, design, design_value, lower, values,
                      np.array([to_s @ s.w for s in solves]), grid_result, unbalanced,
                      time.perf_counter() - started, problem.objective, problem.speeds,
-                     problem.peak_per_speed(s_star), problem.peak_per_speed(np.zeros(4)))
+                     problem.peak_per_speed(s_star), problem.peak_per_speed(np.zeros(n_s)), problem.groups)

@@ -54,6 +54,8 @@ class StudyConfig:
     speeds: tuple[float, ...] = ()           # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()         # simulated time at each speed [s]; () = horizon at each
     units: dict = field(default_factory=dict)  # SI unit of each peak output, from the model description
+    preset: str = ""                         # the --preset whose values fixed starts from ("" = none)
+    design_space_groups: tuple[str, ...] = ()  # --design-space (() = the FMU's default)
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -69,6 +71,7 @@ class StudyConfig:
         data["grid"] = tuple((float(a), float(b)) for a, b in data["grid"])
         data["speeds"] = tuple(float(w) for w in data.get("speeds", ()))
         data["horizons"] = tuple(float(h) for h in data.get("horizons", ()))
+        data["design_space_groups"] = tuple(data.get("design_space_groups", ()))
         return cls(**data)
 
     @property
@@ -252,6 +255,8 @@ class Study:
                 "fixed_parameters": self.config.fixed,
                 "aca_options": self.config.aca,
                 "design_space": self.config.design.to_dict(),
+                "preset": self.config.preset or None,
+                "design_space_groups": list(self.config.design_space_groups) or None,
                 "units": self.config.units,
                 "fmu_sha256": self.config.fmu_sha256,
             },

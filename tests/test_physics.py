@@ -11,7 +11,7 @@ from physics_reference import steady_state_frequency_domain
 from scipy.integrate import solve_ivp
 
 from fmu_src import parameters as P
-from fmu_src.forces import balancer_coefficients
+from fmu_src.forces import N_COLUMNS, balancer_coefficients
 from fmu_src.model import CYCLE_ANGLE, model_for
 from fmu_src.reference import model_rhs, mount_deflections, peak_norm, textbook_rk4
 from fmu_src.rk4 import DenseRK4
@@ -63,7 +63,7 @@ def test_dense_fallback_equals_modal_recurrence():
     dense = DenseRK4(a, b)
     h = 1e-4
     force = model.half_step_forcing(0.3, OMEGA, h, 400)
-    y0 = np.linspace(-1e-3, 1e-3, 12)[:, None] * np.ones((1, 5))
+    y0 = np.linspace(-1e-3, 1e-3, 12)[:, None] * np.ones((1, N_COLUMNS))
     z_modal = modal.propagate(modal.to_modal(y0).astype(complex), force, h)
     y_dense = dense.propagate(y0, force, h)
     y_modal = np.stack([modal.state(z_modal[..., k]) for k in range(z_modal.shape[-1])], axis=-1)

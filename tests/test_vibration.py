@@ -178,7 +178,8 @@ def test_long_runs_bound_the_points_kept_for_unread_peaks():
 
 @pytest.mark.parametrize("objective", PEAK_OUTPUTS)
 def test_response_basis_reproduces_every_peak(objective):
-    """The five-column basis the certified optimum is built on gives each peak for any design."""
+    """The nine-column basis the certified optimum is built on gives each peak for any design
+    (balancer discs and second-order shafts)."""
     values = {"side_force_model": P.SIDE_FORCE_COUPLE}
     basis = response_basis(values, objective)
     rng = np.random.default_rng(3)
@@ -186,11 +187,16 @@ def test_response_basis_reproduces_every_peak(objective):
     for _ in range(4):
         masses, angles = rng.random(4), 360.0 * rng.random(4)
         phasors = masses * np.exp(1j * np.radians(angles))
+        unbalances, phases = 0.02 * rng.random(2), 360.0 * rng.random(2)
+        shafts = unbalances * np.exp(1j * np.radians(phases))
         coefficients = np.array([1.0, phasors.sum().real, phasors.sum().imag,
-                                 (stations * phasors).sum().real, (stations * phasors).sum().imag])
+                                 (stations * phasors).sum().real, (stations * phasors).sum().imag,
+                                 shafts[0].real, shafts[0].imag, shafts[1].real, shafts[1].imag])
         quantity = np.einsum("c,caxp->axp", coefficients, basis)
         design = {**{f"balancer_mass_{j}": m for j, m in enumerate(masses, 1)},
-                  **{f"balancer_lead_angle_{j}": a for j, a in enumerate(angles, 1)}}
+                  **{f"balancer_lead_angle_{j}": a for j, a in enumerate(angles, 1)},
+                  **{f"lanchester_unbalance_{j}": u for j, u in enumerate(unbalances, 1)},
+                  **{f"lanchester_phase_{j}": a for j, a in enumerate(phases, 1)}}
         expected = peak_outputs({**values, **design})[objective]
         assert float(np.sqrt((quantity ** 2).sum(axis=1)).max()) == pytest.approx(expected, rel=1e-12)
 

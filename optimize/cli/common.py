@@ -141,6 +141,42 @@ def add_set_option(parser: argparse.ArgumentParser, restriction: str = "") -> No
     parser.add_argument("--set", dest="fixed", action="append", type=assignment, default=[], metavar="NAME=VALUE",
                         help="set an FMU parameter for every evaluation; repeatable" + restriction
                              + " (engine-mount parameters lists them)")
+    add_preset_option(parser)
+
+
+def add_preset_option(parser: argparse.ArgumentParser) -> None:
+    from .. import presets
+
+    parser.add_argument("--preset", default=None, metavar="NAME",
+                        help=f"start from a preset engine ({', '.join(presets.names())}; default: the FMU's own "
+                             "defaults, which are the paper's); --set wins over it "
+                             "(engine-mount parameters --preset NAME lists its values)")
+
+
+def add_design_space_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--design-space", default=None, metavar="NAME[,NAME]",
+                        help="the design variables: crank (default: the paper's four balancer masses and lead "
+                             "angles), lanchester (the two second-order balancer shafts' unbalances and phases), "
+                             "or crank,lanchester")
+
+
+def design_space_groups(text: str | None) -> tuple[str, ...] | None:
+    """--design-space NAME[,NAME] as a tuple of group names (None: the FMU's default)."""
+    if text is None:
+        return None
+    return tuple(item.strip() for item in text.split(",") if item.strip()) or ("",)
+
+
+def preset_values(name: str | None) -> dict:
+    """The parameter values of --preset NAME (empty without one)."""
+    if name is None:
+        return {}
+    from ..presets import PresetError, load
+
+    try:
+        return load(name).parameters
+    except PresetError as error:
+        raise UsageError(f"--preset {name}: {error}") from None
 
 
 def add_workers_option(parser: argparse.ArgumentParser) -> None:
@@ -184,11 +220,13 @@ def resolve_fmu(path: Path | None) -> Path:
     return path
 
 
-def read_interface(fmu: Path) -> ModelInterface:
+def read_interface(fmu: Path, design_space: str | None = None) -> ModelInterface:
+    """The FMU's interface, with the design space of ``--design-space`` (None: the default)."""
     try:
-        return ModelInterface.read(fmu)
+        return ModelInterface.read(fmu, design_space_groups(design_space))
     except FMUError as error:
-        raise UsageError(str(error)) from None
+        prefix = f"--design-space {design_space}: " if design_space is not None and "design space" in str(error) else ""
+        raise UsageError(prefix + str(error)) from None
 
 
 def study_design(path: Path | None, interface: ModelInterface):
@@ -213,11 +251,19 @@ def objective_of(interface: ModelInterface, name: str) -> str:
 
 
 def fixed_parameters(interface: ModelInterface, assignments: Iterable[tuple[str, str]],
-                     reserved: dict[str, str] | None = None) -> dict:
-    """--set values converted to the FMU's types; a design variable, or a name in ``reserved``
-    (name -> why the command sets it itself), is refused."""
+                     reserved: dict[str, str] | None = None, preset: str | None = None) -> dict:
+    """--set values converted to the FMU's types, over the values of ``--preset`` (--set wins);
+    a design variable, or a name in ``reserved`` (name -> why the command sets it itself), is
+    refused."""
     fixed = {}
     design = set(interface.design.names)
+    for name, value in preset_values(preset).items():
+        if name in design or (reserved and name in reserved):
+            continue  # the optimiser or the command chooses it
+        try:
+            fixed[name] = interface.convert(name, value)
+        except ValueError as error:
+            raise UsageError(f"--preset {preset}: {name} = {value!r}: {error}") from None
     for name, value in assignments:
         if name in design:
             raise UsageError(f"--set {name}={value}: {name} is a design variable, chosen by the optimiser")

@@ -8,10 +8,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .. import orders, report
-from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
+from ..designs import EVALUATION_SETTINGS, PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1
 from ..execution.local import EvaluationSettings, LocalEvaluator
 from ..fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
 from ..io import atomic_write_bytes, atomic_write_json, file_sha256
@@ -22,7 +23,9 @@ from .common import (
     add_objective_options,
     add_out_options,
     add_progress_option,
+    add_design_space_option,
     add_set_option,
+    design_space_groups,
     add_workers_option,
     fixed_parameters,
     non_negative_int,
@@ -53,6 +56,7 @@ def register(parser, command: str) -> None:
     add_workers_option(parser)
     add_out_options(parser, "results.json, table2.md/csv, figures", required=False)
     add_set_option(parser, " (--set omega=W: the single start speed)")
+    add_design_space_option(parser)
     parser.add_argument("--horizon", type=float, default=None,
                         help="simulated time per evaluation [s] (default one 720 deg cycle at each speed)")
     parser.add_argument("--resume", type=Path, default=None, metavar="DIR",
@@ -112,7 +116,7 @@ def speeds_for(omega: tuple[float, ...] | None, horizon: float | None, fixed: di
 
 
 def new_config(args, interface: ModelInterface, sha256: str) -> StudyConfig:
-    fixed = fixed_parameters(interface, args.fixed)
+    fixed = fixed_parameters(interface, args.fixed, preset=args.preset)
     objective = objective_of(interface, args.objective)
     omegas, horizons = speeds_for(args.omega, args.horizon, fixed, interface)
     grid = ([(args.crossover, args.mutation)] if args.command == "run"
@@ -120,7 +124,8 @@ def new_config(args, interface: ModelInterface, sha256: str) -> StudyConfig:
     units = {name: interface.variables[name].unit for name in interface.peak_outputs()}
     aca = {"polish_evaluations": args.polish} if args.polish else {}
     return StudyConfig(sha256, interface.design, horizons[0], args.iterations, args.runs, args.seed, tuple(grid),
-                       fixed, aca=aca, objective=objective, speeds=omegas, horizons=horizons, units=units)
+                       fixed, aca=aca, objective=objective, speeds=omegas, horizons=horizons, units=units,
+                       preset=args.preset or "", design_space_groups=design_space_groups(args.design_space) or ())
 
 
 def make_evaluator(settings: EvaluationSettings, args):
@@ -165,11 +170,16 @@ def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
     """The engine orders of the unbalanced engine, the paper's Table 2 design and the study's best
     design over the steady cycle at each speed of the study (optimize.orders)."""
     best = report.chosen_run(results)["best"]
-    designs = {"unbalanced": config.design.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1,
-               "optimum": config.design.from_record(best)}
+    space = config.design
+    designs = {"unbalanced": space.unbalanced}
+    if set(PAPER_DESIGN_NAMES) <= set(space.names):  # the paper's design, no shafts
+        paper = dict(zip(PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1))
+        designs[orders.PAPER_LABEL] = np.array([paper.get(n, u) for n, u in zip(space.names, space.unbalanced)])
+    designs["optimum"] = space.from_record(best)
     fixed = {k: v for k, v in config.fixed.items() if k not in EVALUATION_SETTINGS}
     try:
-        return [orders.order_analysis(fmu, fixed, omega, designs) for omega in config.speeds]
+        return [orders.order_analysis(fmu, fixed, omega, designs, design_space=config.design_space_groups or None)
+                for omega in config.speeds]
     except orders.OrderAnalysisError as error:
         return [{"note": f"not computed: {error}"}]
 
@@ -178,7 +188,7 @@ def certified_optimum(study: Study, evaluator) -> dict:
     """The certified global optimum of the study's objective (optimize.reduced), checked against
     the FMU: its design, evaluated by the FMU, must give D*. An FMU that is not this
     installation's model gives a record saying so instead."""
-    from ..reduced import reduced_problem, solve_reference
+    from ..reduced import groups_of, reduced_problem, solve_reference
 
     config = study.config
     try:
@@ -186,7 +196,7 @@ def certified_optimum(study: Study, evaluator) -> dict:
         with threadpool_limits(limits=1, user_api="blas"):
             problem = reduced_problem({k: v for k, v in config.fixed.items() if k != SPEED_INPUT},
                                       list(config.horizons_s), objective=config.objective,
-                                      speeds=list(config.speeds) or None)
+                                      speeds=list(config.speeds) or None, groups=groups_of(config.design.names))
             reference = solve_reference(problem, starts=REFERENCE_STARTS, grid=False)
     except (ValueError, RuntimeError) as error:
         return {"value": None, "note": f"not computed: {error}"}
@@ -203,7 +213,7 @@ def certified_optimum(study: Study, evaluator) -> dict:
 def optimise(args) -> int:
     started = time.perf_counter()
     fmu = resolve_fmu(args.fmu)
-    interface = read_interface(fmu)
+    interface = read_interface(fmu, args.design_space)
     sha256 = file_sha256(fmu)
     if args.resume is not None:
         return resume(args, fmu, sha256, started)
@@ -230,7 +240,8 @@ def resume(args, fmu: Path, sha256: str, started: float) -> int:
 
 def execute(args, fmu: Path, config: StudyConfig, study: Study | None, out: Path, started: float) -> int:
     settings = EvaluationSettings(str(fmu), config.horizon, dict(config.fixed), objective=config.objective,
-                                  speeds=config.speeds, horizons=config.horizons)
+                                  speeds=config.speeds, horizons=config.horizons,
+                                  design_space=config.design_space_groups or None)
     with make_evaluator(settings, args) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]

@@ -1,17 +1,20 @@
-"""``engine-mount parameters [--json] [NAME ...]``: every parameter of the FMU with its unit,
-default, allowed range and description, from the model's parameter table (the same table the
-FMU registers its variables from and checks every value against)."""
+"""``engine-mount parameters [--json] [--preset NAME] [NAME ...]``: every parameter of the FMU with
+its unit, default, allowed range and description, from the model's parameter table (the same
+table the FMU registers its variables from and checks every value against); with ``--preset``,
+the preset's values in place of the defaults (and only the parameters it sets, unless names are
+given)."""
 from __future__ import annotations
 
 import json
 import sys
 
-from .common import UsageError, report_errors
+from .common import UsageError, add_preset_option, preset_values, report_errors
 
 
 def register(parser, command: str) -> None:
     parser.add_argument("names", nargs="*", metavar="NAME", help="only these parameters (default: all)")
     parser.add_argument("--json", action="store_true", help="JSON instead of a table")
+    add_preset_option(parser)
     parser.set_defaults(func=lambda args: report_errors("parameters", run, args))
 
 
@@ -42,6 +45,17 @@ def rows() -> list[dict]:
 
 def run(args) -> int:
     records = rows()
+    preset = preset_values(args.preset)
+    if args.preset is not None:
+        known = {r["name"] for r in records}
+        for record in records:
+            if record["name"] in preset:
+                record["default"] = preset[record["name"]]
+                record["preset"] = args.preset
+        records = records if args.names else [r for r in records if r["name"] in preset]
+        unknown = sorted(set(preset) - known)
+        if unknown:
+            raise UsageError(f"--preset {args.preset} sets {', '.join(unknown)}, which this model does not have")
     if args.names:
         known = {r["name"]: r for r in records}
         unknown = [n for n in args.names if n not in known]
@@ -55,6 +69,10 @@ def run(args) -> int:
     if args.json:
         print(json.dumps(records, indent=1))
         return 0
+    if args.preset is not None:
+        from ..presets import load
+
+        print(f"preset {args.preset}: {load(args.preset).description}\n")
     width = max(len(r["name"]) for r in records)
     for r in records:
         default = json.dumps(r["default"]) if isinstance(r["default"], (str, bool)) else f"{r['default']:g}"

@@ -66,6 +66,7 @@ class EvaluationSettings:
     objective: str = DEFAULT_OBJECTIVE      # the peak output minimised (worst case over the speeds)
     speeds: tuple[float, ...] = ()          # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()        # simulated time at each speed [s]; () = horizon at each
+    design_space: tuple[str, ...] | None = None  # the design-space groups (None: the FMU's default)
 
     @property
     def points(self) -> tuple[OperatingPoint, ...]:
@@ -74,8 +75,9 @@ class EvaluationSettings:
 
 def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
     """One FMU driver, set up once, for every design and speed of these settings."""
+    interface = ModelInterface.read(settings.fmu, settings.design_space)
     driver = FMUDriver(settings.fmu, settings.fixed, instance_name=instance_name,
-                       unzip_directory=settings.unzip_directory)
+                       unzip_directory=settings.unzip_directory, interface=interface)
     return DesignEvaluator(driver, settings.points, settings.objective)
 
 

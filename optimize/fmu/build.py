@@ -64,6 +64,7 @@ UNITS = {
     "N.s/m": {"kg": 1, "s": -1},
     "Pa": {"kg": 1, "m": -1, "s": -2},
     "kg.m2": {"kg": 1, "m": 2},
+    "kg.m": {"kg": 1, "m": 1},
     "rad": {"rad": 1},
     "rad/s": {"rad": 1, "s": -1},
     "deg": {"rad": 1, "factor": math.pi / 180.0},
@@ -140,19 +141,30 @@ def _closed_bounds(spec) -> dict[str, str]:
 
 def design_annotations() -> ET.Element:
     """VendorAnnotations with the design space: each design variable's bounds and whether it is
-    periodic (a lead angle lives on [0, 360) deg), in the optimiser's order."""
+    periodic (a lead angle lives on [0, 360) deg), in the optimiser's order.
+
+    ``DesignVariables`` is the default design space (the paper's eight crank balancer variables);
+    ``DesignGroups`` lists every group a design space can be made of (``--design-space``)."""
     from fmu_src import parameters
+
+    def variable(parent: ET.Element, spec) -> None:
+        periodic = spec.period is not None
+        lower = 0.0 if periodic else spec.minimum
+        upper = spec.period if periodic else spec.maximum
+        ET.SubElement(parent, "Variable", name=spec.name, lower=repr(float(lower)), upper=repr(float(upper)),
+                      periodic="true" if periodic else "false")
 
     annotations = ET.Element("VendorAnnotations")
     tool = ET.SubElement(annotations, "Tool", name=TOOL_NAME)
     design = ET.SubElement(tool, "DesignVariables")
-    for spec in parameters.PARAMETERS:
-        if spec.design:
-            periodic = spec.period is not None
-            lower = 0.0 if periodic else spec.minimum
-            upper = spec.period if periodic else spec.maximum
-            ET.SubElement(design, "Variable", name=spec.name, lower=repr(float(lower)), upper=repr(float(upper)),
-                          periodic="true" if periodic else "false")
+    for group in parameters.DEFAULT_DESIGN_GROUPS:
+        for name in parameters.DESIGN_GROUPS[group]:
+            variable(design, parameters.SPECS[name])
+    groups = ET.SubElement(tool, "DesignGroups", default=",".join(parameters.DEFAULT_DESIGN_GROUPS))
+    for group, names in parameters.DESIGN_GROUPS.items():
+        element = ET.SubElement(groups, "Group", name=group)
+        for name in names:
+            variable(element, parameters.SPECS[name])
     return annotations
 
 

@@ -108,29 +108,47 @@ def _number(text: str | None) -> float | None:
     return None if text is None else float(text)
 
 
-def read_design_space(path: str | Path, variables: dict[str, Variable]) -> DesignSpace:
-    """The design space the build wrote into the model description's VendorAnnotations."""
+def _variable_entry(path, entry, variables) -> tuple[str, float | None, float | None, bool, float]:
+    name = entry.get("name")
+    variable = variables.get(name)
+    if variable is None or variable.type != "Real" or variable.causality != "parameter":
+        raise FMUError(f"{str(path)!r}: design variable {name!r} is not a Real parameter of the FMU")
+    return (name, _number(entry.get("lower")), _number(entry.get("upper")), entry.get("periodic") == "true",
+            float(variable.start))
+
+
+def read_design_space(path: str | Path, variables: dict[str, Variable],
+                      groups: tuple[str, ...] | None = None) -> DesignSpace:
+    """The design space the build wrote into the model description's VendorAnnotations: the
+    default one (``DesignVariables``), or the union of the named ``groups`` (``DesignGroups``),
+    in the order the FMU lists the groups."""
     try:
         with zipfile.ZipFile(path) as archive:
             root = ET.fromstring(archive.read("modelDescription.xml"))
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as error:
         raise FMUError(f"{str(path)!r}: cannot read modelDescription.xml ({error})") from None
-    entries = root.findall(f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignVariables/Variable")
+    tool = f"VendorAnnotations/Tool[@name='{TOOL_NAME}']"
+    if groups is None:
+        entries = root.findall(f"{tool}/DesignVariables/Variable")
+    else:
+        declared = {g.get("name"): g for g in root.findall(f"{tool}/DesignGroups/Group")}
+        unknown = [g for g in groups if g not in declared]
+        if unknown or not groups or len(set(groups)) != len(groups):
+            raise FMUError(f"design space {','.join(groups)!r}: the FMU declares the groups "
+                           f"{', '.join(declared) or '(none)'}; name each at most once, comma-separated")
+        entries = [entry for name, group in declared.items() if name in groups for entry in group.findall("Variable")]
     if not entries:
         raise FMUError(f"{str(path)!r} declares no design variables (VendorAnnotations of {TOOL_NAME!r}); "
                        "build it with this version of engine-mount-aca")
-    names, lower, upper, periodic, start = [], [], [], [], []
-    for entry in entries:
-        name = entry.get("name")
-        variable = variables.get(name)
-        if variable is None or variable.type != "Real" or variable.causality != "parameter":
-            raise FMUError(f"{str(path)!r}: design variable {name!r} is not a Real parameter of the FMU")
-        names.append(name)
-        lower.append(_number(entry.get("lower")))
-        upper.append(_number(entry.get("upper")))
-        periodic.append(entry.get("periodic") == "true")
-        start.append(float(variable.start))
+    names, lower, upper, periodic, start = zip(*(_variable_entry(path, e, variables) for e in entries))
     return DesignSpace(tuple(names), np.array(lower), np.array(upper), np.array(periodic), np.array(start))
+
+
+def design_groups(path: str | Path) -> tuple[str, ...]:
+    """The design-space groups the FMU declares (empty for an FMU built before groups)."""
+    with zipfile.ZipFile(path) as archive:
+        root = ET.fromstring(archive.read("modelDescription.xml"))
+    return tuple(g.get("name") for g in root.findall(f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignGroups/Group"))
 
 
 @dataclass
@@ -147,7 +165,9 @@ class ModelInterface:
     step_size: float | None = None
 
     @classmethod
-    def read(cls, path: str | Path) -> ModelInterface:
+    def read(cls, path: str | Path, design_space: tuple[str, ...] | None = None) -> ModelInterface:
+        """The FMU at ``path``, with the default design space or the union of the groups
+        ``design_space`` (names from the FMU's DesignGroups annotation)."""
         path = Path(path)
         if not path.is_file():
             raise FMUError(f"FMU file {str(path)!r} does not exist (build it with `engine-mount build-fmu`)")
@@ -169,7 +189,7 @@ class ModelInterface:
         if SPEED_INPUT not in variables:
             raise FMUError(f"{str(path)!r} lacks the input {SPEED_INPUT!r} of the EngineMount interface")
         experiment = description.defaultExperiment
-        return cls(path, description.guid, identifier, variables, read_design_space(path, variables),
+        return cls(path, description.guid, identifier, variables, read_design_space(path, variables, design_space),
                    float(experiment.startTime or 0.0) if experiment else 0.0,
                    float(experiment.stopTime) if experiment and experiment.stopTime else None,
                    float(experiment.stepSize) if experiment and experiment.stepSize else None)
