@@ -564,12 +564,13 @@ def grid_search(problem: ReducedProblem, s_star: np.ndarray, d_star: float, poin
 
     Global: a grid of ``points_per_axis`` points per axis of s (at most GRID_POINTS_LIMIT
     points: fewer per axis for more coefficients) over the box that contains the feasible set
-    (crank: |a0|, |b0| <= 4 kg, |a1|, |b1| <= sum |z_j|; a shaft: |c_j|, |d_j| <= U_max). Grid points with a separating direction
-    (``<d, s> > h(d)`` for a sampled d: a certificate of infeasibility) are dropped; every
-    remaining point with D below ``d_star`` is checked with :func:`feasible_exact` (it must be
-    infeasible), and the best feasible grid point is reported.
+    (crank: |a0|, |b0| <= 4 kg, |a1|, |b1| <= sum |z_j|; a shaft: |c_j|, |d_j| <= U_max). Grid
+    points with a separating direction (``<d, s> > h(d)`` for a sampled d: a certificate of
+    infeasibility) are dropped; every remaining point with D below ``d_star`` is checked with
+    :func:`feasible_exact` (it must be infeasible), and the best feasible grid point is reported.
 
-    Local: grids of ``local_points`` per axis (within the same limit) over boxes of half-width ``radius`` x the box's
+    Local: grids of ``local_points`` per axis (within the same limit) over boxes of half-width
+    ``radius`` x the box's
     half-widths around ``s_star``: no grid point may have D below ``d_star``. For a convex D this
     is the discrete form of the shell argument (if D >= D(s*) on a closed surface around s*,
     s* is a global minimiser: a lower point outside would make the segment to it cross the

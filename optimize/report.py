@@ -78,7 +78,10 @@ def settings_text(results: dict) -> str:
     overrides = ", ".join(f"{k}={v}" for k, v in fixed.items()) if fixed else "none"
     kind = "worst case over" if len(settings["speeds_rad_s"]) > 1 else "at"
     speeds = speeds_text(settings["speeds_rad_s"])
-    return f"objective {settings['objective']}, {kind} {speeds}; --set overrides: {overrides}"
+    engine = f"preset {settings['preset']}; " if settings.get("preset") else ""
+    space = (f"; design space {','.join(settings['design_space_groups'])}"
+             if settings.get("design_space_groups") else "")
+    return f"{engine}objective {settings['objective']}, {kind} {speeds}; --set overrides: {overrides}{space}"
 
 
 def speeds_text(omegas) -> str:
@@ -96,16 +99,41 @@ def _value(record: dict, name: str, objective: str) -> float | None:
     return None if peaks is None or name not in peaks else peaks[name]["max_over_speeds"]
 
 
+# The design columns of Table 2 per group of design variables as results.json records them:
+# (record key, Markdown header, CSV header, decimals) per value.
+_DESIGN_COLUMNS = {
+    "balancer_mass": [(f"m{j}", f"m{j}_kg", 3) for j in range(1, 5)],
+    "balancer_lead_angle": [(f"Δ{j}", f"delta{j}_deg", 1) for j in range(1, 5)],
+    "lanchester_unbalance": [(f"U{j} [g m]", f"U{j}_kg_m", 2) for j in (1, 2)],
+    "lanchester_phase": [(f"ψ{j}", f"psi{j}_deg", 1) for j in (1, 2)],
+}
+_RESULTANT_COLUMNS = [("R [kg]", "resultant_kg", 3), ("∠R [deg]", "resultant_angle_deg", 1)]
+
+
+def design_columns(results: dict) -> list[tuple[str, str, int]]:
+    """(Markdown header, CSV header, decimals) of each design column of Table 2: the design
+    space's groups in order, then the discs' resultant when the crank balancers are designed."""
+    groups = list(dict.fromkeys(name.rsplit("_", 1)[0] for name in results["settings"]["design_space"]["names"]))
+    columns = [column for group in groups for column in _DESIGN_COLUMNS[group]]
+    return columns + (_RESULTANT_COLUMNS if "balancer_mass" in groups else [])
+
+
+def _design_cells(results: dict, best: dict) -> list[float]:
+    groups = list(dict.fromkeys(name.rsplit("_", 1)[0] for name in results["settings"]["design_space"]["names"]))
+    # unbalances are shown in g m (a shaft's is grams at a metre), stored in kg m
+    cells = [v * (1e3 if group == "lanchester_unbalance" else 1.0) for group in groups for v in best[group]]
+    return cells + (list(resultant(best)) if "balancer_mass" in groups else [])
+
+
 def table2_rows(results: dict) -> list[list]:
-    """Run, m1..m4 [kg], Delta1..4 [deg], |R| [kg], angle of R [deg], then each peak output
-    (worst case over the speeds) in SI units."""
+    """Run, the design (crank: m1..m4 [kg], Delta1..4 [deg], |R| [kg], angle of R [deg]; shafts:
+    U1, U2 [g m], psi1, psi2 [deg]), then each peak output (worst case over the speeds) in SI units."""
     objective = results["settings"]["objective"]
     names = peak_names(results)
     rows = []
     for r in best_runs(results):
         b = r["best"]
-        rows.append([r["run"], *b["balancer_mass"], *b["balancer_lead_angle"], *resultant(b),
-                     *(_value(b, n, objective) for n in names)])
+        rows.append([r["run"], *_design_cells(results, b), *(_value(b, n, objective) for n in names)])
     return rows
 
 
@@ -122,18 +150,24 @@ def table2_markdown(results: dict) -> str:
     names = peak_names(results)
     speeds = results["settings"]["speeds_rad_s"]
     units = units_of(results)
-    columns = ["Run", "m1", "m2", "m3", "m4", "Δ1", "Δ2", "Δ3", "Δ4", "R [kg]", "∠R [deg]",
+    design = design_columns(results)
+    nd = len(design)
+    columns = ["Run", *(c[0] for c in design),
                *(f"**{label(n, units)}**" if n == objective else label(n, units) for n in names)]
     lines = [f"Table 2 — convergence of variables and objective function, best combination "
              f"(crossover {best['crossover']:g}, mutation {best['mutation']:g}).", "",
-             f"{settings_text(results)}. m in kg, Δ in degrees; R e^{{i∠R}} = Σ m_j e^{{iΔ_j}}, the discs' resultant; "
+             f"{settings_text(results)}. "
+             + ("m in kg, Δ in degrees; R e^{i∠R} = Σ m_j e^{iΔ_j}, the discs' resultant; "
+                if any(c[1] == "m1_kg" for c in design) else "")
+             + ("U (the second-order shafts' unbalances) in g m, ψ (their phases) in degrees; "
+                if any(c[1] == "U1_kg_m" for c in design) else "")
              + "; ".join(f"{PEAK_LABELS.get(n, n)} = {PEAK_MEANINGS.get(n, n)}" for n in names)
              + (" — each the largest over the speeds" if len(speeds) > 1 else "")
              + ". The objective is in bold.", "",
              "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     for row in table2_rows(results):
-        cells = ([str(row[0])] + [f"{m:.3f}" for m in row[1:5]] + [f"{a:.1f}" for a in row[5:9]]
-                 + [f"{row[9]:.3f}", f"{row[10]:.1f}"] + [_cell(n, v, units) for n, v in zip(names, row[11:])])
+        cells = ([str(row[0])] + [f"{v:.{c[2]}f}" for v, c in zip(row[1:1 + nd], design)]
+                 + [_cell(n, v, units) for n, v in zip(names, row[1 + nd:])])
         lines.append("| " + " | ".join(cells) + " |")
     unbalanced = results["unbalanced"]
     lines += ["", "Unbalanced engine (all masses 0): " + ", ".join(
@@ -167,8 +201,9 @@ def table2_csv(results: dict) -> str:
     per_speed_columns = [(n, k) for n in names for k in range(len(speeds))] if len(speeds) > 1 else []
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["run", "m1_kg", "m2_kg", "m3_kg", "m4_kg", "delta1_deg", "delta2_deg", "delta3_deg",
-                     "delta4_deg", "resultant_kg", "resultant_angle_deg",
+    design = design_columns(results)
+    nd = len(design)
+    writer.writerow(["run", *(c[1] for c in design),
                      *(f"{PEAK_LABELS.get(n, n)}_{units[n]}" for n in names),
                      *(f"{PEAK_LABELS.get(n, n)}_{units[n]}_at_{speeds[k]:g}_rad_s" for n, k in per_speed_columns),
                      "objective", "speeds_rad_s", "set_overrides", "crossover", "mutation"])
@@ -178,7 +213,10 @@ def table2_csv(results: dict) -> str:
     for r, row in zip(best_runs(results), table2_rows(results)):
         peaks = r["best"].get("peak_outputs") or {}
         per_speed = [scaled(si[n], peaks[n]["per_speed"][k])[0] if n in peaks else "" for n, k in per_speed_columns]
-        writer.writerow([*row[:11], *(scaled(si[n], v)[0] if v is not None else "" for n, v in zip(names, row[11:])),
+        # the CSV is in SI units: unbalances back to kg m
+        cells = [v / 1e3 if c[1].startswith("U") else v for v, c in zip(row[1:1 + nd], design)]
+        writer.writerow([row[0], *cells,
+                         *(scaled(si[n], v)[0] if v is not None else "" for n, v in zip(names, row[1 + nd:])),
                          *per_speed, objective, ";".join(f"{w:g}" for w in speeds), overrides,
                          best["crossover"], best["mutation"]])
     return buffer.getvalue()
@@ -426,29 +464,38 @@ def summary(results: dict, wall_time: float | None = None) -> str:
 
 
 def orders_summary(results: dict) -> list[str]:
-    """Two lines on the order analysis at the first speed: order 1 at the mount where it is
-    largest, for each design, and how much the designs differ in every other order."""
+    """Two lines on the order analysis at the first speed: the order the design moves (1 for
+    crank balancers, 2 for the second-order shafts) at the mount where it is largest, for each
+    design, and how much the designs differ in every other order."""
     analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
     if not analyses:
         return []
     analysis = analyses[0]
     key = "dynamic_displacement_amplitude_m"
-    first = analysis["orders"].index(1.0)
+    names = results["settings"]["design_space"]["names"]
+    moved = [order for order, prefix in ((1.0, "balancer_"), (2.0, "lanchester_"))
+             if any(n.startswith(prefix) for n in names)] or [1.0]
+    index = [analysis["orders"].index(order) for order in moved]
     designs = analysis["designs"]
-    mount = max(range(3), key=lambda i: designs["unbalanced"]["mounts"][i][key][first])
+    mount = max(range(3), key=lambda i: designs["unbalanced"]["mounts"][i][key][index[0]])
     amplitudes = {label: record["mounts"][mount][key] for label, record in designs.items()}
     reference = amplitudes["unbalanced"]
-    others = [k for k in range(len(analysis["orders"])) if k != first]
+    others = [k for k in range(len(analysis["orders"])) if k not in index]
     spread = max(abs(values[k] - reference[k]) for values in amplitudes.values() for k in others)
-    shown = {"optimum": "best found"}
-    order_one = ", ".join(f"{shown.get(label, label)} {1e3 * values[first]:.4f} mm (root-sum-square over x, y, z)"
-                          if label == "unbalanced" else f"{shown.get(label, label)} {1e3 * values[first]:.4f} mm"
-                          for label, values in amplitudes.items())
+    shown_label = {"optimum": "best found"}
     figure = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
-    return [f"Engine order 1 at mount {mount + 1}, {analysis['omega_rad_s'] * 30.0 / math.pi:.0f} rpm "
-            f"({analysis['omega_rad_s']:g} rad/s; {figure}): {order_one}; "
-            f"every other order differs by at most {1e3 * spread:.2g} mm between the designs "
-            "(crank-speed balancers move order 1 only)"]
+    shown = " and ".join(f"{order:g}" for order in moved)
+    moving = {(1.0,): "crank-speed balancers move order 1 only", (2.0,): "second-order shafts move order 2 only",
+              (1.0, 2.0): "the crank balancers move order 1, the shafts order 2"}[tuple(moved)]
+    per_order = "; ".join(
+        ("" if len(moved) == 1 else f"order {order:g}: ")
+        + ", ".join(f"{shown_label.get(label, label)} {1e3 * values[k]:.4f} mm"
+                    + (" (root-sum-square over x, y, z)" if label == "unbalanced" else "")
+                    for label, values in amplitudes.items())
+        for order, k in zip(moved, index))
+    return [f"Engine order {shown} at mount {mount + 1}, {analysis['omega_rad_s'] * 30.0 / math.pi:.0f} rpm "
+            f"({analysis['omega_rad_s']:g} rad/s; {figure}): {per_order}; "
+            f"every other order differs by at most {1e3 * spread:.2g} mm between the designs ({moving})"]
 
 
 def order_figures(results: dict, out: Path) -> list[Path]:

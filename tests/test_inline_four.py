@@ -178,3 +178,52 @@ def test_paper_defaults_unchanged():
     assert P.DEFAULTS["lanchester_unbalance_1"] == P.DEFAULTS["lanchester_unbalance_2"] == 0.0
     assert all(P.DEFAULTS[f"cylinder_pressure_scale_{i}"] == 1.0 for i in range(1, 5))
     assert peak_outputs({})["peak_mount_displacement"] == pytest.approx(18.0880e-3, abs=5e-8)
+
+
+# -- the certified optimum over the groups, and at a corner of the box ---------------------------
+CORNER_SPEED = 300.0  # fewer grid points per cycle than at 159 rad/s: a quick problem
+
+
+@pytest.fixture(scope="module")
+def crank_on_the_in_line_four():
+    """The crank balancers on the real in-line four (gas off): its first order is balanced, so the
+    certified optimum is "no balancer", the m = 0 corner of the (m, Delta) box."""
+    from optimize.reduced import reduced_problem, solve_reference
+
+    problem = reduced_problem({**INLINE_FOUR, "gas_pressure_scale": 0.0, "omega": CORNER_SPEED},
+                              check_designs=2)
+    return problem, solve_reference(problem, starts=8, seed=1, grid=False)
+
+
+def test_certified_optimum_at_the_no_balancer_corner(crank_on_the_in_line_four):
+    problem, reference = crank_on_the_in_line_four
+    unbalanced = peak_outputs({**INLINE_FOUR, "gas_pressure_scale": 0.0}, CORNER_SPEED)[problem.objective]
+    assert reference.unbalanced == pytest.approx(unbalanced, rel=1e-12)
+    # within rounding of "no balancer": a first-order force only adds to the response
+    assert reference.value <= unbalanced
+    assert reference.value == pytest.approx(unbalanced, rel=1e-3)
+    assert np.abs(reference.coefficients[1:3]).max() < 0.01  # resultant [kg] against a box of 4 kg
+    assert reference.local_values.max() - reference.local_values.min() <= 1e-9 * reference.value
+    assert reference.certified_gap <= 1e-7 * reference.value
+    assert problem.simulate(reference.design) == pytest.approx(reference.value, rel=1e-9)
+
+
+def test_certified_optimum_of_the_shafts_and_of_both_groups():
+    """The shafts' group on the in-line four: the certificate holds, the optimum removes most of
+    the vibration, and adding the crank group cannot do worse (the problem is a relaxation)."""
+    from optimize.reduced import reduced_problem, solve_reference
+
+    fixed = {**INLINE_FOUR, "gas_pressure_scale": 0.0, "omega": CORNER_SPEED}
+    shafts = solve_reference(reduced_problem(fixed, groups=("lanchester",), check_designs=2),
+                             starts=6, seed=2, grid=True, grid_options={"points_per_axis": 9, "local_points": 5,
+                                                                         "directions": 256})
+    assert shafts.certified_gap <= 1e-7 * shafts.value
+    assert shafts.grid["points_below_D_star_feasible"] == []
+    assert shafts.value < 0.4 * shafts.unbalanced
+    record = shafts.to_dict()
+    assert set(record["design"]) == {"lanchester_unbalance", "lanchester_phase"}
+    assert all(0.0 <= u <= P.LANCHESTER_UNBALANCE_MAX for u in record["design"]["lanchester_unbalance"])
+    # the shafts' design through the full simulation
+    values = {**fixed, **dict(zip(P.DESIGN_GROUPS["lanchester"], shafts.design))}
+    values.pop("omega")
+    assert peak_outputs(values, CORNER_SPEED)[shafts.objective] == pytest.approx(shafts.value, rel=1e-9)

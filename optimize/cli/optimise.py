@@ -19,14 +19,14 @@ from ..io import atomic_write_bytes, atomic_write_json, file_sha256
 from ..study import PAPER_CROSSOVER, PAPER_MUTATION, Study, StudyConfig, StudyError, run_study
 from .common import (
     UsageError,
+    add_design_space_option,
     add_fmu_option,
     add_objective_options,
     add_out_options,
     add_progress_option,
-    add_design_space_option,
     add_set_option,
-    design_space_groups,
     add_workers_option,
+    design_space_groups,
     fixed_parameters,
     non_negative_int,
     objective_of,
