@@ -9,6 +9,7 @@ from ..html_report import write_comparison_report
 from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
 from .common import (
     UsageError,
+    add_design_space_option,
     add_fmu_option,
     add_objective_options,
     add_out_options,
@@ -47,6 +48,7 @@ def register(parser, command: str) -> None:
                         help="which optimisers (default all)")
     add_workers_option(parser)
     add_set_option(parser, " (--set omega=W: the single start speed)")
+    add_design_space_option(parser)
     parser.add_argument("--reference-starts", type=positive_int, default=50,
                         help="independent local solves for D* (default 50)")
     add_progress_option(parser)
@@ -55,8 +57,8 @@ def register(parser, command: str) -> None:
 
 def run_compare(args) -> int:
     fmu = resolve_fmu(args.fmu)
-    interface = read_interface(fmu)
-    fixed = fixed_parameters(interface, args.fixed)
+    interface = read_interface(fmu, args.design_space)
+    fixed = fixed_parameters(interface, args.fixed, preset=args.preset)
     objective = objective_of(interface, args.objective)
     speeds, horizons = speeds_for(args.omega, None, fixed, interface)
     budgets = sorted(set(args.budgets))

@@ -132,19 +132,21 @@ def comparison(fmu: Path, interface: ModelInterface, fixed: dict, objective: str
                progress: Callable[[str], None] | None = None, announce: Callable[[str], None] | None = None) -> dict:
     """The whole comparison: the certified optimum D*, checked on the FMU, then every
     (optimiser, seed, budget) run; returns the comparison.json dictionary (schema SCHEMA)."""
-    from ..reduced import reduced_problem, solve_reference
+    from ..reduced import groups_of, reduced_problem, solve_reference
 
     started = time.perf_counter()
     space = interface.design
     try:
+        groups = groups_of(space.names)
         problem = reduced_problem({k: v for k, v in fixed.items() if k != SPEED_INPUT}, objective=objective,
-                                  speeds=speeds)
+                                  speeds=speeds, groups=groups)
     except Exception as error:  # a parameter the model rejects
         raise ComparisonError(f"the model rejects these settings: {error}") from None
     if announce is not None:
         announce(f"reference optimum: {reference_starts} local solves, dual bound, grid checks ...")
     reference = solve_reference(problem, starts=reference_starts)
-    settings = EvaluationSettings(str(fmu), horizons[0], fixed, objective=objective, speeds=speeds, horizons=horizons)
+    settings = EvaluationSettings(str(fmu), horizons[0], fixed, objective=objective, speeds=speeds, horizons=horizons,
+                                  design_space=groups)
     with LocalEvaluator(settings, workers=workers) as evaluator:
         check = evaluator.evaluate(np.vstack([reference.design, space.unbalanced]))
         if check.errors[0] is not None or check.errors[1] is not None:

@@ -30,6 +30,13 @@ def _speeds_text(settings: dict) -> str:
     return f" at {report.speeds_text(speeds)}" if speeds else ""
 
 
+def _coefficients_text(coefficients: dict) -> str:
+    """'(a0, b0, a1, b1) = (0.1 kg, ...)' of a reference's coefficients (any design-space groups)."""
+    names = [name.split("_")[0] for name in coefficients]
+    values = [f"{v:.6f} {'kg m' if name.endswith('_kg_m') else 'kg'}" for name, v in coefficients.items()]
+    return f"({', '.join(names)}) = ({', '.join(values)})"
+
+
 def markdown(results: dict) -> str:
     ref = results["reference"]
     d_star = ref["D_star"]
@@ -91,10 +98,9 @@ def markdown(results: dict) -> str:
         f"- {solves['starts']} SLSQP solves from random designs agree within {solves['relative_spread']:.2g} of D* "
         f"(required: {solves['agreement_tolerance_relative']:g}).",
         f"- The optimal design evaluates to {ref['design_value_fmu']!r} {si_unit} on the FMU.",
-        f"- c* = (a0, b0, a1, b1) = ({ref['coefficients']['a0_kg']:.6f} kg, {ref['coefficients']['b0_kg']:.6f} kg, "
-        f"{ref['coefficients']['a1_kg_m']:.6f} kg m, {ref['coefficients']['b1_kg_m']:.6f} kg m); one optimal design: "
-        f"m = {', '.join(f'{m:.4f}' for m in ref['design']['balancer_mass'])} kg, "
-        f"Δ = {', '.join(f'{a:.2f}' for a in ref['design']['balancer_lead_angle'])} deg.",
+        "- c* = " + _coefficients_text(ref["coefficients"]) + "; one optimal design: "
+        + ", ".join(f"{group} = {', '.join(f'{v:.4g}' for v in values)}" for group, values in ref["design"].items())
+        + ".",
     ]
     if results["below_reference"]:
         lines += ["", f"**{len(results['below_reference'])} run(s) reported a value below D*: see comparison.json.**"]
