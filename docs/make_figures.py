@@ -6,6 +6,7 @@ documentation quotes.
     .venv/bin/python docs/make_figures.py --rk4           # also the RK4 error study (about 1 min)
     .venv/bin/python docs/make_figures.py --rebuild-fmu   # rebuild dist/EngineMount.fmu first
     .venv/bin/python docs/make_figures.py --objectives    # only the objectives table and the speed figure
+    .venv/bin/python docs/make_figures.py --inline-four   # only docs/inline_four.md's tables and order figure
 
 Figures (docs/figures/):
 
@@ -17,6 +18,8 @@ Figures (docs/figures/):
 - ``robust_speed.png``        dynamic mount displacement against speed: unbalanced, the 159 rad/s
                               optimum and the robust optimum over 100, 159, 250 rad/s
                               (docs/optimization.md, "Single-speed optimum against robust optimum")
+- ``inline_four_orders.png``  engine orders of the real in-line four's dynamic mount displacement,
+                              unbalanced against the optimal second-order shafts (docs/inline_four.md)
 
 Everything is computed with the project's own code (fmu_src.*, the FMU through fmpy); nothing
 is typed in by hand.
@@ -549,6 +552,103 @@ def print_rk4_study() -> None:
         print(f"| {h:g} | {_error_at_step(h, gas_pressure_scale=0.0):.2e} | {_error_at_step(h):.2e} |")
 
 
+# -- the real in-line four and its second-order shafts (docs/inline_four.md) -----------------------
+INLINE_FOUR_ENGINE = {**INLINE_FOUR, "side_force_model": P.SIDE_FORCE_COUPLE}  # the inline-four preset
+INLINE_FOUR_SPEEDS = (80.0, 159.0, 300.0)
+# The idle operating point (docs/inline_four.md, "Idle"): about 760 rpm, light load, one weak cylinder.
+IDLE = {"omega": 80.0, "gas_pressure_scale": 0.4, "cylinder_pressure_scale_3": 0.9}
+TABLE_ORDERS = (0.5, 1.0, 2.0)
+
+
+def steady_cycle(values, omega):
+    """Dynamic displacements (N, 3, 3) of the three mounts at the grid points of one steady cycle."""
+    from fmu_src.model import steady_grid_step
+
+    h = steady_grid_step(omega, P.complete(values)["solver_step"])
+    n = round(CYCLE_ANGLE / omega / h)
+    simulation = Simulation(values, omega=omega)
+    rows = []
+    names = [f"mount_{i}_dynamic_displacement_{a}" for i in (1, 2, 3) for a in "xyz"]
+    for k in range(n):
+        if k:
+            simulation.advance(k * h)
+        out = simulation.outputs()
+        rows.append([out[name] for name in names])
+    return np.array(rows).reshape(n, 3, 3), simulation.peaks()
+
+
+def inline_four_row(values, omega) -> dict:
+    """D_dyn [mm], F_dyn [N] and the order content [mm] at the worst mount (largest D_dyn)."""
+    from optimize.orders import ORDERS, axis_amplitudes, vector_amplitudes
+
+    samples, peaks = steady_cycle(values, omega)
+    amplitudes = vector_amplitudes(axis_amplitudes(samples))  # (orders, mounts)
+    worst = int(np.argmax(np.sqrt((samples ** 2).sum(axis=2)).max(axis=0)))
+    return {"D_dyn": 1e3 * peaks[1], "F_dyn": peaks[2], "mount": worst + 1,
+            **{order: 1e3 * amplitudes[ORDERS.index(order), worst] for order in TABLE_ORDERS},
+            "spectrum": 1e3 * amplitudes[:, worst], "orders": ORDERS}
+
+
+def inline_four_designs(gas: dict) -> dict:
+    """The rows' designs as parameter values: unbalanced, the paper's Table 2 run 1, and the
+    certified optima at 159 rad/s of the crank balancers, the shafts and both."""
+    from optimize.designs import PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1
+    from optimize.reduced import design_values, reduced_problem, solve_reference
+
+    designs = {"unbalanced": {}, "paper's Table 2 crank balancers": dict(zip(PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1))}
+    for label, groups in (("optimal crank balancers", ("crank",)), ("optimal Lanchester pair", ("lanchester",)),
+                          ("both", ("crank", "lanchester"))):
+        problem = reduced_problem({**INLINE_FOUR_ENGINE, **gas}, objective="peak_dynamic_mount_displacement",
+                                  groups=groups)
+        reference = solve_reference(problem, starts=12, seed=0, grid=False)
+        designs[label] = design_values(reference.design, groups)
+    return designs
+
+
+def print_inline_four() -> None:
+    """docs/inline_four.md's table (item 6 of its issue), the idle case and the order figure."""
+    header = ("| design | ω [rad/s] | D_dyn [mm] | F_dyn [N] | worst mount | order 0.5 [mm] | order 1 [mm] "
+              "| order 2 [mm] |")
+    spectra = {}
+    for gas_label, gas in (("gas on", {}), ("gas off", GAS_OFF)):
+        designs = inline_four_designs(gas)
+        print(f"\n### In-line four, {gas_label} (designs optimal at 159 rad/s)\n")
+        for label, design in designs.items():
+            if label != "unbalanced":
+                print(f"- {label}: " + ", ".join(f"{k} = {v:.4g}" for k, v in design.items()))
+        print("\n" + header + "\n|---|---|---|---|---|---|---|---|")
+        for label, design in designs.items():
+            for omega in INLINE_FOUR_SPEEDS:
+                row = inline_four_row({**INLINE_FOUR_ENGINE, **gas, **design}, omega)
+                print(f"| {label} | {omega:g} | {row['D_dyn']:.4f} | {row['F_dyn']:.2f} | {row['mount']} "
+                      f"| {row[0.5]:.4f} | {row[1.0]:.4f} | {row[2.0]:.4f} |")
+                if gas_label == "gas off" and omega == OMEGA and label in ("unbalanced", "optimal Lanchester pair"):
+                    spectra[label] = row
+        if gas_label == "gas on":
+            idle_designs = {k: designs[k] for k in ("unbalanced", "optimal Lanchester pair")}
+    print(f"\n### Idle: {IDLE['omega']:g} rad/s, gas_pressure_scale {IDLE['gas_pressure_scale']:g}, "
+          "cylinder 3 at 0.9 (shafts optimal at 159 rad/s, gas on)\n")
+    print(header + "\n|---|---|---|---|---|---|---|---|")
+    for weak, label_suffix in (({}, ", equal cylinders"), ({"cylinder_pressure_scale_3": 0.9}, ", cylinder 3 at 0.9")):
+        for label, design in idle_designs.items():
+            values = {**INLINE_FOUR_ENGINE, "gas_pressure_scale": IDLE["gas_pressure_scale"], **weak, **design}
+            row = inline_four_row(values, IDLE["omega"])
+            print(f"| {label}{label_suffix} | {IDLE['omega']:g} | {row['D_dyn']:.4f} | {row['F_dyn']:.2f} "
+                  f"| {row['mount']} | {row[0.5]:.4f} | {row[1.0]:.4f} | {row[2.0]:.4f} |")
+    fig, axis = plt.subplots(figsize=(7, 3.6))
+    width = 0.18
+    for k, (label, row) in enumerate(spectra.items()):
+        orders = np.array(row["orders"])
+        axis.bar(orders + (k - 0.5) * width, row["spectrum"], width=width, label=f"{label} (mount {row['mount']})")
+    axis.set_xlabel("engine order (per crank revolution)")
+    axis.set_ylabel("dynamic displacement amplitude [mm]")
+    axis.set_yscale("log")
+    axis.set_ylim(1e-6, None)
+    axis.set_title(f"In-line four, gas off, {OMEGA:g} rad/s: orders at the worst mount", fontsize=9)
+    axis.legend(fontsize=8)
+    save(fig, 'inline_four_orders.png')
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rebuild-fmu", action="store_true", help="rebuild dist/EngineMount.fmu even if it exists")
@@ -556,7 +656,12 @@ def main(argv=None) -> int:
     parser.add_argument("--rk4", action="store_true", help="also print the RK4 error study")
     parser.add_argument("--objectives", action="store_true",
                         help="only the objectives table and the robust-design figure")
+    parser.add_argument("--inline-four", action="store_true",
+                        help="only the in-line four's tables and order figure (docs/inline_four.md)")
     args = parser.parse_args(argv)
+    if args.inline_four:
+        print_inline_four()
+        return 0
     if args.objectives:
         print_objective_table()
         figure_robust_speed()
@@ -576,6 +681,7 @@ def main(argv=None) -> int:
     figure_balancer(optima)
     print_objective_table()
     figure_robust_speed()
+    print_inline_four()
     if args.tables:
         print_parameter_table()
     if args.rk4:

@@ -96,6 +96,7 @@ def groups_of(names: Sequence[str]) -> tuple[str, ...]:
 LOCAL_AGREEMENT_RTOL = 1e-9   # the local solves' optimal values must agree to this (relative)
 SELF_CHECK_RTOL = 1e-10       # reduced model vs the full simulation on random designs
 DUAL_GAP_RTOL = 1e-7          # certified bound: (D(w) - dual lower bound) / D(w) must be below this
+ACTIVE_BANDS = (1e-6, 1e-4, 1e-3)  # relative bands below D(w) whose points the dual weights are polished over
 
 # Where each group's coefficients sit among the nine forcing columns (fmu_src.forces), and how
 # many complex phasors it has: the crank group's four discs give S0 = sum w_j, S1 = sum z_j w_j
@@ -708,14 +709,24 @@ def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, gr
                            f"(a convex problem should give one value)")
     s_star = to_s @ best.w
     d_star = problem.peak(s_star)
-    # certified lower bound from the multipliers, polished over the active points
-    weights = _multiplier_weights(problem, best)
-    lower = dual_lower_bound(problem, best.w, weights)
-    if not d_star - lower <= DUAL_GAP_RTOL * d_star:   # multipliers not good enough: optimise them
-        r = problem.offset + np.einsum("pak,kw->paw", problem.matrix, to_s) @ best.w
-        active = np.sqrt(np.einsum("pa,pa->p", r, r)) >= d_star * (1.0 - 1e-6)
-        weights = _polish_dual(problem, best.w, weights, active)
-        lower = dual_lower_bound(problem, best.w, weights)
+    # certified lower bound from the multipliers, polished over the active points. Any weights and
+    # directions give a valid bound, so every local solve's multipliers are tried and the highest
+    # bound kept (at a flat "no balancer" optimum one solve's last multipliers may be poor).
+    lower, weights = -math.inf, np.zeros(len(problem.offset))
+    for solve in solves:
+        solve_weights = _multiplier_weights(problem, solve)
+        bound = dual_lower_bound(problem, solve.w, solve_weights)
+        if bound > lower:
+            lower, weights = bound, solve_weights
+    r = problem.offset + np.einsum("pak,kw->paw", problem.matrix, to_s) @ best.w
+    norms = np.sqrt(np.einsum("pa,pa->p", r, r))
+    # multipliers not good enough: optimise them over the points within a band below D(w), wider
+    # if need be (at the "no balancer" optimum of an engine the peak is flat over many points)
+    for band in ACTIVE_BANDS:
+        if d_star - lower <= DUAL_GAP_RTOL * d_star:
+            break
+        polished = _polish_dual(problem, best.w, weights, norms >= d_star * (1.0 - band))
+        lower = max(lower, dual_lower_bound(problem, best.w, polished))
     if not (lower <= d_star * (1.0 + 1e-12) and d_star - lower <= DUAL_GAP_RTOL * d_star):
         raise RuntimeError(f"dual bound {lower!r} does not certify D = {d_star!r} m "
                            f"(gap {(d_star - lower) / d_star:.3g} relative)")
