@@ -185,7 +185,7 @@ CORNER_SPEED = 300.0  # fewer grid points per cycle than at 159 rad/s: a quick p
 
 
 @pytest.fixture(scope="module")
-def crank_on_the_in_line_four():
+def crank_on_the_in_line_four():  # about 10 s of CPU
     """The crank balancers on the real in-line four (gas off): its first order is balanced, so the
     certified optimum is "no balancer", the m = 0 corner of the (m, Delta) box."""
     from optimize.reduced import reduced_problem, solve_reference
@@ -195,6 +195,7 @@ def crank_on_the_in_line_four():
     return problem, solve_reference(problem, starts=8, seed=1, grid=False)
 
 
+@pytest.mark.slow
 def test_certified_optimum_at_the_no_balancer_corner(crank_on_the_in_line_four):
     problem, reference = crank_on_the_in_line_four
     unbalanced = peak_outputs({**INLINE_FOUR, "gas_pressure_scale": 0.0}, CORNER_SPEED)[problem.objective]
@@ -208,9 +209,10 @@ def test_certified_optimum_at_the_no_balancer_corner(crank_on_the_in_line_four):
     assert problem.simulate(reference.design) == pytest.approx(reference.value, rel=1e-9)
 
 
-def test_certified_optimum_of_the_shafts_and_of_both_groups():
-    """The shafts' group on the in-line four: the certificate holds, the optimum removes most of
-    the vibration, and adding the crank group cannot do worse (the problem is a relaxation)."""
+@pytest.mark.slow
+def test_certified_optimum_of_the_shafts():
+    """The shafts' group on the in-line four: the certificate (local solves, dual bound, grids)
+    holds and the optimum removes most of the vibration."""
     from optimize.reduced import reduced_problem, solve_reference
 
     fixed = {**INLINE_FOUR, "gas_pressure_scale": 0.0, "omega": CORNER_SPEED}
@@ -227,3 +229,70 @@ def test_certified_optimum_of_the_shafts_and_of_both_groups():
     values = {**fixed, **dict(zip(P.DESIGN_GROUPS["lanchester"], shafts.design))}
     values.pop("omega")
     assert peak_outputs(values, CORNER_SPEED)[shafts.objective] == pytest.approx(shafts.value, rel=1e-9)
+
+
+# -- presets and design spaces through the command line and the FMU ------------------------------
+def test_presets_are_the_spec_values():
+    from optimize import presets
+
+    assert presets.names() == ["inline-four", "paper"]
+    four = presets.load("inline-four").parameters
+    assert [four[f"crank_phase_{i}"] for i in range(1, 5)] == list(P.INLINE_FOUR_CRANK_PHASES)
+    assert [four[f"firing_angle_{i}"] for i in range(1, 5)] == list(P.INLINE_FOUR_FIRING_ANGLES)
+    assert four["side_force_model"] == P.SIDE_FORCE_COUPLE
+    # the paper preset is the defaults: a study with it is the default study
+    assert presets.load("paper").parameters == {name: P.DEFAULTS[name] for name in four}
+    with pytest.raises(presets.PresetError, match="unknown preset 'v8'; the presets are inline-four, paper"):
+        presets.load("v8")
+
+
+def test_parameters_lists_a_preset(capsys):
+    import json
+
+    from optimize.cli import main
+
+    assert main(["parameters", "--preset", "inline-four", "--json"]) == 0
+    records = {r["name"]: r for r in json.loads(capsys.readouterr().out)}
+    assert records["crank_phase_2"]["default"] == 180.0 and records["crank_phase_2"]["preset"] == "inline-four"
+    assert records["side_force_model"]["default"] == 1
+    assert set(records) == set(__import__("optimize.presets").presets.load("inline-four").parameters)
+    assert main(["parameters", "--preset", "nope"]) == 2
+    assert "--preset nope: unknown preset" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_fmu_declares_the_design_groups(fmu_path):
+    from optimize.fmu.description import FMUError, ModelInterface
+
+    default = ModelInterface.read(fmu_path).design
+    assert default.names == P.DESIGN_GROUPS["crank"]
+    shafts = ModelInterface.read(fmu_path, ("lanchester",)).design
+    assert shafts.names == P.DESIGN_GROUPS["lanchester"]
+    assert shafts.upper.tolist() == [P.LANCHESTER_UNBALANCE_MAX] * 2 + [360.0] * 2
+    assert shafts.periodic.tolist() == [False, False, True, True]
+    assert shafts.unbalanced.tolist() == [0.0, 0.0, 180.0, 180.0]
+    both = ModelInterface.read(fmu_path, ("lanchester", "crank")).design  # the FMU's order
+    assert both.names == P.DESIGN_GROUPS["crank"] + P.DESIGN_GROUPS["lanchester"]
+    with pytest.raises(FMUError, match="declares the groups crank, lanchester"):
+        ModelInterface.read(fmu_path, ("pistons",))
+
+
+@pytest.mark.slow
+def test_preset_and_set_and_the_shaft_design_on_the_fmu(fmu_path):
+    """--preset gives the engine, --set wins over it; a design of the shafts evaluated through
+    the FMU in the lanchester design space is the in-process model's value."""
+    from optimize.cli.common import fixed_parameters
+    from optimize.execution.local import EvaluationSettings, LocalEvaluator
+    from optimize.fmu.description import ModelInterface
+
+    interface = ModelInterface.read(fmu_path, ("lanchester",))
+    fixed = fixed_parameters(interface, [("side_force_model", "0"), ("gas_pressure_scale", "0")],
+                             preset="inline-four")
+    assert fixed["crank_phase_2"] == 180.0 and fixed["side_force_model"] == 0 and fixed["gas_pressure_scale"] == 0
+    design = np.array([0.006, 0.009, 170.0, 200.0])
+    settings = EvaluationSettings(str(fmu_path), 4 * math.pi / 159.0, fixed, design_space=("lanchester",))
+    with LocalEvaluator(settings, workers=1) as evaluator:
+        value = float(evaluator.evaluate(design[None, :]).values[0])
+    expected = peak_outputs({**fixed, **dict(zip(P.DESIGN_GROUPS["lanchester"], design))})
+    assert value == pytest.approx(expected["peak_dynamic_mount_displacement"], rel=1e-12)
+    assert value < 0.5 * peak_outputs(fixed)["peak_dynamic_mount_displacement"]
