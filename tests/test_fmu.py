@@ -136,7 +136,10 @@ def test_interface_names_are_the_contract(fmu_path):
                 + [f"mount_{i}_{a}" for i in (1, 2, 3) for a in "xyz"]
                 + [f"mount_{i}_c{a}" for i in (1, 2, 3) for a in "xyz"]
                 + [f"cylinder_{i}_z" for i in range(1, 5)] + [f"balancer_{j}_z" for j in range(1, 5)]
-                + [f"crank_phase_{i}" for i in range(1, 5)] + [f"firing_angle_{i}" for i in range(1, 5)])
+                + [f"crank_phase_{i}" for i in range(1, 5)] + [f"firing_angle_{i}" for i in range(1, 5)]
+                + [f"lanchester_unbalance_{j}" for j in (1, 2)] + [f"lanchester_phase_{j}" for j in (1, 2)]
+                + [f"lanchester_{j}_{a}" for j in (1, 2) for a in "xyz"]
+                + [f"cylinder_pressure_scale_{i}" for i in range(1, 5)])
     for name in expected:
         assert names[name].get("causality") == "parameter", name
     assert names["omega"].get("causality") == "input" and names["omega"].get("variability") == "continuous"
@@ -144,6 +147,8 @@ def test_interface_names_are_the_contract(fmu_path):
     for name in OUTPUT_NAMES:
         assert names[name].get("causality") == "output", name
     assert names["balancer_mass_1"].get("variability") == "tunable"
+    assert names["lanchester_unbalance_2"].get("variability") == "tunable"
+    assert names["lanchester_unbalance_1"].find("Real").get("unit") == "kg.m"
     assert names["crank_mass"].get("variability") == "fixed"
     assert names["start_in_steady_state"].find("Boolean").get("start") == "true"
 
