@@ -646,6 +646,7 @@ def print_inline_four() -> None:
     axis.set_ylim(1e-6, None)
     axis.set_title(f"In-line four, gas off, {OMEGA:g} rad/s: orders at the worst mount", fontsize=9)
     axis.legend(fontsize=8)
+    fig.tight_layout()
     save(fig, 'inline_four_orders.png')
 
 
