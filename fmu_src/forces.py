@@ -45,15 +45,23 @@ def lanchester_coefficients(unbalances, phases_deg) -> tuple[float, float, float
     """``(c1, d1, c2, d2)``: ``c_j + i d_j = U_j e^{i psi_j}`` [kg m] of the two shafts."""
     out = []
     for unbalance, phase in zip(unbalances, phases_deg):
-        angle = math.radians(phase)
-        out += [unbalance * math.cos(angle), unbalance * math.sin(angle)]
+        if unbalance == 0.0:  # no shaft (the default): no trigonometry on the hot path
+            out += [0.0, 0.0]
+        else:
+            angle = math.radians(phase)
+            out += [unbalance * math.cos(angle), unbalance * math.sin(angle)]
     return tuple(out)
 
 
 def design_coefficients(masses, lead_angles_deg, stations, unbalances, phases_deg) -> np.ndarray:
     """The nine coefficients ``(1, a0, b0, a1, b1, c1, d1, c2, d2)`` a design enters the forcing by."""
-    return np.concatenate([balancer_coefficients(masses, lead_angles_deg, stations),
-                           lanchester_coefficients(unbalances, phases_deg)])
+    resultant = moment = 0j
+    for mass, angle, station in zip(masses, lead_angles_deg, stations):
+        phasor = mass * cmath.exp(1j * math.radians(angle))  # a few terms: scalar math beats numpy here
+        resultant += phasor
+        moment += phasor * station
+    return np.array([1.0, resultant.real, resultant.imag, moment.real, moment.imag,
+                     *lanchester_coefficients(unbalances, phases_deg)])
 
 
 def _generalised(fx: np.ndarray, fy: np.ndarray, z: np.ndarray) -> np.ndarray:

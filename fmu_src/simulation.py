@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from . import parameters as P
-from .forces import design_coefficients
+from .forces import CRANK_COLUMNS, design_coefficients
 from .model import (
     CHUNK_STEPS,
     MIN_STEPS_PER_PERIOD,
@@ -90,10 +90,13 @@ class DesignTable:
 
     def check(self, values: Mapping[str, Any]) -> tuple[float, ...]:
         """Checked design values in the order of ``names`` (missing ones take their defaults)."""
-        design = tuple(values.get(name, default) for name, default in zip(self.names, self.defaults))
+        get = values.get
+        design = [get(name, default) for name, default in zip(self.names, self.defaults)]
         try:
-            if all(low <= x <= high and x == x for x, (low, high) in zip(design, self.bounds)) and \
-                    all(math.isfinite(x) for x in design):
+            for x, (low, high) in zip(design, self.bounds):
+                if not (low <= x <= high and -math.inf < x < math.inf):  # NaN fails the comparisons
+                    break
+            else:
                 return tuple(map(float, design))
         except TypeError:
             pass
@@ -144,15 +147,23 @@ class _StatePoint(Trajectory):
         super().__init__(model, omega, state[..., None], model.mount_basis(state[..., None]))
 
 
+def _peak_coefficients(coefficients: np.ndarray) -> np.ndarray:
+    """The coefficients a peak contracts with: without shafts (the paper's designs) their four
+    columns are left out, so those designs cost what they did before the shafts existed."""
+    return coefficients if coefficients[CRANK_COLUMNS:].any() else coefficients[:CRANK_COLUMNS]
+
+
 def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
-    """Largest mount norm of a (columns, 3, 3, m) basis contracted with a design's coefficients.
+    """Largest mount norm of a (columns, 3, 3, m) basis contracted with a design's coefficients
+    (its leading columns: see _peak_coefficients).
 
     Every point is computed: one matrix product and three squares. A bound that skips blocks of
     points was measured slower here (docs/performance.md, "The peak of a design")."""
     m = basis.shape[-1]
     if m == 0:
         return 0.0
-    u = (coefficients @ basis.reshape(basis.shape[0], -1)).reshape(3, 3, m)
+    n = coefficients.size
+    u = (coefficients @ basis[:n].reshape(n, -1)).reshape(3, 3, m)
     squared = u * u
     return math.sqrt(float((squared[:, 0] + squared[:, 1] + squared[:, 2]).max()))
 
@@ -160,7 +171,7 @@ def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
 def _cycle_peak(orbit: Orbit, quantity: int, coefficients: np.ndarray) -> float:
     """_full_peak over a whole stored cycle (the optimiser's case), on the basis kept in the
     axis-major order: one product and three contiguous rows, no temporary of the strided sum."""
-    u = coefficients @ orbit.axis_major_basis(quantity)
+    u = coefficients @ orbit.axis_major_basis(quantity)[:coefficients.size]
     u *= u
     rows = u.reshape(3, -1)
     squared = rows[0] + rows[1]
@@ -173,7 +184,7 @@ def _window_peak(window: _Window, quantity: int) -> float:
     index = window.index
     if isinstance(window.source, Orbit) and isinstance(index, slice) and index == slice(None):
         return _cycle_peak(window.source, quantity, window.coefficients)
-    return _full_peak(window.source.basis(quantity)[..., index], window.coefficients)
+    return _full_peak(window.source.basis(quantity)[:window.coefficients.size, ..., index], window.coefficients)
 
 
 class Simulation:
@@ -402,7 +413,7 @@ class Simulation:
     def _add_window(self, source, index, points: int) -> None:
         if points <= 0:
             return
-        self._windows.append(_Window(source, index, self.coefficients, points))
+        self._windows.append(_Window(source, index, _peak_coefficients(self.coefficients), points))
         self._pending_points += points
         if self._pending_points > self._window_limit:  # a long run nobody reads: bound the memory
             self._fold_all()
