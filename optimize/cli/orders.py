@@ -51,7 +51,7 @@ def run(args) -> int:
     omega = None if given is None else factor * given
     if omega is None and study is not None and SPEED_INPUT in study.fixed_parameters:
         omega = float(study.fixed_parameters[SPEED_INPUT])
-    fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
+    fixed.update(fixed_parameters(interface, args.fixed, RESERVED, preset=args.preset))
     if omega is None:
         omega = interface.start_speed()
     designs = {"unbalanced": space.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1}

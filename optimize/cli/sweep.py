@@ -54,7 +54,7 @@ def run(args) -> int:
     interface = read_interface(fmu)
     space = interface.design
     study, fixed = study_design(args.design, interface)
-    fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
+    fixed.update(fixed_parameters(interface, args.fixed, RESERVED, preset=args.preset))
     designs = {"unbalanced": space.unbalanced}
     if study is not None:
         designs["design"] = study.design
