@@ -296,3 +296,37 @@ def test_preset_and_set_and_the_shaft_design_on_the_fmu(fmu_path):
     expected = peak_outputs({**fixed, **dict(zip(P.DESIGN_GROUPS["lanchester"], design))})
     assert value == pytest.approx(expected["peak_dynamic_mount_displacement"], rel=1e-12)
     assert value < 0.5 * peak_outputs(fixed)["peak_dynamic_mount_displacement"]
+
+
+@pytest.mark.slow
+def test_run_with_the_preset_and_the_shafts_design_space(fmu_path, tmp_path, capsys):
+    """engine-mount run --preset inline-four --design-space lanchester: the shafts are designed,
+    the preset and the space are recorded, the certified optimum is over the shafts and the run
+    ends close to it (a short run: 8 iterations and the polish)."""
+    import json
+
+    from optimize.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "--fmu", str(fmu_path), "--preset", "inline-four", "--design-space", "lanchester",
+                 "--set", "gas_pressure_scale=0", "--set", "omega=300", "--iterations", "8", "--polish", "400",
+                 "--no-progress", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    results = json.loads((out / "results.json").read_text())
+    settings = results["settings"]
+    assert settings["preset"] == "inline-four" and settings["design_space_groups"] == ["lanchester"]
+    assert settings["design_space"]["names"] == list(P.DESIGN_GROUPS["lanchester"])
+    assert settings["fixed_parameters"]["crank_phase_2"] == 180.0
+    best = results["runs"][0]["best"]
+    values = {**INLINE_FOUR, "gas_pressure_scale": 0.0,
+              **{f"lanchester_unbalance_{j}": u for j, u in enumerate(best["lanchester_unbalance"], 1)},
+              **{f"lanchester_phase_{j}": a for j, a in enumerate(best["lanchester_phase"], 1)}}
+    assert best["peak_dynamic_mount_displacement"] == pytest.approx(
+        peak_outputs(values, 300.0)["peak_dynamic_mount_displacement"], rel=1e-12)
+    optimum = results["certified_optimum"]["value"]
+    assert set(results["certified_optimum"]["design"]) == {"lanchester_unbalance", "lanchester_phase"}
+    assert optimum <= best["peak_dynamic_mount_displacement"] <= 1.05 * optimum
+    assert optimum < 0.5 * results["unbalanced"]["peak_dynamic_mount_displacement"]
+    assert "preset inline-four" in printed and "design space lanchester" in printed
+    assert "| Run | U1 [g m] | U2 [g m] | ψ1 | ψ2 |" in (out / "table2.md").read_text()
+    assert "second-order shafts move order 2 only" in printed
