@@ -207,3 +207,27 @@ def test_an_aca_run_saved_mid_polish_continues_bit_for_bit():
 def test_polish_options_are_validated(kwargs, name):
     with pytest.raises(ValueError, match=rf"ACAOptions\.{name} = "):
         ACAOptions(**kwargs)
+
+
+def test_an_optimum_at_the_lower_corner_is_reached():
+    """"No balancer" as the optimum: D depends on the discs' resultant and moment only and is
+    lowest at zero, so from a nearly cancelling heavy design the polls along random directions
+    creep (1e-5 to 4e-4 above the optimum after 300 evaluations, seeds 0-4, measured without the
+    corner poll); the poll towards the lower corner (every mass 0) reaches it exactly."""
+    stations = np.array([0.18, 0.06, -0.06, -0.18])
+
+    def f(x):
+        w = x[:4] * np.exp(1j * np.radians(x[4:]))
+        return float(np.sqrt(1.0 + abs(w.sum()) ** 2 + 25.0 * abs((stations * w).sum()) ** 2))
+
+    lower, upper = np.zeros(8), np.r_[np.ones(4), np.full(4, 360.0)]
+    periodic = np.r_[[False] * 4, [True] * 4]
+    x0 = np.r_[[0.46, 0.51, 0.58, 0.49], [10.0, 185.0, 190.0, 5.0]]
+    for seed in range(3):
+        search = PatternSearch(lower, upper, periodic, x0, f(x0), 300, rng=np.random.default_rng(seed))
+        while not search.stop():
+            X = search.ask()
+            assert len(X) <= 2 * 8 + 1
+            search.tell(X, [f(x) for x in X])
+        x, value = search.best
+        assert value == 1.0 and np.all(x[:4] == 0.0)

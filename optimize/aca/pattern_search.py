@@ -9,7 +9,12 @@ maxima over time and mounts (non-smooth), where a search along the coordinate ax
 a kink whose descent directions lie between the axes. So each poll uses the 2d directions
 ``±Q``, Q a random orthonormal basis drawn anew for every poll (as OrthoMADS does, Abramson et
 al. 2009), in coordinates scaled to each variable's range: the best poll point that improves is
-taken and the step doubled (up to ``MAX_STEP``), else the step is halved. The search stops when
+taken and the step doubled (up to ``MAX_STEP``), else the step is halved. Each poll also tries
+one step towards the lower corner of the box in the bounded variables (``_toward``): the
+bounded variables of the design spaces are magnitudes (disc masses, shaft unbalances) whose
+lower bound is "none", the unbalanced design, and an optimum there is then reached as fast as
+an interior one (one more evaluation per poll; the lower corner only, since the upper one is
+"every disc at its heaviest", never an optimum worth a poll). The search stops when
 its evaluation budget is spent or the step falls below ``min_step``.
 
 Every random number comes from the generator given at construction, drawn in :meth:`ask`.
@@ -71,7 +76,9 @@ class PatternSearch:
         return {}
 
     def ask(self) -> np.ndarray:
-        """The poll points around the current design, (k, d) with k <= 2d and within the budget."""
+        """The poll points around the current design, (k, d) with k <= 2d + 1 and within the
+        budget: the 2d rotated directions, then one towards the box's lower corner in the
+        bounded variables."""
         if self._pending is not None:
             raise RuntimeError("ask() called twice without tell(): ask and tell must alternate")
         if self.stop():
@@ -81,9 +88,32 @@ class PatternSearch:
         X = self.x + offsets
         X = wrap_periodic(np.where(self.periodic, X, np.clip(X, self.lower, self.upper)),
                           self.lower, self.upper, self.periodic)
+        toward = self._toward(self.lower)
+        if toward is not None and not np.all(np.isclose(X, toward, rtol=0.0, atol=1e-12), axis=1).any():
+            X = np.vstack([X, toward])
         X = X[np.not_equal(X, self.x).any(axis=1)]  # a step clipped back onto x tells nothing new
         self._pending = X[: self.budget - self.nfev]
         return self._pending.copy()
+
+    def _toward(self, vertex: np.ndarray) -> np.ndarray | None:
+        """A poll point a step towards ``vertex`` (the box's lower corner) in the bounded
+        (non-periodic) variables, as far as the poll step allows (its largest move, in units of
+        each variable's range, is the step; it lands on the corner when that is nearer).
+
+        Random directions clipped at the bounds poll a face of the box poorly, and an optimum
+        on the bounds ("no balancer": every magnitude at its lower bound 0) is then approached
+        slowly. For the balancer designs the step to the lower corner scales every magnitude
+        down at fixed angles, along which the forcing coefficients move linearly to those of no
+        balancer: by convexity the objective along it is at most the chord, so when no balancer
+        is the optimum, that step descends."""
+        bounded = ~self.periodic
+        if not bounded.any():
+            return None
+        move = np.where(bounded, vertex - self.x, 0.0)
+        reach = float(np.max(np.abs(move[bounded]) / self.span[bounded]))
+        if reach == 0.0:
+            return None
+        return self.x + min(1.0, self.step / reach) * move
 
     def tell(self, X: np.ndarray, values: Sequence[float]) -> None:
         """The values of the points of the last ask (NaN = failed)."""
