@@ -143,8 +143,8 @@ def design_annotations() -> ET.Element:
     """VendorAnnotations with the design space: each design variable's bounds and whether it is
     periodic (a lead angle lives on [0, 360) deg), in the optimiser's order.
 
-    ``DesignVariables`` is the default design space (the paper's eight crank balancer variables);
-    ``DesignGroups`` lists every group a design space can be made of (``--design-space``)."""
+    ``DesignVariables`` lists the default design space (the paper's eight crank balancer
+    variables); its ``DesignGroups`` every group a design space can be made of (``--design-space``)."""
     from fmu_src import parameters
 
     def variable(parent: ET.Element, spec) -> None:
@@ -160,7 +160,8 @@ def design_annotations() -> ET.Element:
     for group in parameters.DEFAULT_DESIGN_GROUPS:
         for name in parameters.DESIGN_GROUPS[group]:
             variable(design, parameters.SPECS[name])
-    groups = ET.SubElement(tool, "DesignGroups", default=",".join(parameters.DEFAULT_DESIGN_GROUPS))
+    # inside DesignVariables: the FMI schema allows one element per Tool
+    groups = ET.SubElement(design, "DesignGroups", default=",".join(parameters.DEFAULT_DESIGN_GROUPS))
     for group, names in parameters.DESIGN_GROUPS.items():
         element = ET.SubElement(groups, "Group", name=group)
         for name in names:

@@ -131,7 +131,7 @@ def read_design_space(path: str | Path, variables: dict[str, Variable],
     if groups is None:
         entries = root.findall(f"{tool}/DesignVariables/Variable")
     else:
-        declared = {g.get("name"): g for g in root.findall(f"{tool}/DesignGroups/Group")}
+        declared = {g.get("name"): g for g in root.findall(f"{tool}/DesignVariables/DesignGroups/Group")}
         unknown = [g for g in groups if g not in declared]
         if unknown or not groups or len(set(groups)) != len(groups):
             raise FMUError(f"design space {','.join(groups)!r}: the FMU declares the groups "
@@ -148,7 +148,8 @@ def design_groups(path: str | Path) -> tuple[str, ...]:
     """The design-space groups the FMU declares (empty for an FMU built before groups)."""
     with zipfile.ZipFile(path) as archive:
         root = ET.fromstring(archive.read("modelDescription.xml"))
-    return tuple(g.get("name") for g in root.findall(f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignGroups/Group"))
+    return tuple(g.get("name") for g in root.findall(
+        f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignVariables/DesignGroups/Group"))
 
 
 @dataclass
