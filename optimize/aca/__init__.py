@@ -44,6 +44,7 @@ are importable from ``optimize.aca`` itself.
 """
 from __future__ import annotations
 
+from .interface import AskTellOptimizer
 from .operators import (
                         crossover_replace,
                         initial_population,
@@ -56,11 +57,13 @@ from .operators import (
                         wrap_periodic,
 )
 from .optimizer import AntColonyOptimizer
-from .options import ACAOptions
+from .options import PAPER_CHOICE, ACAOptions
 from .pattern_search import PatternSearch
 from .state import STATE_VERSION
 
 __all__ = [
+    "PAPER_CHOICE",
+    "AskTellOptimizer",
     "ACAOptions",
     "AntColonyOptimizer",
     "PatternSearch",

@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import sys
 
+from ..parameters import rows, with_preset
 from .common import UsageError, add_preset_option, preset_values, report_errors
 
 
@@ -18,44 +19,13 @@ def register(parser, command: str) -> None:
     parser.set_defaults(func=lambda args: report_errors("parameters", run, args))
 
 
-def rows() -> list[dict]:
-    """One record per parameter, then the input omega."""
-    from fmu_src import parameters, simulation
-
-    out = []
-    for spec in parameters.PARAMETERS:
-        out.append(
-            {
-                "name": spec.name,
-                "kind": {float: "Real", bool: "Boolean", str: "String", int: "Integer"}[spec.kind],
-                "unit": spec.unit,
-                "default": spec.default,
-                "allowed": spec.allowed_text(),
-                "tunable": spec.tunable,
-                "design_variable": spec.design,
-                "description": spec.description,
-            }
-        )
-    unit, description = simulation.OMEGA_INPUT
-    out.append({"name": "omega", "kind": "Real (input)", "unit": unit, "default": parameters.OMEGA_START,
-                "allowed": "a finite engine speed >= 0 rad/s (0 = engine stopped)", "tunable": True,
-                "design_variable": False, "description": description + "; --set omega=W sets its start value"})
-    return out
-
-
 def run(args) -> int:
     records = rows()
-    preset = preset_values(args.preset)
     if args.preset is not None:
-        known = {r["name"] for r in records}
-        for record in records:
-            if record["name"] in preset:
-                record["default"] = preset[record["name"]]
-                record["preset"] = args.preset
-        records = records if args.names else [r for r in records if r["name"] in preset]
-        unknown = sorted(set(preset) - known)
-        if unknown:
-            raise UsageError(f"--preset {args.preset} sets {', '.join(unknown)}, which this model does not have")
+        try:
+            records = with_preset(records, args.preset, preset_values(args.preset), keep_all=bool(args.names))
+        except ValueError as error:
+            raise UsageError(str(error)) from None
     if args.names:
         known = {r["name"]: r for r in records}
         unknown = [n for n in args.names if n not in known]
