@@ -16,7 +16,6 @@ import threading
 import uuid
 from pathlib import Path
 
-from ..fmu.description import ModelInterface
 from .backend import Future, MapBackend, run_task
 from .local import EvaluationSettings, design_evaluator
 from .objective import DesignEvaluator
@@ -89,7 +88,7 @@ class DaskEvaluator(MapBackend):
             from distributed import Client
         except ImportError:
             raise RuntimeError("--scheduler needs dask: pip install 'engine-mount-aca[dask]'") from None
-        interface = settings.interface or ModelInterface.read(settings.fmu)
+        interface = settings.model_interface()
         self.settings = dataclasses.replace(settings, interface=interface)
         self.points = len(settings.points)
         self.peak_names = interface.peak_outputs()

@@ -64,10 +64,14 @@ class EvaluationSettings:
     def points(self) -> tuple[OperatingPoint, ...]:
         return operating_points(self.speeds, self.horizons, self.horizon)
 
+    def model_interface(self) -> ModelInterface:
+        """The model description handed down, else the FMU's, read with this design space."""
+        return self.interface or ModelInterface.read(self.fmu, self.design_space)
+
 
 def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
     """One FMU driver, set up once, for every design and speed of these settings."""
-    interface = settings.interface or ModelInterface.read(settings.fmu, settings.design_space)
+    interface = settings.model_interface()
     driver = FMUDriver(settings.fmu, settings.fixed, instance_name=instance_name,
                        unzip_directory=settings.unzip_directory, interface=interface)
     return DesignEvaluator(driver, settings.points, settings.objective)
@@ -167,7 +171,7 @@ class _LocalBackend(MapBackend):
         self.workers = workers
         self._directory = tempfile.mkdtemp(prefix="engine_mount_fmu_")
         try:
-            interface = settings.interface or ModelInterface.read(settings.fmu)
+            interface = settings.model_interface()
             fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
         except BaseException:
             shutil.rmtree(self._directory, ignore_errors=True)
