@@ -11,12 +11,14 @@ from ..io import file_sha256
 from ..study import PAPER_CROSSOVER, PAPER_MUTATION, Study, StudyError
 from .common import (
     UsageError,
+    add_design_space_option,
     add_fmu_option,
     add_objective_options,
     add_out_options,
     add_progress_option,
     add_set_option,
     add_workers_option,
+    design_space_groups,
     fixed_parameters,
     non_negative_int,
     objective_of,
@@ -50,6 +52,7 @@ def register(parser, command: str) -> None:
                     resume="continue the study saved in DIR with the settings of its checkpoint (--fmu, --workers, "
                            "--scheduler and --no-progress may be given; a setting only with the study's value)")
     add_set_option(parser, " (--set omega=W: the single start speed)")
+    add_design_space_option(parser)
     parser.add_argument("--horizon", type=float, default=None,
                         help="simulated time per evaluation [s] (default one 720 deg cycle at each speed)")
     parser.add_argument("--scheduler", type=scheduler_address, default=None, metavar="tcp://HOST:PORT",
@@ -105,9 +108,10 @@ def new_config(args, interface, sha256: str):
     grid = ([(args.crossover, args.mutation)] if args.command == "run"
             else [(c, m) for c in args.crossover for m in args.mutation])
     return workflow.study_config(
-        interface, sha256, fixed=fixed_parameters(interface, args.fixed),
+        interface, sha256, fixed=fixed_parameters(interface, args.fixed, preset=args.preset),
         objective=objective_of(interface, args.objective), omega=args.omega, horizon=args.horizon,
-        iterations=args.iterations, runs=args.runs, seed=args.seed, grid=grid, polish=args.polish)
+        iterations=args.iterations, runs=args.runs, seed=args.seed, grid=grid, polish=args.polish,
+        preset=args.preset or "", design_space_groups=design_space_groups(args.design_space) or ())
 
 
 # what may accompany --resume whatever its value: where and how to evaluate, not what (the results
@@ -136,6 +140,8 @@ def resume_conflicts(args, config, interface, sha256: str) -> dict[str, str]:
         "omega": (list(asked.speeds), list(config.speeds)),
         "horizon": (sorted(set(asked.horizons)), sorted(set(config.horizons))),
         "fixed": (asked.fixed, {k: config.fixed.get(k) for k in asked.fixed}),
+        "preset": (asked.preset, config.preset),
+        "design_space": (list(asked.design_space_groups), list(config.design_space_groups)),
     }
     conflicts = {}
     for dest in given:
@@ -152,7 +158,7 @@ def resume_conflicts(args, config, interface, sha256: str) -> dict[str, str]:
 def optimise(args) -> int:
     started = time.perf_counter()
     fmu = resolve_fmu(args.fmu)
-    interface = read_interface(fmu)
+    interface = read_interface(fmu, args.design_space)
     try:
         if args.resume is not None:
             with resume_directory(args.resume) as out:

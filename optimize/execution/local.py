@@ -57,17 +57,23 @@ class EvaluationSettings:
     objective: str = DEFAULT_OBJECTIVE      # the peak output minimised (worst case over the speeds)
     speeds: tuple[float, ...] = ()          # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()        # simulated time at each speed [s]; () = horizon at each
+    design_space: tuple[str, ...] | None = None  # the design-space groups (None: the FMU's default)
     interface: ModelInterface | None = None  # the FMU's model description, read once and handed down
 
     @property
     def points(self) -> tuple[OperatingPoint, ...]:
         return operating_points(self.speeds, self.horizons, self.horizon)
 
+    def model_interface(self) -> ModelInterface:
+        """The model description handed down, else the FMU's, read with this design space."""
+        return self.interface or ModelInterface.read(self.fmu, self.design_space)
+
 
 def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
     """One FMU driver, set up once, for every design and speed of these settings."""
+    interface = settings.model_interface()
     driver = FMUDriver(settings.fmu, settings.fixed, instance_name=instance_name,
-                       unzip_directory=settings.unzip_directory, interface=settings.interface)
+                       unzip_directory=settings.unzip_directory, interface=interface)
     return DesignEvaluator(driver, settings.points, settings.objective)
 
 
@@ -166,7 +172,7 @@ class _LocalBackend(MapBackend):
         self.workers = workers
         self._directory = extraction_directory()
         try:
-            interface = settings.interface or ModelInterface.read(settings.fmu)
+            interface = settings.model_interface()
             fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
         except BaseException:
             remove_extraction(self._directory)
