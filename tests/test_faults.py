@@ -145,12 +145,12 @@ def test_sigterm_is_one_line_status_143_and_leaves_nothing(fmu_path, tmp_path, w
 
 
 @linux_only
-@pytest.mark.parametrize("delay", [0.3, 1.0])
+@pytest.mark.parametrize("delay", [0.05, 0.25])
 def test_ctrl_c_during_start_up_is_one_line_and_status_130(fmu_path, tmp_path, delay):
     out = tmp_path / "study"
     process, temporary = start(fmu_path, tmp_path, "study", "--fmu", str(fmu_path), "--out", str(out), *QUICK)
     try:
-        time.sleep(delay)  # numpy, scipy and fmpy are still being imported
+        time.sleep(delay)  # still starting: imports, the FMU, the unbalanced engine (no checkpoint yet)
         os.killpg(process.pid, signal.SIGINT)
         _, err = process.communicate(timeout=60)
     finally:
