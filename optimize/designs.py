@@ -21,6 +21,8 @@ from .fmu.description import LITERAL_OBJECTIVE, DesignSpace
 # Run 1 of the paper's Table 2 (its best combination, crossover 0.6 and mutation 0.05):
 # masses 0.50, 0.39, 0.42, 0.40 kg, lead angles 171, 176, 179, 172 deg (docs/optimization.md).
 PAPER_TABLE2_RUN1 = (0.50, 0.39, 0.42, 0.40, 171.0, 176.0, 179.0, 172.0)
+PAPER_DESIGN_NAMES = tuple(f"balancer_mass_{j}" for j in range(1, 5)) + tuple(
+    f"balancer_lead_angle_{j}" for j in range(1, 5))  # the variables PAPER_TABLE2_RUN1 gives, in order
 # Settings of a study that describe how it evaluated a design, not the engine: the speed views
 # define their own (each speed in steady state, one cycle).
 EVALUATION_SETTINGS = ("omega", "start_in_steady_state", "settle_time")
@@ -41,6 +43,7 @@ class StudyDesign:
     mutation: float
     run: int
     fixed_parameters: dict[str, Any]   # the study's --set values
+    status: str = "complete"           # the study's status when it was read ("running": its best so far)
 
     def engine_parameters(self, convert: Callable[[str, Any], Any] | None = None) -> dict[str, Any]:
         """The study's fixed parameters without its evaluation settings (EVALUATION_SETTINGS),
@@ -109,8 +112,9 @@ def best_design(results: Mapping[str, Any], space: DesignSpace, source: str = "r
     except ValueError as error:
         raise DesignError(f"{source}: the best run's record: {error}") from None
     fixed = (results.get("settings") or {}).get("fixed_parameters") or {}
-    return StudyDesign(tuple(design), objective, value,
-                       float(best["crossover"]), float(best["mutation"]), int(run.get("run", 0)), dict(fixed))
+    status = results.get("status", "complete")
+    return StudyDesign(tuple(design), objective, value, float(best["crossover"]), float(best["mutation"]),
+                       int(run.get("run", 0)), dict(fixed), status if isinstance(status, str) else repr(status))
 
 
 def load_best_design(directory: str | Path, space: DesignSpace) -> StudyDesign:
@@ -124,4 +128,10 @@ def load_best_design(directory: str | Path, space: DesignSpace) -> StudyDesign:
         raise DesignError(f"{str(path)!r} is not valid JSON: {error}") from None
     if not isinstance(results, Mapping):
         raise DesignError(f"{str(path)!r} is not a results.json of a study")
-    return best_design(results, space, str(path))
+    try:
+        return best_design(results, space, str(path))
+    except DesignError:
+        raise
+    except (AttributeError, KeyError, TypeError, ValueError) as error:  # valid JSON, wrong shape
+        raise DesignError(f"{str(path)!r} is not a results.json of this tool: a field has the wrong type "
+                          f"({error.__class__.__name__}: {error})") from None

@@ -21,10 +21,11 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import orders, report
-from .designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
+from .designs import EVALUATION_SETTINGS, PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
 from .io import atomic_write_json, file_sha256
@@ -68,15 +69,18 @@ def speeds_for(omega: Sequence[float] | None, horizon: float | None, fixed: dict
 
 def study_config(interface: ModelInterface, sha256: str, *, fixed: dict, objective: str,
                  omega: Sequence[float] | None, horizon: float | None, iterations: int, runs: int, seed: int,
-                 grid: Sequence[tuple[float, float]], polish: int) -> StudyConfig:
+                 grid: Sequence[tuple[float, float]], polish: int, preset: str = "",
+                 design_space_groups: Sequence[str] = ()) -> StudyConfig:
     """A new study's settings: ``fixed`` parameters already checked against the FMU, the speeds
     of ``omega`` (or the single start speed), the (crossover, mutation) ``grid``, ``polish``
-    evaluations of the pattern search after each run (0: the paper's ACA alone)."""
+    evaluations of the pattern search after each run (0: the paper's ACA alone), the ``preset``
+    that ``fixed`` started from and the ``design_space_groups`` of ``interface``'s design space."""
     omegas, horizons = speeds_for(omega, horizon, fixed, interface)
     units = {name: interface.variables[name].unit for name in interface.peak_outputs()}
     aca = {"polish_evaluations": polish} if polish else {}
     return StudyConfig(sha256, interface.design, horizons[0], iterations, runs, seed, tuple(grid), fixed, aca=aca,
-                       objective=objective, speeds=omegas, horizons=horizons, units=units)
+                       objective=objective, speeds=omegas, horizons=horizons, units=units, preset=preset,
+                       design_space_groups=tuple(design_space_groups))
 
 
 def resume(fmu: Path, out: Path) -> Study:
@@ -109,7 +113,7 @@ def certified_optimum(study: Study, evaluator) -> dict:
     """The certified global optimum of the study's objective (optimize.reduced), checked against
     the FMU: its design, evaluated by the FMU, must give D*. An FMU that is not this
     installation's model gives a record saying so instead."""
-    from .reduced import reduced_problem, solve_reference
+    from .reduced import groups_of, reduced_problem, solve_reference
 
     config = study.config
     try:
@@ -117,7 +121,7 @@ def certified_optimum(study: Study, evaluator) -> dict:
         with threadpool_limits(limits=1, user_api="blas"):
             problem = reduced_problem({k: v for k, v in config.fixed.items() if k != SPEED_INPUT},
                                       list(config.horizons_s), objective=config.objective,
-                                      speeds=list(config.speeds) or None)
+                                      speeds=list(config.speeds) or None, groups=groups_of(config.design.names))
             reference = solve_reference(problem, starts=REFERENCE_STARTS, grid=False)
     except (ValueError, RuntimeError) as error:
         return {"value": None, "note": f"not computed: {error}"}
@@ -134,11 +138,16 @@ def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
     """The engine orders of the unbalanced engine, the paper's Table 2 design and the study's best
     design over the steady cycle at each speed of the study (optimize.orders)."""
     best = report.chosen_run(results)["best"]
-    designs = {"unbalanced": config.design.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1,
-               "optimum": config.design.from_record(best)}
+    space = config.design
+    designs = {"unbalanced": space.unbalanced}
+    if set(PAPER_DESIGN_NAMES) <= set(space.names):  # the paper's design, no shafts
+        paper = dict(zip(PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1))
+        designs[orders.PAPER_LABEL] = np.array([paper.get(n, u) for n, u in zip(space.names, space.unbalanced)])
+    designs["optimum"] = space.from_record(best)
     fixed = {k: v for k, v in config.fixed.items() if k not in EVALUATION_SETTINGS}
     try:
-        return [orders.order_analysis(fmu, fixed, omega, designs) for omega in config.speeds]
+        return [orders.order_analysis(fmu, fixed, omega, designs, design_space=config.design_space_groups or None)
+                for omega in config.speeds]
     except orders.OrderAnalysisError as error:
         return [{"note": f"not computed: {error}"}]
 
@@ -171,7 +180,8 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
     started = time.perf_counter() if started is None else started
     config = study.config if study is not None else config
     settings = EvaluationSettings(str(fmu), config.horizon, dict(config.fixed), objective=config.objective,
-                                  speeds=config.speeds, horizons=config.horizons, interface=interface)
+                                  speeds=config.speeds, horizons=config.horizons, interface=interface,
+                                  design_space=config.design_space_groups or None)
     with open_backend(settings, workers, scheduler) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]

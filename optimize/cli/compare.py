@@ -10,6 +10,7 @@ from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_
 from ..study import StudyError
 from .common import (
     UsageError,
+    add_design_space_option,
     add_fmu_option,
     add_objective_options,
     add_out_options,
@@ -17,12 +18,14 @@ from .common import (
     add_set_option,
     add_workers_option,
     fixed_parameters,
+    non_negative_int,
     objective_of,
     output_directory,
     positive_int,
     read_interface,
     report_errors,
     resolve_fmu,
+    significance_level,
 )
 
 
@@ -32,7 +35,8 @@ def register(parser, command: str) -> None:
             "--study", type=Path, required=True, help="directory of a complete study (its results.json)"
         )
         add_out_options(parser, "significance.json, significance.md")
-        parser.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+        parser.add_argument("--alpha", type=significance_level, default=0.05,
+                            help="significance level, in (0, 1) (default 0.05)")
         parser.set_defaults(func=lambda args: report_errors("significance", run_significance, args))
         return
     add_fmu_option(parser)
@@ -42,11 +46,13 @@ def register(parser, command: str) -> None:
                         help="evaluation budgets (default 200 500 1000 5000)")
     parser.add_argument("--seeds", type=positive_int, default=compare.DEFAULT_SEEDS,
                         help=f"seeds per optimiser and budget (default {compare.DEFAULT_SEEDS})")
-    parser.add_argument("--seed", type=int, default=0, help="first seed; seeds are SEED .. SEED+SEEDS-1 (default 0)")
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="first seed >= 0; seeds are SEED .. SEED+SEEDS-1 (default 0)")
     parser.add_argument("--optimizers", nargs="+", choices=compare.OPTIMIZERS, default=list(compare.OPTIMIZERS),
                         help="which optimisers (default all)")
     add_workers_option(parser)
     add_set_option(parser, " (--set omega=W: the single start speed)")
+    add_design_space_option(parser)
     parser.add_argument("--reference-starts", type=positive_int, default=50,
                         help="independent local solves for D* (default 50)")
     add_progress_option(parser)
@@ -55,8 +61,8 @@ def register(parser, command: str) -> None:
 
 def run_compare(args) -> int:
     fmu = resolve_fmu(args.fmu)
-    interface = read_interface(fmu)
-    fixed = fixed_parameters(interface, args.fixed)
+    interface = read_interface(fmu, args.design_space)
+    fixed = fixed_parameters(interface, args.fixed, preset=args.preset)
     objective = objective_of(interface, args.objective)
     try:
         speeds, horizons = workflow.speeds_for(args.omega, None, fixed, interface)
@@ -107,13 +113,20 @@ def run_significance(args) -> int:
         results = read_json(args.study / "results.json")
     except (OSError, ValueError) as error:
         raise UsageError(f"--study {str(args.study)!r}: cannot read results.json: {error}") from None
-    if results.get("status") != "complete":
-        raise UsageError(f"--study {str(args.study)!r}: the study is not complete (continue it with --resume)")
+    try:  # checked before D* is solved for: a study the tests cannot use is refused at once
+        compare.significance_samples(results)
+    except compare.SignificanceError as error:
+        raise UsageError(f"--study {str(args.study)!r}: {error}") from None
     settings = results["settings"]
-    fixed = dict(settings.get("fixed_parameters") or {})
-    problem = reduced_problem({k: v for k, v in fixed.items() if k != "omega"}, settings.get("horizons_s"),
-                              objective=compare.study_objective(results),
-                              speeds=settings.get("speeds_rad_s") or None)
+    try:
+        str(settings["units"][compare.study_objective(results)]), int(settings["iterations"])  # the report shows them
+        fixed = dict(settings.get("fixed_parameters") or {})
+        problem = reduced_problem({k: v for k, v in fixed.items() if k != "omega"}, settings.get("horizons_s"),
+                                  objective=compare.study_objective(results),
+                                  speeds=settings.get("speeds_rad_s") or None)
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise UsageError(f"--study {str(args.study)!r}: its settings do not describe a study of this tool "
+                         f"({error})") from None
     d_star = solve_reference(problem, starts=20, grid=False).value
     record = compare.significance(results, args.alpha, d_star)
     record["study"] = str(args.study)

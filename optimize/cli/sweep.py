@@ -53,8 +53,8 @@ def run(args) -> int:
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
     space = interface.design
-    study, fixed = study_design(args.design, interface)
-    fixed.update(fixed_parameters(interface, args.fixed, RESERVED))
+    study, fixed = study_design(args.design, interface, "sweep")
+    fixed.update(fixed_parameters(interface, args.fixed, RESERVED, preset=args.preset))
     designs = {"unbalanced": space.unbalanced}
     if study is not None:
         designs["design"] = study.design

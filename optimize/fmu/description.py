@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import xml.etree.ElementTree as ET
 import zipfile
 from dataclasses import dataclass, field
@@ -26,6 +27,29 @@ DEFAULT_OBJECTIVE = "peak_dynamic_mount_displacement"  # the vibration amplitude
 LITERAL_OBJECTIVE = "peak_mount_displacement"          # the paper's objective (mostly static sag)
 SPEED_INPUT = "omega"
 CYCLE_ANGLE = 4.0 * math.pi             # one four-stroke engine cycle of the crank [rad]
+
+
+# What a number on the command line may look like (also as a --set value): Python's float() and int() also take "1_000",
+# " 7 " and non-ASCII digits, which a typo ("0_0_7" for 0.007) turns into a valid, wrong value.
+DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?|[+-]?(inf|infinity|nan)", re.IGNORECASE)
+INTEGER = re.compile(r"[+-]?\d+")
+
+
+def strict_float(text: str) -> float:
+    """``text`` as a float if it is written as a plain decimal number; ValueError otherwise."""
+    if not isinstance(text, str) or not DECIMAL.fullmatch(text.strip()) or not text.strip().isascii():
+        raise ValueError(f"{text!r} is not a number")
+    return float(text)
+
+
+def strict_int(text: str) -> int:
+    """``text`` as an int if it is written as plain ASCII digits; ValueError otherwise."""
+    if not isinstance(text, str) or not INTEGER.fullmatch(text.strip()) or not text.strip().isascii():
+        raise ValueError(f"{text!r} is not an integer")
+    return int(text)
+
+
+INT32 = (-(2**31), 2**31 - 1)           # an FMI 2.0 Integer is a 32-bit signed int (fmi2Integer)
 
 
 def cycle_duration(omega: float) -> float:
@@ -112,30 +136,50 @@ def _number(text: str | None) -> float | None:
     return None if text is None else float(text)
 
 
-def read_design_space(path: str | Path, variables: dict[str, Variable]) -> DesignSpace:
-    """The design space the build wrote into the model description's VendorAnnotations."""
+def _variable_entry(path, entry, variables) -> tuple[str, float | None, float | None, bool, float]:
+    name = entry.get("name")
+    variable = variables.get(name)
+    if variable is None or variable.type != "Real" or variable.causality != "parameter":
+        raise FMUError(f"{str(path)!r}: design variable {name!r} is not a Real parameter of the FMU")
+    return (name, _number(entry.get("lower")), _number(entry.get("upper")), entry.get("periodic") == "true",
+            float(variable.start))
+
+
+def read_design_space(path: str | Path, variables: dict[str, Variable],
+                      groups: tuple[str, ...] | None = None) -> DesignSpace:
+    """The design space the build wrote into the model description's VendorAnnotations: the
+    default one (``DesignVariables``), or the union of the named ``groups`` (``DesignGroups``),
+    in the order the FMU lists the groups."""
     try:
         with zipfile.ZipFile(path) as archive:
             root = ET.fromstring(archive.read("modelDescription.xml"))
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as error:
         raise FMUError(f"{str(path)!r}: cannot read modelDescription.xml ({error})") from None
-    entries = (root.findall(f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignVariables/Variable")
-               or root.findall(f"Annotations/Annotation[@type='{TOOL_NAME}']/DesignVariables/Variable"))  # FMI 3.0
+    tool = f"VendorAnnotations/Tool[@name='{TOOL_NAME}']"
+    if root.find(tool) is None:  # FMI 3.0 keeps the tool's annotations under Annotations
+        tool = f"Annotations/Annotation[@type='{TOOL_NAME}']"
+    if groups is None:
+        entries = root.findall(f"{tool}/DesignVariables/Variable")
+    else:
+        declared = {g.get("name"): g for g in root.findall(f"{tool}/DesignVariables/DesignGroups/Group")}
+        unknown = [g for g in groups if g not in declared]
+        if unknown or not groups or len(set(groups)) != len(groups):
+            raise FMUError(f"design space {','.join(groups)!r}: the FMU declares the groups "
+                           f"{', '.join(declared) or '(none)'}; name each at most once, comma-separated")
+        entries = [entry for name, group in declared.items() if name in groups for entry in group.findall("Variable")]
     if not entries:
         raise FMUError(f"{str(path)!r} declares no design variables (VendorAnnotations of {TOOL_NAME!r}); "
                        "build it with this version of engine-mount-aca")
-    names, lower, upper, periodic, start = [], [], [], [], []
-    for entry in entries:
-        name = entry.get("name")
-        variable = variables.get(name)
-        if variable is None or variable.type != "Real" or variable.causality != "parameter":
-            raise FMUError(f"{str(path)!r}: design variable {name!r} is not a Real parameter of the FMU")
-        names.append(name)
-        lower.append(_number(entry.get("lower")))
-        upper.append(_number(entry.get("upper")))
-        periodic.append(entry.get("periodic") == "true")
-        start.append(float(variable.start))
+    names, lower, upper, periodic, start = zip(*(_variable_entry(path, e, variables) for e in entries))
     return DesignSpace(tuple(names), np.array(lower), np.array(upper), np.array(periodic), np.array(start))
+
+
+def design_groups(path: str | Path) -> tuple[str, ...]:
+    """The design-space groups the FMU declares (empty for an FMU built before groups)."""
+    with zipfile.ZipFile(path) as archive:
+        root = ET.fromstring(archive.read("modelDescription.xml"))
+    return tuple(g.get("name") for g in root.findall(
+        f"VendorAnnotations/Tool[@name='{TOOL_NAME}']/DesignVariables/DesignGroups/Group"))
 
 
 @dataclass
@@ -153,7 +197,9 @@ class ModelInterface:
     fmi_version: str = "2.0"
 
     @classmethod
-    def read(cls, path: str | Path) -> ModelInterface:
+    def read(cls, path: str | Path, design_space: tuple[str, ...] | None = None) -> ModelInterface:
+        """The FMU at ``path``, with the default design space or the union of the groups
+        ``design_space`` (names from the FMU's DesignGroups annotation)."""
         path = Path(path)
         if not path.is_file():
             raise FMUError(f"FMU file {str(path)!r} does not exist (build it with `engine-mount build-fmu`)")
@@ -176,7 +222,7 @@ class ModelInterface:
         if SPEED_INPUT not in variables:
             raise FMUError(f"{str(path)!r} lacks the input {SPEED_INPUT!r} of the EngineMount interface")
         experiment = description.defaultExperiment
-        return cls(path, description.guid, identifier, variables, read_design_space(path, variables),
+        return cls(path, description.guid, identifier, variables, read_design_space(path, variables, design_space),
                    float(experiment.startTime or 0.0) if experiment else 0.0,
                    float(experiment.stopTime) if experiment and experiment.stopTime else None,
                    float(experiment.stepSize) if experiment and experiment.stepSize else None,
@@ -222,20 +268,33 @@ class ModelInterface:
             raise ValueError(f"{name!r} is an {variable.causality} of {self.model_identifier} and cannot be set")
         try:
             if variable.type == "Real":
-                return float(value)
+                if isinstance(value, bool):
+                    raise TypeError
+                return strict_float(value) if isinstance(value, str) else float(value)
             if variable.type == "Boolean":
-                if isinstance(value, str):
-                    lowered = value.strip().lower()
-                    if lowered in ("true", "1", "yes", "on"):
-                        return True
-                    if lowered in ("false", "0", "no", "off"):
-                        return False
-                    raise ValueError
-                return bool(value)
+                # FMI's own spelling only (docs/reliability.md): "yes" or "on" would be a guess
+                if isinstance(value, str) and value.strip().lower() in ("true", "false"):
+                    return value.strip().lower() == "true"
+                if isinstance(value, bool):
+                    return value
+                raise ValueError
             if variable.type == "Integer":
-                return int(value)
+                if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                    raise TypeError
+                number = strict_int(value) if isinstance(value, str) else int(value)
+                if not INT32[0] <= number <= INT32[1]:
+                    # fmi2Integer is 32 bits: a larger value would wrap around (2**32 to 0) in the FMU
+                    raise ValueError(f"{name} = {value}: {name} is an FMI Integer, so the value must be in "
+                                     f"[{INT32[0]}, {INT32[1]}]")
+                return number
             return str(value)
-        except (TypeError, ValueError):
+        except ValueError as error:
+            if str(error).startswith(f"{name} = "):
+                raise
+            kinds = {"Real": "a number", "Boolean": "true or false", "Integer": "an integer", "String": "a string"}
+            raise ValueError(f"{name} = {value!r}: {name} is {variable.type}, so the value must be "
+                             f"{kinds.get(variable.type, variable.type)}") from None
+        except (TypeError, OverflowError):
             kinds = {"Real": "a number", "Boolean": "true or false", "Integer": "an integer", "String": "a string"}
             raise ValueError(f"{name} = {value!r}: {name} is {variable.type}, so the value must be "
                              f"{kinds.get(variable.type, variable.type)}") from None
