@@ -102,6 +102,27 @@ def check_finite(array: np.ndarray, values: Mapping[str, Any], what: str) -> Non
         raise non_finite_error(values, what)
 
 
+def _well_conditioned(stiffness: np.ndarray) -> bool:
+    """True when the stiffness matrix, scaled to a unit diagonal (units aside), is far from singular."""
+    diagonal = np.diag(stiffness)
+    if not (np.all(np.isfinite(stiffness)) and np.all(diagonal > 0.0)):
+        return False
+    scaled = stiffness / np.sqrt(np.outer(diagonal, diagonal))
+    eigenvalues = np.linalg.eigvalsh(scaled)
+    return bool(eigenvalues[0] > 0.0 and eigenvalues[-1] / eigenvalues[0] <= MAX_STIFFNESS_CONDITION)
+
+
+def _piston_area(bore: float) -> float:
+    """pi bore^2 / 4 [m^2], refused by name when it is not a finite number (bore beyond ~1e154 m)."""
+    try:
+        area = math.pi * bore**2 / 4.0
+    except OverflowError:
+        area = math.inf
+    if not math.isfinite(area):
+        raise ParameterError("bore", bore, "a finite number > 0 m whose piston area pi bore^2 / 4 is finite", "m")
+    return area
+
+
 def validate(values: Mapping[str, Any]) -> dict[str, Any]:
     """Every per-parameter and cross-parameter rule that does not involve the engine speed."""
     P.check_names(values)
@@ -111,24 +132,25 @@ def validate(values: Mapping[str, Any]) -> dict[str, Any]:
 
 
 class Trajectory:
-    """Grid points of the five forcing columns' response at one speed: the modal states, the
+    """Grid points of the nine forcing columns' response at one speed: the modal states, the
     mount deflections, and the bases of the other peak quantities (:meth:`basis`)."""
 
     keeps_bases = False  # whether the derived bases are kept once computed
 
     def __init__(self, model: EngineMountModel, omega: float, modal: np.ndarray, mount_displacement: np.ndarray):
         self.model, self.omega = model, omega
-        self.modal = modal                            # (modes, 5, n + 1)
-        self.mount_displacement = mount_displacement  # (5, 3, 3, n + 1): column, mount, axis, point
+        self.modal = modal                            # (modes, 9, n + 1)
+        self.mount_displacement = mount_displacement  # (9, 3, 3, n + 1): column, mount, axis, point
         for array in (modal, mount_displacement):
             array.setflags(write=False)
         self._bases: dict[int, np.ndarray] = {0: mount_displacement}
 
     def basis(self, quantity: int) -> np.ndarray:
-        """(5, 3, 3, n + 1) basis of quantity 0 (mount deflection u), 1 (u - u_static) or 2
+        """(9, 3, 3, n + 1) basis of quantity 0 (mount deflection u), 1 (u - u_static) or 2
         (k (u - u_static) + c u', the dynamic force on the chassis): the quantity for a design
-        is the basis contracted with its coefficients (1, a0, b0, a1, b1). Only column 0 (the
-        engine's own forcing) carries the static part, since the balancer forces have zero mean."""
+        is the basis contracted with its nine coefficients (fmu_src.forces.design_coefficients).
+        Only column 0 (the engine's own forcing) carries the static part, since the balancer and
+        shaft forces have zero mean."""
         found = self._bases.get(quantity)
         if found is not None:
             return found
@@ -171,7 +193,7 @@ class Orbit(Trajectory):
 
 
 class Segment(Trajectory):
-    """Response of the five forcing columns over ``n`` grid steps from a modal start state."""
+    """Response of the nine forcing columns over ``n`` grid steps from a modal start state."""
 
     @property
     def end_state(self) -> np.ndarray:
@@ -193,6 +215,15 @@ class EngineMountModel:
             np.array([[v[f"mount_{i}_c{axis}"] for axis in "xyz"] for i in range(1, 4)])
             + loss_factor_damping(stiffness, v["mount_loss_factor"], v["mount_loss_frequency"]))
         condition = self.system.stiffness_condition()
+        if not condition <= MAX_STIFFNESS_CONDITION and _well_conditioned(self.system.stiffness_matrix):
+            # the mounts are fine (their stiffness matrix alone is well conditioned): the mass
+            # weighting broke it, so the mass or the inertias are what is out of proportion
+            raise ParameterError(
+                "engine_mass", v["engine_mass"],
+                "a mass and inertias in proportion to the mounts: the ratio of the highest to the lowest "
+                f"squared natural frequency must be at most {MAX_STIFFNESS_CONDITION:.3g}, found {condition:.3g} "
+                f"(engine_mass = {v['engine_mass']:.4g} kg, engine_Jxx/_Jyy/_Jzz = {v['engine_Jxx']:.4g}, "
+                f"{v['engine_Jyy']:.4g}, {v['engine_Jzz']:.4g} kg m^2)", "kg")
         if not condition <= MAX_STIFFNESS_CONDITION:
             raise ParameterError(
                 "mount_{1..3}_x/_y/_z", condition,
@@ -218,11 +249,13 @@ class EngineMountModel:
             cylinder_z=np.array(_group(v, "cylinder_{}_z", 4)),
             crank_phase=np.radians(_group(v, "crank_phase_{}", 4)),
             firing_angle_deg=np.array(_group(v, "firing_angle_{}", 4)),
-            piston_area=math.pi * v["bore"] ** 2 / 4.0,
+            piston_area=_piston_area(v["bore"]),
             gas_pressure_scale=v["gas_pressure_scale"],
             pressure=self._pressure_source(v),
             balancer_radius=v["balancer_radius"],
-            side_force_model=v["side_force_model"]))
+            side_force_model=v["side_force_model"],
+            cylinder_pressure_scale=np.array(_group(v, "cylinder_pressure_scale_{}", 4)),
+            lanchester_position=np.array([[v[f"lanchester_{j}_{axis}"] for axis in "xyz"] for j in (1, 2)])))
         self.balancer_z = np.array(_group(v, "balancer_{}_z", 4))
         a, b = self.system.state_matrices()
         mass = self.system.mass_diagonal
@@ -279,7 +312,7 @@ class EngineMountModel:
 
     # -- cached responses --------------------------------------------------------------------
     def half_step_forcing(self, theta0: float, omega: float, h: float, n: int, keep: bool = False) -> np.ndarray:
-        """Forcing columns (6, 5, 2n + 1) at the grid points and midpoints of n steps from theta0;
+        """Forcing columns (6, 9, 2n + 1) at the grid points and midpoints of n steps from theta0;
         with ``keep`` (a cycle's, which every mount design at this speed needs again) read-only
         and kept with the excitation, which models differing only in their mounts share."""
         key = (theta0, omega, h, n)
@@ -297,7 +330,7 @@ class EngineMountModel:
         return forcing
 
     def mount_basis(self, z: np.ndarray, velocity: bool = False) -> np.ndarray:
-        """Mount deflections (5, 3, 3, n + 1) of the five columns from a modal trajectory (modes, 5, n + 1),
+        """Mount deflections (9, 3, 3, n + 1) of the nine columns from a modal trajectory (modes, 9, n + 1),
         or their rates with ``velocity``."""
         parts = self._rate_parts if velocity else self._mount_parts
         flat = z.reshape(z.shape[0], -1)

@@ -55,6 +55,8 @@ class StudyConfig:
     horizons: tuple[float, ...] = ()         # simulated time at each speed [s]; () = horizon at each
     units: dict = field(default_factory=dict)  # SI unit of each peak output, from the model description
     constraints: tuple[str, ...] = ()        # --constraint expressions on FMU outputs (optimize.aca.constraints)
+    preset: str = ""                         # the --preset whose values fixed starts from ("" = none)
+    design_space_groups: tuple[str, ...] = ()  # --design-space (() = the FMU's default)
 
     def to_dict(self) -> dict:
         data = asdict(self)
@@ -72,6 +74,7 @@ class StudyConfig:
         data["speeds"] = tuple(float(w) for w in data.get("speeds", ()))
         data["horizons"] = tuple(float(h) for h in data.get("horizons", ()))
         data["constraints"] = tuple(data.get("constraints", ()))
+        data["design_space_groups"] = tuple(data.get("design_space_groups", ()))
         return cls(**data)
 
     @property
@@ -283,6 +286,8 @@ class Study:
                 "fixed_parameters": self.config.fixed,
                 "aca_options": self.config.aca,
                 "design_space": self.config.design.to_dict(),
+                "preset": self.config.preset or None,
+                "design_space_groups": list(self.config.design_space_groups) or None,
                 "units": self.config.units,
                 "fmu_sha256": self.config.fmu_sha256,
             },

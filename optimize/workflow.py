@@ -22,11 +22,12 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import orders, report
 from .aca.constraints import Constraint, constraint_record, parse_constraints
-from .designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
+from .designs import EVALUATION_SETTINGS, PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .execution.objective import operating_points
 from .fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
@@ -74,12 +75,12 @@ def speeds_for(omega: Sequence[float] | None, horizon: float | None, fixed: dict
 def study_config(interface: ModelInterface, sha256: str, *, fixed: dict, objective: str,
                  omega: Sequence[float] | None, horizon: float | None, iterations: int, runs: int, seed: int,
                  grid: Sequence[tuple[float, float]], polish: int, design_space: Sequence[str] = ("crank",),
-                 vary: Sequence[str] = (), constraints: Sequence[str] = ()) -> StudyConfig:
+                 vary: Sequence[str] = (), constraints: Sequence[str] = (), preset: str = "") -> StudyConfig:
     """A new study's settings: ``fixed`` parameters already checked against the FMU, the speeds
     of ``omega`` (or the single start speed), the (crossover, mutation) ``grid``, ``polish``
     evaluations of the pattern search after each run (0: the paper's ACA alone); the
     ``design_space`` groups and ``vary`` ranges (optimize.fmu.design_groups), the ``constraints``
-    on FMU outputs (optimize.aca.constraints)."""
+    on FMU outputs (optimize.aca.constraints), the ``preset`` that ``fixed`` started from."""
     omegas, horizons = speeds_for(omega, horizon, fixed, interface)
     try:
         space = groups_design_space(interface, design_space, vary)
@@ -94,7 +95,8 @@ def study_config(interface: ModelInterface, sha256: str, *, fixed: dict, objecti
     aca = {"polish_evaluations": polish} if polish else {}
     return StudyConfig(sha256, space, horizons[0], iterations, runs, seed, tuple(grid), fixed, aca=aca,
                        objective=objective, speeds=omegas, horizons=horizons, units=units,
-                       constraints=tuple(c.expression for c in parsed))
+                       constraints=tuple(c.expression for c in parsed), preset=preset,
+                       design_space_groups=() if tuple(design_space) == ("crank",) else tuple(design_space))
 
 
 def resume(fmu: Path, out: Path) -> Study:
@@ -123,21 +125,21 @@ def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str 
 
 
 # -- the finishing phase ---------------------------------------------------------------------------
-def certified_optimum(study: Study, evaluator, declared: bool = True) -> dict:
+def certified_optimum(study: Study, evaluator) -> dict:
     """The certified global optimum of the study's objective (optimize.reduced), checked against
     the FMU: its design, evaluated by the FMU, must give D*. An FMU that is not this
     installation's model gives a record saying so instead."""
-    from .reduced import reduced_problem, solve_reference
+    from .reduced import groups_of, reduced_problem, solve_reference
 
     config = study.config
-    if config.constraints or not declared:  # declared: the study varies the FMU's declared design space
-        return {"value": None, "note": "not computed: the certificate covers the balancer discs without constraints"}
+    if config.constraints:
+        return {"value": None, "note": "not computed: the certificate covers balancer designs without constraints"}
     try:
         # one BLAS thread whatever the backend, so that D* is the same bits with any --workers
         with threadpool_limits(limits=1, user_api="blas"):
             problem = reduced_problem({k: v for k, v in config.fixed.items() if k != SPEED_INPUT},
                                       list(config.horizons_s), objective=config.objective,
-                                      speeds=list(config.speeds) or None)
+                                      speeds=list(config.speeds) or None, groups=groups_of(config.design.names))
             reference = solve_reference(problem, starts=REFERENCE_STARTS, grid=False)
     except (ValueError, RuntimeError) as error:
         return {"value": None, "note": f"not computed: {error}"}
@@ -153,14 +155,23 @@ def certified_optimum(study: Study, evaluator, declared: bool = True) -> dict:
 def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
     """The engine orders of the unbalanced engine, the paper's Table 2 design and the study's best
     design over the steady cycle at each speed of the study (optimize.orders)."""
-    if config.design.names != ModelInterface.read(fmu).design.names:
-        return [{"note": "not computed: the order analysis compares balancer designs (the crank design space)"}]
+    from .reduced import groups_of
+
+    try:
+        groups = groups_of(config.design.names)
+    except ValueError:
+        return [{"note": "not computed: the order analysis compares balancer designs (crank, lanchester groups)"}]
     best = report.chosen_run(results)["best"]
-    designs = {"unbalanced": config.design.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1,
-               "optimum": config.design.from_record(best)}
+    space = config.design
+    designs = {"unbalanced": space.unbalanced}
+    if set(PAPER_DESIGN_NAMES) <= set(space.names):  # the paper's design, no shafts
+        paper = dict(zip(PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1))
+        designs[orders.PAPER_LABEL] = np.array([paper.get(n, u) for n, u in zip(space.names, space.unbalanced)])
+    designs["optimum"] = space.from_record(best)
     fixed = {k: v for k, v in config.fixed.items() if k not in EVALUATION_SETTINGS}
     try:
-        return [orders.order_analysis(fmu, fixed, omega, designs) for omega in config.speeds]
+        return [orders.order_analysis(fmu, fixed, omega, designs, design_space=groups)
+                for omega in config.speeds]
     except orders.OrderAnalysisError as error:
         return [{"note": f"not computed: {error}"}]
 
@@ -225,7 +236,7 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
                 if display is not None:
                     display.close()
         if "certified_optimum" not in study.annotations:
-            study.annotations["certified_optimum"] = certified_optimum(study, evaluator, declared)
+            study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
             study.save()
     if config.constraints and "constraints" not in study.annotations:
         best = config.design.from_record(report.chosen_run(study.results())["best"])

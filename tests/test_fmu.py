@@ -141,7 +141,10 @@ def test_interface_names_are_the_contract(fmu_path):
                 + [f"mount_{i}_{a}" for i in (1, 2, 3) for a in "xyz"]
                 + [f"mount_{i}_c{a}" for i in (1, 2, 3) for a in "xyz"]
                 + [f"cylinder_{i}_z" for i in range(1, 5)] + [f"balancer_{j}_z" for j in range(1, 5)]
-                + [f"crank_phase_{i}" for i in range(1, 5)] + [f"firing_angle_{i}" for i in range(1, 5)])
+                + [f"crank_phase_{i}" for i in range(1, 5)] + [f"firing_angle_{i}" for i in range(1, 5)]
+                + [f"lanchester_unbalance_{j}" for j in (1, 2)] + [f"lanchester_phase_{j}" for j in (1, 2)]
+                + [f"lanchester_{j}_{a}" for j in (1, 2) for a in "xyz"]
+                + [f"cylinder_pressure_scale_{i}" for i in range(1, 5)])
     for name in expected:
         assert names[name].get("causality") == "parameter", name
     assert names["omega"].get("causality") == "input" and names["omega"].get("variability") == "continuous"
@@ -149,6 +152,8 @@ def test_interface_names_are_the_contract(fmu_path):
     for name in REAL_OUTPUT_NAMES:
         assert names[name].get("causality") == "output", name
     assert names["balancer_mass_1"].get("variability") == "tunable"
+    assert names["lanchester_unbalance_2"].get("variability") == "tunable"
+    assert names["lanchester_unbalance_1"].find("Real").get("unit") == "kg.m"
     assert names["crank_mass"].get("variability") == "fixed"
     assert names["start_in_steady_state"].find("Boolean").get("start") == "true"
 
@@ -271,8 +276,9 @@ def test_any_communication_step_gives_the_same_trajectory(fmu_path, pattern, ste
 
 
 def test_shortened_last_step_is_one_textbook_rk4_step_off_the_grid(fmu_path):
+    from rk4_reference import model_rhs, textbook_rk4
+
     from fmu_src.model import model_for
-    from fmu_src.reference import model_rhs, textbook_rk4
 
     values = {"start_in_steady_state": False, "balancer_mass_1": 0.4}
     h = P.DEFAULTS["solver_step"]

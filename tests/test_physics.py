@@ -8,12 +8,12 @@ import pytest
 from physics_reference import mount_deflections as ref_mounts
 from physics_reference import peak as ref_peak
 from physics_reference import steady_state_frequency_domain
+from rk4_reference import model_rhs, mount_deflections, peak_norm, textbook_rk4
 from scipy.integrate import solve_ivp
 
 from fmu_src import parameters as P
-from fmu_src.forces import balancer_coefficients
+from fmu_src.forces import N_COLUMNS, balancer_coefficients
 from fmu_src.model import CYCLE_ANGLE, model_for
-from fmu_src.reference import model_rhs, mount_deflections, peak_norm, textbook_rk4
 from fmu_src.rk4 import DenseRK4
 from fmu_src.simulation import Simulation, cycle_duration, peak_mount_displacement, simulate
 
@@ -63,13 +63,14 @@ def test_dense_fallback_equals_modal_recurrence():
     dense = DenseRK4(a, b)
     h = 1e-4
     force = model.half_step_forcing(0.3, OMEGA, h, 400)
-    y0 = np.linspace(-1e-3, 1e-3, 12)[:, None] * np.ones((1, 5))
+    y0 = np.linspace(-1e-3, 1e-3, 12)[:, None] * np.ones((1, N_COLUMNS))
     z_modal = modal.propagate(modal.to_modal(y0).astype(complex), force, h)
     y_dense = dense.propagate(y0, force, h)
     y_modal = np.stack([modal.state(z_modal[..., k]) for k in range(z_modal.shape[-1])], axis=-1)
     assert np.abs(y_modal - y_dense).max() <= 1e-12 * np.abs(y_dense).max()
 
 
+@pytest.mark.slow  # DOP853 at rtol 1e-12 over 0.4 s: far over 2 s
 def test_from_rest_peak_matches_dop853():
     values = {**FROM_REST, **BALANCED}
     n = 4000  # 0.4 s: the start-up transient and its first peaks
@@ -154,6 +155,7 @@ def _error_at_step(h, horizon=0.2, **extra):
     return np.abs(deflections - expected).max() / np.abs(expected).max()
 
 
+@pytest.mark.slow  # two DOP853 references at rtol 1e-13: over 2 s
 def test_rk4_is_fourth_order():
     # Gas force off: the forcing is then a trigonometric polynomial (orders 0-4), so both steps
     # are in the asymptotic range. With the combustion pulse (harmonics up to ~1700 rad/s) the

@@ -31,6 +31,13 @@ def _speeds_text(settings: dict) -> str:
     return f" at {report.speeds_text(speeds)}" if speeds else ""
 
 
+def _coefficients_text(coefficients: dict) -> str:
+    """'(a0, b0, a1, b1) = (0.1 kg, ...)' of a reference's coefficients (any design-space groups)."""
+    names = [name.split("_")[0] for name in coefficients]
+    values = [f"{v:.6f} {'kg m' if name.endswith('_kg_m') else 'kg'}" for name, v in coefficients.items()]
+    return f"({', '.join(names)}) = ({', '.join(values)})"
+
+
 def markdown(results: dict) -> str:
     ref = results["reference"]
     d_star = ref["D_star"]
@@ -92,10 +99,9 @@ def markdown(results: dict) -> str:
         f"- {solves['starts']} SLSQP solves from random designs agree within {solves['relative_spread']:.2g} of D* "
         f"(required: {solves['agreement_tolerance_relative']:g}).",
         f"- The optimal design evaluates to {ref['design_value_fmu']!r} {si_unit} on the FMU.",
-        f"- c* = (a0, b0, a1, b1) = ({ref['coefficients']['a0_kg']:.6f} kg, {ref['coefficients']['b0_kg']:.6f} kg, "
-        f"{ref['coefficients']['a1_kg_m']:.6f} kg m, {ref['coefficients']['b1_kg_m']:.6f} kg m); one optimal design: "
-        f"m = {', '.join(f'{m:.4f}' for m in ref['design']['balancer_mass'])} kg, "
-        f"Δ = {', '.join(f'{a:.2f}' for a in ref['design']['balancer_lead_angle'])} deg.",
+        "- c* = " + _coefficients_text(ref["coefficients"]) + "; one optimal design: "
+        + ", ".join(f"{group} = {', '.join(f'{v:.4g}' for v in values)}" for group, values in ref["design"].items())
+        + ".",
     ]
     if results["below_reference"]:
         lines += ["", f"**{len(results['below_reference'])} run(s) reported a value below D*: see comparison.json.**"]
@@ -183,11 +189,13 @@ def significance_markdown(report: dict) -> str:  # noqa: F811 - the significance
                      f"{factor * c['median']:.{decimals}f} | {factor * c['q25']:.{decimals}f} – "
                      f"{factor * c['q75']:.{decimals}f} | {factor * c['mean']:.{decimals}f} | {gap} |")
     kw = report["kruskal_wallis"]
-    lines += ["", f"Kruskal-Wallis across the {len(report['combinations'])} combinations: H = {kw['H']:.3f}, "
-              f"p = {kw['p']:.3g}."]
+    lines += ["", f"Kruskal-Wallis across the {len(report['combinations'])} combinations: "
+              f"H = {_number(kw['H'], '.3f')}, p = {_number(kw['p'], '.3g')}"
+              + (f" ({kw['note']})." if kw.get("note") else ".")]
     if report["friedman"] is not None:
         fr = report["friedman"]
-        lines.append(f"Friedman (paired by run/seed): chi2 = {fr['chi2']:.3f}, p = {fr['p']:.3g}.")
+        lines.append(f"Friedman (paired by run/seed): chi2 = {_number(fr['chi2'], '.3f')}, "
+                     f"p = {_number(fr['p'], '.3g')}.")
     b = report["best_by_median"]
     lines += ["", f"Best by median: Pc {b['crossover']:g}, Pm {b['mutation']:g}; against each other combination "
               "(two-sided; Holm-adjusted over the comparisons):", "",
@@ -195,7 +203,12 @@ def significance_markdown(report: dict) -> str:  # noqa: F811 - the significance
               "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for p in report["best_vs_others"]:
         lines.append(f"| {p['crossover']:g} | {p['mutation']:g} | {p['mann_whitney_u']:.0f} | "
-                     f"{p['mann_whitney_p']:.3g} | "
-                     f"{p.get('mann_whitney_p_holm', float('nan')):.3g} | {p['probability_best_lower']:.2f} | "
-                     f"{p.get('wilcoxon_p', float('nan')):.3g} | {p.get('wilcoxon_p_holm', float('nan')):.3g} |")
+                     f"{_number(p['mann_whitney_p'], '.3g')} | "
+                     f"{_number(p.get('mann_whitney_p_holm'), '.3g')} | {p['probability_best_lower']:.2f} | "
+                     f"{_number(p.get('wilcoxon_p'), '.3g')} | {_number(p.get('wilcoxon_p_holm'), '.3g')} |")
     return "\n".join(lines) + "\n"
+
+
+def _number(value, spec: str) -> str:
+    """``value`` formatted, or "–" where a test gave no number (None in the JSON)."""
+    return "–" if value is None else format(value, spec)

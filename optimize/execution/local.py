@@ -19,9 +19,7 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing.context
 import os
-import shutil
 import signal
-import tempfile
 import threading
 import time
 from collections.abc import Mapping
@@ -36,8 +34,10 @@ from threadpoolctl import threadpool_limits
 from ..aca.constraints import Constraint
 from ..fmu.description import DEFAULT_OBJECTIVE, DesignSpace, ModelInterface
 from ..fmu.driver import FMUDriver
+from ..io import extraction_directory, remove_extraction
 from .backend import Future, MapBackend, run_task
 from .objective import DesignEvaluator, OperatingPoint, operating_points
+from .orphans import exit_with_parent
 
 # Worker processes must not fight over the cores with BLAS threads, and single-threaded BLAS
 # keeps results bit-identical between one process and several (this process is limited with
@@ -58,6 +58,7 @@ class EvaluationSettings:
     objective: str = DEFAULT_OBJECTIVE      # the peak output minimised (worst case over the speeds)
     speeds: tuple[float, ...] = ()          # start values of omega [rad/s]; () = the start speed of fixed / the FMU
     horizons: tuple[float, ...] = ()        # simulated time at each speed [s]; () = horizon at each
+    design_space: tuple[str, ...] | None = None  # the design-space groups (None: the FMU's default)
     interface: ModelInterface | None = None  # the FMU's model description, read once and handed down
     constraints: tuple[Constraint, ...] = ()  # on FMU outputs, by Deb's feasibility rules (optimize.aca.constraints)
     design: DesignSpace | None = None       # the design variables set per design; None = the FMU's declared ones
@@ -66,12 +67,16 @@ class EvaluationSettings:
     def points(self) -> tuple[OperatingPoint, ...]:
         return operating_points(self.speeds, self.horizons, self.horizon)
 
+    def model_interface(self) -> ModelInterface:
+        """The model description handed down, else the FMU's, read with this design space."""
+        return self.interface or ModelInterface.read(self.fmu, self.design_space)
+
 
 def design_evaluator(settings: EvaluationSettings, instance_name: str = "evaluator") -> DesignEvaluator:
     """One FMU driver, set up once, for every design and speed of these settings."""
-    interface = settings.interface
+    interface = settings.model_interface()
     if settings.design is not None:  # another design space (the mount rates, --vary): its names are set per design
-        interface = dataclasses.replace(interface or ModelInterface.read(settings.fmu), design=settings.design)
+        interface = dataclasses.replace(interface, design=settings.design)
     driver = FMUDriver(settings.fmu, settings.fixed, instance_name=instance_name,
                        unzip_directory=settings.unzip_directory, interface=interface)
     return DesignEvaluator(driver, settings.points, settings.objective, settings.constraints)
@@ -84,6 +89,7 @@ def _worker_start(settings: EvaluationSettings) -> None:
     # Ctrl-C reaches the whole process group: the parent handles it and shuts the pool down, so a
     # worker finishes its task quietly instead of dying with a KeyboardInterrupt traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent()
     os.environ.update(SINGLE_THREAD_ENV)
     _WORKER["evaluator"] = design_evaluator(settings, instance_name=f"worker-{os.getpid()}")
 
@@ -169,12 +175,12 @@ class _LocalBackend(MapBackend):
         if workers < 1:
             raise ValueError(f"--workers = {workers}: must be >= 1")
         self.workers = workers
-        self._directory = tempfile.mkdtemp(prefix="engine_mount_fmu_")
+        self._directory = extraction_directory()
         try:
-            interface = settings.interface or ModelInterface.read(settings.fmu)
+            interface = settings.model_interface()
             fmpy.extract(settings.fmu, self._directory)  # once, shared read-only by every worker
         except BaseException:
-            shutil.rmtree(self._directory, ignore_errors=True)
+            remove_extraction(self._directory)
             raise
         self.settings = dataclasses.replace(settings, fixed=dict(settings.fixed), unzip_directory=self._directory,
                                             interface=interface)
@@ -182,7 +188,7 @@ class _LocalBackend(MapBackend):
         self.peak_names = interface.peak_outputs()
 
     def close(self) -> None:
-        shutil.rmtree(self._directory, ignore_errors=True)
+        remove_extraction(self._directory)
 
 
 class InProcessBackend(_LocalBackend):

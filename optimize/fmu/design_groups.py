@@ -3,9 +3,9 @@ with ``--vary NAME=LOW:HIGH``, and several groups side by side (``--design-space
 
 Everything comes from the model description: the mount rates' defaults (the Table 1 rates the
 ``mounts`` group scales by [0.5, 2]), whether a parameter may vary, and the declared design space
-(the ``crank`` group: the balancer discs). A group is a function of the ModelInterface that
-returns a DesignSpace; :data:`GROUPS` maps the ``--design-space`` names to them, so another group
-is one more entry.
+(the ``crank`` and ``lanchester`` groups the FMU declares). A group of this tool's is a function
+of the ModelInterface that returns a DesignSpace; :data:`GROUPS` maps the ``--design-space`` names
+to them, so another group is one more entry.
 
 Which parameters may vary. A design variable is set between runs (after fmi2Reset, before
 initialisation), where FMI 2.0 lets a master set any parameter, tunable or fixed; a mount rate is
@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
-from .description import DesignSpace, ModelInterface
+from .description import DesignSpace, FMUError, ModelInterface, read_design_space
 
 MOUNT_RATES = tuple(f"mount_{i}_k{axis}" for i in (1, 2, 3) for axis in "xyz")
 MOUNT_RATE_SCALE = (0.5, 2.0)  # the mounts group: each rate over [0.5, 2] x its default (Table 1)
@@ -36,12 +36,18 @@ def mounts_group(interface: ModelInterface) -> DesignSpace:
     return DesignSpace(MOUNT_RATES, low * start, high * start, np.zeros(len(MOUNT_RATES), dtype=bool), start)
 
 
-def crank_group(interface: ModelInterface) -> DesignSpace:
-    """The design space the FMU declares: the four balancer discs' masses and lead angles."""
-    return interface.design
+# the groups this tool makes up from the model description; the FMU declares its own (crank,
+# lanchester: DesignGroups in its annotations), which come first, in the FMU's order
+GROUPS: dict[str, Callable[[ModelInterface], DesignSpace]] = {"mounts": mounts_group}
 
 
-GROUPS: dict[str, Callable[[ModelInterface], DesignSpace]] = {"crank": crank_group, "mounts": mounts_group}
+def declared_groups(interface: ModelInterface, groups: tuple[str, ...]) -> DesignSpace:
+    """The union of groups the FMU declares (crank, lanchester), in the FMU's order."""
+    try:
+        return read_design_space(interface.path, interface.variables, groups)
+    except FMUError as error:
+        raise DesignSpaceError(f"--design-space {','.join(groups)}: {error} (or this tool's: "
+                               f"{', '.join(GROUPS)})") from None
 
 
 def combine(spaces: Iterable[DesignSpace]) -> DesignSpace:
@@ -89,12 +95,10 @@ def design_space(interface: ModelInterface, groups: Iterable[str] = ("crank",),
     """The design space of ``--design-space G1,G2`` and ``--vary NAME=LOW:HIGH`` (repeatable): the
     groups in order, then each varied parameter; a ``--vary`` of a parameter a group already holds
     replaces that group's range for it."""
-    spaces = []
-    for group in groups:
-        if group not in GROUPS:
-            raise DesignSpaceError(f"--design-space {group}: not a design-space group (one of "
-                                   f"{', '.join(GROUPS)})")
-        spaces.append(GROUPS[group](interface))
+    groups = tuple(groups)
+    declared = tuple(g for g in groups if g not in GROUPS)
+    spaces = [declared_groups(interface, declared)] if declared else []
+    spaces += [GROUPS[group](interface) for group in groups if group in GROUPS]
     space = combine(spaces) if spaces else None
     extra = []
     for text in varied:
