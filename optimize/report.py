@@ -114,6 +114,16 @@ _DESIGN_COLUMNS = {
 _RESULTANT_COLUMNS = [("R [kg]", "resultant_kg", 3), ("∠R [deg]", "resultant_angle_deg", 1)]
 
 
+def _design_groups(results: dict) -> list[str]:
+    return list(dict.fromkeys(name.rsplit("_", 1)[0] for name in results["settings"]["design_space"]["names"]))
+
+
+def has_table2(results: dict) -> bool:
+    """Whether the study designs balancers (the discs, the shafts), which Table 2 shows; another
+    design space (the mount rates, --vary) is in results.json."""
+    return results["best_combination"] is not None and set(_design_groups(results)) <= set(_DESIGN_COLUMNS)
+
+
 def design_columns(results: dict) -> list[tuple[str, str, int]]:
     """(Markdown header, CSV header, decimals) of each design column of Table 2: the design
     space's groups in order, then the discs' resultant when the crank balancers are designed."""
@@ -527,8 +537,7 @@ def write_outputs(results: dict, out: Path) -> list[Path]:
     study itself)."""
     out = Path(out)
     written = []
-    # Table 2 is the paper's table of balancer designs; another design space is in results.json
-    if results["best_combination"] is not None and "balancer_mass" in chosen_run(results)["best"]:
+    if has_table2(results):
         atomic_write_text(out / "table2.md", table2_markdown(results))
         atomic_write_text(out / "table2.csv", table2_csv(results))
         written += [out / "table2.md", out / "table2.csv"]
@@ -589,7 +598,7 @@ def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]
             body += note(f"Certified optimum: {reference['note']}")
         body += f"<pre>{esc(summary(results))}</pre>"
         sections.append(("Result", body, ""))
-        if "balancer_mass" in chosen_run(results)["best"]:  # the paper's table of balancer designs
+        if has_table2(results):
             sections.append(("Table 2", markdown(table2_markdown(results)), ""))
         else:
             sections.append(("Table 2", None, "Table 2 is the paper's table of balancer designs; this design "

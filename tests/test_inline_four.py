@@ -109,7 +109,7 @@ def test_dynamic_outputs_with_shafts_match_the_frequency_domain_solution(omega):
                 "peak_dynamic_mount_force": peak_norm(force)}
     got = peak_outputs(values, omega)
     # RK4's error on the forced periodic response falls as (omega h)^4 (tests/test_sweep.py)
-    tolerance = 1e-2 * (omega * h) ** 4 + 1e-11
+    tolerance = 1e-2 * (omega * h) ** 4 + 1e-10  # floor: the lightly damped mounts (loss factor) at 80 rad/s
     for name in PEAK_OUTPUTS:
         assert got[name] == pytest.approx(expected[name], rel=tolerance), name
     # the shafts matter here: without them the answer is far off
@@ -177,7 +177,12 @@ def test_paper_defaults_unchanged():
     (the value tests/test_study.py asserts for the unbalanced engine)."""
     assert P.DEFAULTS["lanchester_unbalance_1"] == P.DEFAULTS["lanchester_unbalance_2"] == 0.0
     assert all(P.DEFAULTS[f"cylinder_pressure_scale_{i}"] == 1.0 for i in range(1, 5))
-    assert peak_outputs({})["peak_mount_displacement"] == pytest.approx(18.0880e-3, abs=5e-8)
+    # 18.0912 mm with the loss-factor mount damping (tests/test_study.py); with the damping of the
+    # earlier releases (c = 3e-3 s k) the shafts' columns leave the old 18.0880 mm as it was
+    assert peak_outputs({})["peak_mount_displacement"] == pytest.approx(18.0912e-3, abs=5e-8)
+    old_damping = {"mount_loss_factor": 0.0, **{f"mount_{i}_c{a}": 3e-3 * P.DEFAULTS[f"mount_{i}_k{a}"]
+                                                for i in (1, 2, 3) for a in "xyz"}}
+    assert peak_outputs(old_damping)["peak_mount_displacement"] == pytest.approx(18.0880e-3, abs=5e-8)
 
 
 # -- the certified optimum over the groups, and at a corner of the box ---------------------------
