@@ -5,20 +5,20 @@
     .venv/bin/python bench/benchmarks.py --only a b
     .venv/bin/python bench/benchmarks.py --only b --binary stock   # with pythonfmu's binary instead
 
-Sections (issue numbers of the project):
-  solver  #2   one steady-state cycle in-process against a textbook per-step RK4 loop (target >= 50x)
-  a       #5   one steady-state cycle through the FMU with fmpy (instance reused, reset per
-               candidate) against the textbook loop (target >= 100x)
-  b       #5   the FMU evaluation against the in-process evaluation of the same cycle (target <= 1.3x)
-  c       #5   the steady-state one-cycle objective against a from-rest run long enough for its
-               peak to agree within 0.5 %
-  d       #5   study throughput with 2 workers against 1 (target >= 1.7x)
-  e       #5   cost of one evaluation against horizon (from rest) and against solver_step
-  f       #12  throughput of a 5-speed study (worst case over 5 speeds) with 2 workers against 1
-  g       #23  importing the physics and instantiating the FMU in a fresh process, and one new
-               design in-process and through the FMU, against the same from a baseline revision
-               (--baseline, default main) built in the same run
-  study   #24  the default study's wall time (engine-mount study), fresh process
+Sections:
+  solver  one steady-state cycle in-process against a textbook per-step RK4 loop (target >= 50x)
+  a       one steady-state cycle through the FMU with fmpy (instance reused, reset per
+          candidate) against the textbook loop (target >= 100x)
+  b       the FMU evaluation against the in-process evaluation of the same cycle (target <= 1.3x)
+  c       the steady-state one-cycle objective against a from-rest run long enough for its
+          peak to agree within 0.5 %
+  d       study throughput with 2 workers against 1 (target >= 1.7x)
+  e       cost of one evaluation against horizon (from rest) and against solver_step
+  f       throughput of a 5-speed study (worst case over 5 speeds) with 2 workers against 1
+  g       importing the physics and instantiating the FMU in a fresh process, and one new
+          design in-process and through the FMU, against the same from a baseline revision
+          (--baseline, default main) built in the same run
+  study   the default study's wall time (engine-mount study), fresh process
 
 This machine is shared and noisy: every time is the median of several repeats, and each
 section's ratio is taken between numbers measured side by side.

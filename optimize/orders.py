@@ -1,5 +1,5 @@
 """Order analysis: the amplitude of each engine order in every mount's dynamic displacement and
-transmitted force over the steady-state cycle, for a few labelled designs (issue #11 item 4).
+transmitted force over the steady-state cycle, for a few labelled designs.
 
 For each design, :func:`order_analysis` simulates one steady-state 720 deg cycle through the FMU
 (one driver, reset per design) with a communication point at **every point of the FMU's

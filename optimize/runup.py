@@ -1,4 +1,4 @@
-"""Run-ups: the engine speed ``omega`` driven as a time-varying FMU input through fmpy (issue #12 item 3).
+"""Run-ups: the engine speed ``omega`` driven as a time-varying FMU input through fmpy.
 
 fmpy's ``simulate_fmu(input=...)`` takes a structured array with a ``time`` column and one column
 per input (:func:`speed_profile` builds it). For a co-simulation FMU, fmpy sets every input at the

@@ -1,4 +1,4 @@
-"""The layers of docs/architecture.md, checked on the source (#15): imports run one way, there is
+"""The layers of docs/architecture.md, checked on the source: imports run one way, there is
 no import cycle, no library module imports the command line, and the FMU interface does not
 pull in the physics package.
 

@@ -65,7 +65,7 @@ def campbell_dir(fmu_path, tmp_path_factory):
 
 @pytest.mark.slow
 def test_order_two_equals_the_orders_command(fmu_path, campbell_dir, tmp_path):
-    """Issue #20, done when: the map's order-2 amplitude at one speed equals `engine-mount orders`
+    """The campbell map's order-2 amplitude at one speed equals `engine-mount orders`
     at that speed, per mount and direction, to rounding."""
     out, _ = campbell_dir
     assert quiet_main(["orders", "--fmu", str(fmu_path), "--rpm", "2250", "--out", str(tmp_path / "o")])[0] == 0

@@ -1,4 +1,4 @@
-"""The command line as a tool (#14): every subcommand's help, the parameter listing against the
+"""The command line as a tool: every subcommand's help, the parameter listing against the
 FMU's model description, --overwrite, --resume, no directory left by a rejected run, Ctrl-C
 messages, the progress bar's counts, the FMU cache, and the outputs users read."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The certified optimum D* (optimize/reduced.py) and the optimiser comparison CLI (#7).
+"""The certified optimum D* (optimize/reduced.py) and the optimiser comparison CLI.
 
 D* is checked against references that do not use the reduced model: the full simulation
 (fmu_src.simulation.peak_outputs), the FMU through fmpy, and CMA-ES over the eight design

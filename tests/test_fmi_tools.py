@@ -1,4 +1,4 @@
-"""EngineMount.fmu in other FMI hosts (issues #6, #13): libcosim (libcosimpy and its C API), a C host
+"""EngineMount.fmu in other FMI hosts: libcosim (libcosimpy and its C API), a C host
 process without Python, many instances in one process, saved states, reference results, the
 doctor command.
 
@@ -349,7 +349,7 @@ def test_osp_system_structure_from_the_docs_runs_in_libcosim(fmu_path, unzipped,
 
 # --- a host process without Python: optimize/c_host/host.c ---------------------------------------
 # The fixtures `host` (the compiled C host) and `extracted` (the session's FMU, unzipped) are in
-# conftest.py; tests/test_native_fmu.py has the tests of issue #13 (exits, statuses, environments).
+# conftest.py; tests/test_native_fmu.py has the FMU's own binary's tests (exits, statuses, environments).
 @pytest.fixture(scope="module")
 def embedding():
     embedding = native_host.python_embedding()

@@ -1,5 +1,5 @@
 """EngineMount.fmu: model description, validators, fmpy command line, equivalence with the
-in-process model, any communication step, saved states, and errors (issue #3)."""
+in-process model, any communication step, saved states, and errors."""
 from __future__ import annotations
 
 import csv

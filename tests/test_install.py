@@ -1,4 +1,4 @@
-"""A wheel install used as a user would (#14): a fresh virtual environment, ``pip install`` of the
+"""A wheel install used as a user would: a fresh virtual environment, ``pip install`` of the
 wheel (not editable), every command run from a directory that is not the checkout.
 
 The FMU is built on first use into the per-user cache (here a temporary one), the FMU's own

@@ -1,4 +1,4 @@
-"""EngineMount.fmu in any FMI host (issue #13): the FMU's own Linux binary (fmu_src/native/).
+"""EngineMount.fmu in any FMI host: the FMU's own Linux binary (fmu_src/native/).
 
 No crash at exit (200 exits of a C host returning from main, 20 Ctrl-C to running studies), FMI
 status codes (fmi2Error from the call that cannot proceed, recovery by fmi2Reset, the host

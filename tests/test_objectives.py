@@ -1,4 +1,4 @@
-"""Objectives and speed sets on the command line (#11, #12): --objective, --omega, the records
+"""Objectives and speed sets on the command line: --objective, --omega, the records
 of results.json, the summary's warnings, and the acceptance checks of both issues.
 
 References: the certified optimum D* of optimize/reduced.py (for "never below" and "within 1 %"),
@@ -65,7 +65,7 @@ def test_gas_off_run_removes_most_of_the_vibration_and_never_goes_below_d_star(g
     best = run["best"][DYNAMIC]
     assert best == pytest.approx(peak_outputs({**GAS_OFF, **design_values(design_of(run["best"]))})[DYNAMIC],
                                  rel=1e-12)
-    assert 1.0 - best / unbalanced >= 0.65, "issue #11: remove at least 65 % of the unbalanced dynamic amplitude"
+    assert 1.0 - best / unbalanced >= 0.65, "the run must remove at least 65 % of the unbalanced dynamic amplitude"
     assert min(run["history"]) >= gas_off_d_star * (1 - BELOW_TOLERANCE)  # the ACA never reports below D*
     assert f"({100 * (best / unbalanced - 1):+.1f} %)" in printed
 

@@ -1,4 +1,4 @@
-"""Order analysis (issue #11 item 4): each order's amplitude against the exact periodic solution
+"""Order analysis: each order's amplitude against the exact periodic solution
 (gas off), superposition (balancers move order 1 only), Parseval against the in-process
 trajectory, the JSON layout, the figure and the command line."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Worker processes and the Dask cluster give exactly the results of one process (#5, #8)."""
+"""Worker processes and the Dask cluster give exactly the results of one process."""
 from __future__ import annotations
 
 import json

@@ -1,4 +1,4 @@
-"""Verification of the physics core against independent references (issue #2)."""
+"""Verification of the physics core against independent references."""
 from __future__ import annotations
 
 import math

@@ -1,4 +1,4 @@
-"""Property tests (#8): valid parameter sets never give NaN or inf; invalid ones always give the
+"""Property tests: valid parameter sets never give NaN or inf; invalid ones always give the
 clear error — in the in-process model and through the FMU."""
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Bad input and faults (#8): every row of the table in docs/reliability.md is tried here."""
+"""Bad input and faults: every row of the table in docs/reliability.md is tried here."""
 from __future__ import annotations
 
 import hashlib

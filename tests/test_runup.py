@@ -1,4 +1,4 @@
-"""Run-ups through fmpy's time-varying input (issue #12 item 3): the FMU against the in-process
+"""Run-ups through fmpy's time-varying input: the FMU against the in-process
 model stepping the same held speeds, a start from a stopped engine, and a slow ramp against the
 steady-state sweep."""
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The optimisation loop end to end: FMU evaluation through fmpy, the study CLI and its outputs (#4)."""
+"""The optimisation loop end to end: FMU evaluation through fmpy, the study CLI and its outputs."""
 from __future__ import annotations
 
 import contextlib
@@ -40,7 +40,7 @@ def short_study(short_study_and_summary):
 
 
 def test_study_prints_the_dynamic_result_against_the_unbalanced_engine(short_study_and_summary):
-    """Issue #11, done when: `engine-mount study` (default objective) prints the dynamic result and
+    """`engine-mount study` (default objective) prints the dynamic result and
     its reduction against the unbalanced engine."""
     out, printed = short_study_and_summary
     results = json.loads((out / "results.json").read_text())

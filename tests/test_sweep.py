@@ -1,4 +1,4 @@
-"""engine-mount sweep (issue #12 item 2): steady-state peaks against speed, checked against the
+"""engine-mount sweep: steady-state peaks against speed, checked against the
 exact periodic solution (gas off) and the in-process model (gas on); the study reader; errors."""
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Vibration about the static equilibrium, the couple side-force model and a stopped engine (issues
-#11 and #13): the dynamic outputs against the exact frequency-domain solution, the couple against
+"""Vibration about the static equilibrium, the couple side-force model and a stopped engine:
+the dynamic outputs against the exact frequency-domain solution, the couple against
 the indicated work of the pressure cycle, run-ups from omega = 0 against an independent integrator.
 """
 from __future__ import annotations
