@@ -55,13 +55,8 @@ def lanchester_coefficients(unbalances, phases_deg) -> tuple[float, float, float
 
 def design_coefficients(masses, lead_angles_deg, stations, unbalances, phases_deg) -> np.ndarray:
     """The nine coefficients ``(1, a0, b0, a1, b1, c1, d1, c2, d2)`` a design enters the forcing by."""
-    resultant = moment = 0j
-    for mass, angle, station in zip(masses, lead_angles_deg, stations):
-        phasor = mass * cmath.exp(1j * math.radians(angle))  # a few terms: scalar math beats numpy here
-        resultant += phasor
-        moment += phasor * station
-    return np.array([1.0, resultant.real, resultant.imag, moment.real, moment.imag,
-                     *lanchester_coefficients(unbalances, phases_deg)])
+    return np.concatenate([balancer_coefficients(masses, lead_angles_deg, stations),
+                           lanchester_coefficients(unbalances, phases_deg)])
 
 
 def _generalised(fx: np.ndarray, fy: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -341,8 +341,9 @@ class EngineMountModel:
         return np.ascontiguousarray(deflection.reshape(9, N_COLUMNS, -1).transpose(1, 0, 2)).reshape(
             N_COLUMNS, 3, 3, -1)
 
-    def segment(self, z0: np.ndarray, theta0: float, omega: float, h: float, n: int) -> Segment:
-        """n grid steps from the modal basis state z0 (cached: a design evaluation reuses it)."""
+    def segment(self, z0: np.ndarray, theta0: float, omega: float, h: float, n: int, cache: bool = True) -> Segment:
+        """n grid steps from the modal basis state z0 (cached: a design evaluation reuses it; not
+        with ``cache`` false, for the chunks of a long step, which no later run starts from)."""
         key = (theta0, omega, h, n, z0.tobytes())
         found = self._segments.get(key)
         if found is not None:
@@ -351,7 +352,7 @@ class EngineMountModel:
         z = self.solver.propagate(z0, self.half_step_forcing(theta0, omega, h, n), h)
         result = Segment(self, omega, z, self.mount_basis(z))
         check_finite(result.mount_displacement[..., -1], self.values, "the mount deflections")
-        if n <= SEGMENT_CACHE_MAX_STEPS:
+        if cache and n <= SEGMENT_CACHE_MAX_STEPS:
             self._segments[key] = result
             if len(self._segments) > SEGMENT_CACHE_SIZE:
                 self._segments.popitem(last=False)

@@ -316,11 +316,14 @@ class Simulation:
         step's length: the pending-points limit folds the peaks of the chunks as they come);
         ``first``: the first point from the current one that enters the peaks."""
         offset = 0  # points from the grid point the step started at
+        whole = target - self.grid_index <= CHUNK_STEPS  # one chunk: the step a design evaluation repeats
         while self.grid_index < target:
             n = min(CHUNK_STEPS, target - self.grid_index)
-            segment = self.model.segment(self.state, self.grid_theta, self.omega, self.step, n)
+            segment = self.model.segment(self.state, self.grid_theta, self.omega, self.step, n, cache=whole)
             start = max(first - offset, 0 if offset == 0 else 1)  # point 0 of a later chunk is counted
             self._add_window(segment, slice(start, None), n + 1 - start)
+            if not whole:  # fold each chunk at once: a long step holds one chunk, not the pending limit's worth
+                self.peaks()
             self.state = segment.end_state
             self.grid_index += n
             offset += n

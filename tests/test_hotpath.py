@@ -42,7 +42,8 @@ def test_the_peak_of_a_design_is_the_maximum_over_its_cycle(phasing, side_force_
         (window,) = simulation._windows
         assert isinstance(window.source, S.Orbit) and window.index == slice(None)
         for quantity in range(len(PEAK_OUTPUTS)):
-            basis = window.source.basis(quantity)
+            # a design without shafts contracts only the leading columns (their coefficients are 0)
+            basis = window.source.basis(quantity)[:len(window.coefficients)]
             reference = np.sqrt((np.einsum("j,jiap->iap", window.coefficients, basis) ** 2).sum(axis=1)).max()
             assert simulation.peak_value(quantity) == pytest.approx(reference, rel=1e-13)
     stepped = Simulation({**fixed, **designs[0]})
@@ -72,7 +73,7 @@ def test_a_step_of_more_than_100000_solver_steps_runs_in_bounded_memory():
         stepped.peaks()
     assert peaks == pytest.approx(stepped.peaks(), rel=1e-9)
     assert all(p > 0.0 for p in peaks)
-    assert peak_bytes < 150e6  # a 120,000-step trajectory of the five columns alone is about 100 MB
+    assert peak_bytes < 150e6  # a 120,000-step trajectory of the nine columns alone is about 180 MB
 
 
 def test_a_cycle_longer_than_the_stored_orbits_starts_on_its_periodic_state():
