@@ -7,14 +7,16 @@ generation). A run depends only on its seed and the FMU, so where it advanced ne
 results.
 
 The study writes ``checkpoint.json`` (the optimisers' complete states) and ``results.json``
-atomically each time every unfinished run has done one more generation, so a killed study
-loses at most the generation in progress and ``--resume`` continues it to the same final
-results as an uninterrupted study.
+atomically when every unfinished run has done one more generation and at least
+CHECKPOINT_INTERVAL_S has passed since the last write (and always at the end), so a killed study
+loses at most that much work and ``--resume`` continues it to the same final results as an
+uninterrupted study.
 """
 from __future__ import annotations
 
 import json
 import math
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -31,6 +33,11 @@ from .io import atomic_write_text, dumps
 PAPER_CROSSOVER = (0.6, 0.7, 0.8)
 PAPER_MUTATION = (0.03, 0.04, 0.05)
 RESULTS_SCHEMA = "engine-mount-aca/study-results/3"  # 3: design space, units, certified optimum, orders
+# The least time between two checkpoints of a running study [s]. A checkpoint is two files
+# written and fsynced (tens of milliseconds under load); at one per generation they were a large
+# share of a study of quick generations. A quarter of a second loses little work to a crash and
+# still checkpoints a short study several times; any completed round resumes to the same results.
+CHECKPOINT_INTERVAL_S = 0.25
 
 
 class StudyError(RuntimeError):
@@ -341,14 +348,14 @@ def summarise(runs: list[dict], grid, objective: str = DEFAULT_OBJECTIVE) -> lis
 
 
 def run_study(study: Study, backend: Backend, progress: Callable[[Study, int], None] | None = None) -> Study:
-    """Advance ``study`` to completion on ``backend``, saving it after every generation.
+    """Advance ``study`` to completion on ``backend``, saving it as it goes and at the end.
 
     Runs are independent, so a backend with worker processes (``stream_groups``) gets the runs
     in groups, each group resubmitted the moment it returns: no worker waits for the slowest
     group of a generation (unless there are fewer runs than workers: then the runs advance
-    together and the backend splits their evaluations instead). The study is saved each time
-    every unfinished run has done one more generation; ``progress(study, evaluations)`` is told
-    then.
+    together and the backend splits their evaluations instead). Each time every unfinished run
+    has done one more generation, ``progress(study, evaluations)`` is told and the study is saved
+    if CHECKPOINT_INTERVAL_S has passed since its last save (and always once the runs are done).
     """
     study.out.mkdir(parents=True, exist_ok=True)
     if backend.stream_groups and len(study.active_runs()) >= backend.workers:
@@ -363,6 +370,7 @@ def _run_in_generations(study: Study, backend: Backend, progress) -> None:
     a cluster) is handed the next generation before this one's checkpoint is written."""
     overlaps = backend.overlaps
     pending, active = None, []
+    checkpoint = _Cadence()
     while not study.done:
         if pending is None:
             active = study.active_runs()
@@ -374,7 +382,7 @@ def _run_in_generations(study: Study, backend: Backend, progress) -> None:
         if overlaps and not study.done:
             active = study.active_runs()
             pending = backend.submit([r.optimizer for r in active])
-        study.save()
+        checkpoint.round(study)
         if progress is not None:
             progress(study, evaluations)
 
@@ -391,16 +399,33 @@ def _run_streaming(study: Study, backend: Backend, progress) -> None:
     unfinished = [i for i, r in enumerate(runs) if not r.done]
     for members in split_evenly(unfinished, backend.stream_groups):
         launch(members)
-    saved, evaluations = study.completed_round(), 0
+    reached, evaluations = study.completed_round(), 0
+    checkpoint = _Cadence()
     while in_flight:
         pending = backend.next_completed(in_flight)
         members = in_flight.pop(pending)
         evaluations += study.apply([runs[i] for i in members], pending.result())
         launch(members)
-        if not in_flight or study.completed_round() > saved:
-            study.save()
-            saved = study.completed_round()
+        if not in_flight or study.completed_round() > reached:
+            # saved only at a completed round (every unfinished run one generation further)
+            checkpoint.round(study)
+            reached = study.completed_round()
             if progress is not None:
                 progress(study, evaluations)
             evaluations = 0
+
+
+class _Cadence:
+    """Saves a study at a completed round if CHECKPOINT_INTERVAL_S has passed since the last
+    save, and always once its runs are done (the first round is saved too, so a study killed
+    early still has a checkpoint to resume)."""
+
+    def __init__(self):
+        self.last = -math.inf
+
+    def round(self, study: Study) -> None:
+        now = time.monotonic()
+        if study.done or now - self.last >= CHECKPOINT_INTERVAL_S:
+            study.save()
+            self.last = time.monotonic()
 
