@@ -9,6 +9,8 @@ import cmath
 import csv
 import io
 import math
+import multiprocessing
+import threading
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -518,31 +520,57 @@ def orders_summary(results: dict) -> list[str]:
             f"every other order differs by at most {1e3 * spread:.2g} mm between the designs ({moving})"]
 
 
+def _order_outputs(results: dict, out: Path) -> list[tuple[Path, dict]]:
+    """(orders.png path, its analysis) of each speed of results.json's order analysis."""
+    analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
+    return [(out / ("orders.png" if len(analyses) == 1 else f"orders_{a['omega_rad_s']:g}_rad_s.png"), a)
+            for a in analyses]
+
+
+def _order_paths(results: dict, out: Path) -> list[Path]:
+    return [p for png, _ in _order_outputs(results, out) for p in (png, png.with_suffix(".csv"))]
+
+
 def order_figures(results: dict, out: Path) -> list[Path]:
     """orders.png and orders.csv (orders_W_rad_s.* per speed with several) of results.json's order analysis."""
     from . import orders
 
-    analyses = [a for a in results.get("order_analysis") or [] if "designs" in a]
-    written = []
-    for analysis in analyses:
-        name = "orders.png" if len(analyses) == 1 else f"orders_{analysis['omega_rad_s']:g}_rad_s.png"
-        atomic_write_bytes(out / name, orders.orders_figure(analysis))
-        atomic_write_text(out / name.replace(".png", ".csv"), orders.orders_csv(analysis))
-        written += [out / name, out / name.replace(".png", ".csv")]
-    return written
+    for png, analysis in _order_outputs(results, out):
+        atomic_write_bytes(png, orders.orders_figure(analysis))
+        atomic_write_text(png.with_suffix(".csv"), orders.orders_csv(analysis))
+    return _order_paths(results, out)
+
+
+def _draw_aside(function, *arguments):
+    """``function(*arguments)`` started in a forked child process, or None where that is not safe
+    (no fork, or other threads whose locks the child could inherit held). Drawing a figure is
+    seconds of single-threaded matplotlib, and the two kinds of figure are independent: the
+    child draws one while this process draws the other, on the machine's second core."""
+    if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
+        return None
+    child = multiprocessing.get_context("fork").Process(target=function, args=arguments, daemon=True)
+    child.start()
+    return child
 
 
 def write_outputs(results: dict, out: Path) -> list[Path]:
     """Table 2, the figures and report.html, which embeds them (results.json is written by the
-    study itself)."""
+    study itself). The order figures are drawn in a child process while this one draws the
+    convergence figures (drawn here if the child cannot run or fails: no output is dropped)."""
     out = Path(out)
     written = []
     if has_table2(results):
         atomic_write_text(out / "table2.md", table2_markdown(results))
         atomic_write_text(out / "table2.csv", table2_csv(results))
         written += [out / "table2.md", out / "table2.csv"]
+    _pyplot()  # imported once, before the fork, so the child need not import it again
+    child = _draw_aside(order_figures, results, out) if _order_outputs(results, out) else None
     written += convergence_figures(results, out)
-    written += order_figures(results, out)
+    if child is not None:
+        child.join()
+    if child is None or child.exitcode != 0:
+        order_figures(results, out)
+    written += _order_paths(results, out)
     written.append(write_study_report(results, out))
     return written
 
