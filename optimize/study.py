@@ -38,6 +38,7 @@ RESULTS_SCHEMA = "engine-mount-aca/study-results/3"  # 3: design space, units, c
 # share of a study of quick generations. A quarter of a second loses little work to a crash and
 # still checkpoints a short study several times; any completed round resumes to the same results.
 CHECKPOINT_INTERVAL_S = 0.25
+_clock = time.monotonic  # the checkpoint cadence's clock (a test replaces it)
 
 
 class StudyError(RuntimeError):
@@ -424,8 +425,8 @@ class _Cadence:
         self.last = -math.inf
 
     def round(self, study: Study) -> None:
-        now = time.monotonic()
+        now = _clock()
         if study.done or now - self.last >= CHECKPOINT_INTERVAL_S:
             study.save()
-            self.last = time.monotonic()
+            self.last = _clock()
 

@@ -13,6 +13,7 @@ from fmu_src.simulation import PEAK_OUTPUTS, peak_outputs
 from optimize.cli import main
 from optimize.execution.backend import SerialBackend
 from optimize.execution.local import EvaluationSettings, LocalEvaluator
+from optimize.execution.objective import BatchResult
 from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
 from optimize.study import Study, StudyConfig, run_study
@@ -232,3 +233,44 @@ def test_a_run_saved_mid_polish_resumes_to_the_uninterrupted_result(fmu_path, de
         resumed = run_study(Study.load(study.out), evaluator).results()
     assert reference["runs"][0]["polish"]["evaluations"] == 64
     assert json.dumps(resumed) == json.dumps(reference)
+
+
+def test_checkpoints_are_written_at_most_every_interval_and_at_the_end(design_space, tmp_path, monkeypatch):
+    """A study of quick generations is not fsynced every generation: it is saved at its first
+    completed round, then at the first round CHECKPOINT_INTERVAL_S after the last save, and at
+    the end. The clock moves 0.1 s per generation, so the saved rounds are known by hand; and the
+    study resumed from a checkpoint saved mid-way ends where the uninterrupted one does."""
+    import optimize.study as study_module
+
+    clock = [0.0]
+    monkeypatch.setattr(study_module, "_clock", lambda: clock[0])
+    monkeypatch.setattr(study_module, "CHECKPOINT_INTERVAL_S", 0.25)
+
+    def evaluate(designs):  # an analytic objective: the distance of the masses from 0.3 kg
+        clock[0] += 0.1
+        return BatchResult(np.sum((designs[:, :4] - 0.3) ** 2, axis=1), [None] * len(designs))
+
+    config = StudyConfig("0" * 64, design_space, 0.1, 8, 1, 0, ((0.6, 0.05),))
+    saved_rounds = []
+    original_save = Study.save
+
+    def save(self):
+        saved_rounds.append(self.generation)
+        original_save(self)
+        if self.generation == 4:  # keep one mid-study checkpoint to resume from
+            (tmp_path / "mid").mkdir()
+            (tmp_path / "mid" / "checkpoint.json").write_bytes(self.checkpoint_path.read_bytes())
+
+    monkeypatch.setattr(Study, "save", save)
+    study = run_study(Study(config, tmp_path / "whole", 0.018), SerialBackend(evaluate))
+    rounds = study.generation
+    # t = 0.1 k after round k: saved at round 1, then whenever 0.25 s passed since the last, and at the end
+    expected, last = [], -math.inf
+    for k in range(1, rounds + 1):
+        if k == rounds or 0.1 * k - last >= 0.25 - 1e-12:
+            expected.append(k)
+            last = 0.1 * k
+    assert saved_rounds == expected and len(expected) < rounds and 4 in expected
+    monkeypatch.setattr(Study, "save", original_save)
+    resumed = run_study(Study.load(tmp_path / "mid"), SerialBackend(evaluate)).results()
+    assert json.dumps(resumed["runs"]) == json.dumps(study.results()["runs"])
