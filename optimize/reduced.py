@@ -93,7 +93,10 @@ def groups_of(names: Sequence[str]) -> tuple[str, ...]:
     return groups
 
 
-LOCAL_AGREEMENT_RTOL = 1e-9   # the local solves' optimal values must agree to this (relative)
+# the local solves' optimal values must agree to this (relative): a check that the problem is as
+# convex as it should be, ten times tighter than the certificate itself (DUAL_GAP_RTOL); at a flat
+# "no balancer" corner SLSQP's solves end up to ~2e-9 apart (in-line four, crank group, gas off)
+LOCAL_AGREEMENT_RTOL = 1e-8
 SELF_CHECK_RTOL = 1e-10       # reduced model vs the full simulation on random designs
 DUAL_GAP_RTOL = 1e-7          # certified bound: (D(w) - dual lower bound) / D(w) must be below this
 ACTIVE_BANDS = (1e-6, 1e-4, 1e-3)  # relative bands below D(w) whose points the dual weights are polished over
