@@ -201,5 +201,5 @@ def execute(args, fmu: Path, out: Path, started: float, **start) -> int:
                   "one with the least violation (its objective value is not a feasible optimum)")
     tables = "table2.md, table2.csv, " if (out / "table2.md").exists() else ""
     figures = ", orders*.png" if any(out.glob("orders*.png")) else ""
-    print(f"\nResults in {out}/: results.json, {tables}convergence_*.png{figures}")
+    print(f"\nResults in {out}/: report.html (open it in a browser), results.json, {tables}convergence_*.png{figures}")
     return 0
