@@ -176,6 +176,19 @@ def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
         return [{"note": f"not computed: {error}"}]
 
 
+def mode_table(config: StudyConfig, results: dict) -> dict:
+    """The rigid-body modes of the study's best design (optimize.modes): what a mount-rate design
+    changes, and what an engineer reads decoupling from, beside every study's result."""
+    from .modes import ModesError, modal_table
+
+    best = config.design.from_record(report.chosen_run(results)["best"])
+    fixed = {k: v for k, v in config.fixed.items() if k not in EVALUATION_SETTINGS}
+    try:
+        return {"design": "best found", **modal_table({**fixed, **dict(zip(config.design.names, best.tolist()))})}
+    except ModesError as error:
+        return {"note": f"not computed: {error}"}
+
+
 def constraint_values(fmu: Path, config: StudyConfig, design) -> list[dict]:
     """Each constraint's output at the study's best design, at every speed, on a fresh FMU instance."""
     constraints = [Constraint.parse(text) for text in config.constraints]
@@ -247,6 +260,9 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
         study.save()
     if "order_analysis" not in study.annotations:
         study.annotations["order_analysis"] = order_analyses(fmu, study.config, study.results())
+        study.save()
+    if "modes" not in study.annotations:
+        study.annotations["modes"] = mode_table(study.config, study.results())
         study.save()
     wall = time.perf_counter() - started
     results = write_outputs(study, {

@@ -274,3 +274,19 @@ def test_checkpoints_are_written_at_most_every_interval_and_at_the_end(design_sp
     monkeypatch.setattr(Study, "save", original_save)
     resumed = run_study(Study.load(tmp_path / "mid"), SerialBackend(evaluate)).results()
     assert json.dumps(resumed["runs"]) == json.dumps(study.results()["runs"])
+
+
+def test_results_json_holds_the_modes_of_the_best_design(short_study):
+    """The finishing phase records the rigid-body modes (for the report's mode table): the
+    frequencies of M and K straight from the spec, solved by scipy's generalised eigensolver."""
+    import scipy.linalg
+    from physics_reference import matrices
+
+    from fmu_src import parameters as P
+
+    results = json.loads((short_study / "results.json").read_text())
+    m, k, _ = matrices(P.complete({}))  # the crank design space leaves the mounts at their defaults
+    expected = np.sqrt(scipy.linalg.eigh(k, m, eigvals_only=True)) / (2 * np.pi)
+    found = [mode["frequency"] for mode in results["modes"]["modes"]]
+    assert found == pytest.approx(expected.tolist(), rel=1e-9)
+    assert results["modes"]["design"] == "best found"
