@@ -198,8 +198,8 @@ def add_design_space_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--design-space", default=None, metavar="NAME[,NAME]",
                         help="the design variables, groups side by side: crank (default: the paper's four "
                              "balancer masses and lead angles), lanchester (the two second-order balancer shafts' "
-                             "unbalances and phases), mounts (the nine mount rates over 0.5-2 x Table 1; run and "
-                             "study only), e.g. crank,lanchester")
+                             "unbalances and phases), mounts (the nine mount rates over 0.5-2 x Table 1; in "
+                             "compare against the best found, no certificate), e.g. crank,lanchester")
 
 
 def design_space_groups(text: str | None) -> tuple[str, ...] | None:

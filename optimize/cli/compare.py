@@ -5,6 +5,8 @@ import sys
 from pathlib import Path
 
 from .. import compare, workflow
+from ..fmu.design_groups import GROUPS
+from ..fmu.design_groups import design_space as groups_design_space
 from ..html_report import write_comparison_report
 from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, read_json
 from ..study import StudyError
@@ -17,6 +19,7 @@ from .common import (
     add_progress_option,
     add_set_option,
     add_workers_option,
+    design_space_groups,
     fixed_parameters,
     non_negative_int,
     objective_of,
@@ -53,6 +56,11 @@ def register(parser, command: str) -> None:
     add_workers_option(parser)
     add_set_option(parser, " (--set omega=W: the single start speed)")
     add_design_space_option(parser)
+    parser.add_argument("--vary", action="append", default=[], metavar="NAME=LOW:HIGH",
+                        help="also vary this Real parameter over [LOW, HIGH] (or set the range of one a group "
+                             "holds); repeatable; compared against the best value found (no certificate)")
+    parser.add_argument("--constraint", action="append", default=[], metavar="EXPR",
+                        help="not supported by compare (use run or study)")
     parser.add_argument("--reference-starts", type=positive_int, default=50,
                         help="independent local solves for D* (default 50)")
     add_progress_option(parser)
@@ -60,8 +68,20 @@ def register(parser, command: str) -> None:
 
 
 def run_compare(args) -> int:
+    if args.constraint:
+        raise UsageError(f"--constraint {args.constraint[0]!r}: compare runs unconstrained problems only (the "
+                         "baselines have no feasibility rules); use run or study for constraints")
     fmu = resolve_fmu(args.fmu)
-    interface = read_interface(fmu, args.design_space)
+    groups = design_space_groups(args.design_space) or ()
+    design = None
+    if args.vary or any(g in GROUPS for g in groups):  # a space of this tool's: no certified optimum
+        interface = read_interface(fmu)
+        try:
+            design = groups_design_space(interface, groups, args.vary)
+        except ValueError as error:
+            raise UsageError(str(error)) from None
+    else:
+        interface = read_interface(fmu, args.design_space)
     fixed = fixed_parameters(interface, args.fixed, preset=args.preset)
     objective = objective_of(interface, args.objective)
     try:
@@ -87,7 +107,7 @@ def run_compare(args) -> int:
         try:
             results = compare.comparison(fmu, interface, fixed, objective, speeds, horizons, budgets, seeds,
                                          optimizers, args.workers, args.reference_starts, progress,
-                                         announce=lambda text: print(text, file=sys.stderr))
+                                         announce=lambda text: print(text, file=sys.stderr), design=design)
         except compare.ComparisonError as error:
             raise UsageError(str(error)) from None
         finally:
@@ -98,6 +118,9 @@ def run_compare(args) -> int:
         atomic_write_json(out / "comparison.json", results)
         write_comparison_report(out, results, compare.markdown(results))
     print(compare.markdown(results))
+    if not results["reference"].get("certified", True):
+        print("engine-mount compare: no certified optimum exists for this design space: every gap is relative to "
+              "the best value any optimiser found (D* above), not to a proven optimum", file=sys.stderr)
     if results["below_reference"]:
         print(f"engine-mount compare: {len(results['below_reference'])} run(s) below D*: see comparison.json",
               file=sys.stderr)

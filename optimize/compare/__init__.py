@@ -94,7 +94,7 @@ from pathlib import Path
 import numpy as np
 
 from ..execution.local import EvaluationSettings, LocalEvaluator
-from ..fmu.description import SPEED_INPUT, ModelInterface
+from ..fmu.description import SPEED_INPUT, DesignSpace, ModelInterface
 from ..io import file_sha256
 from .optimizers import (
     ACA_CROSSOVER,
@@ -139,9 +139,17 @@ class ComparisonError(RuntimeError):
 
 def comparison(fmu: Path, interface: ModelInterface, fixed: dict, objective: str, speeds, horizons, budgets, seeds,
                optimizers=OPTIMIZERS, workers: int = 1, reference_starts: int = 50,
-               progress: Callable[[str], None] | None = None, announce: Callable[[str], None] | None = None) -> dict:
+               progress: Callable[[str], None] | None = None, announce: Callable[[str], None] | None = None,
+               design: DesignSpace | None = None) -> dict:
     """The whole comparison: the certified optimum D*, checked on the FMU, then every
-    (optimiser, seed, budget) run; returns the comparison.json dictionary (schema SCHEMA)."""
+    (optimiser, seed, budget) run; returns the comparison.json dictionary (schema SCHEMA).
+
+    ``design``: a design space other than the FMU's declared one (the mount rates, ``--vary``:
+    optimize.fmu.design_groups). No certificate exists for it, so the runs are measured against
+    the best value any of them found (:func:`uncertified_comparison`)."""
+    if design is not None:
+        return uncertified_comparison(fmu, interface, fixed, objective, speeds, horizons, budgets, seeds, design,
+                                      optimizers, workers, progress)
     from ..reduced import groups_of, reduced_problem, solve_reference
 
     started = time.perf_counter()
@@ -194,4 +202,65 @@ def comparison(fmu: Path, interface: ModelInterface, fixed: dict, objective: str
     results["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version}
     if not math.isfinite(d_star):
         raise ComparisonError(f"the certified optimum is {d_star!r}")
+    return results
+
+
+def uncertified_comparison(fmu: Path, interface: ModelInterface, fixed: dict, objective: str, speeds, horizons,
+                           budgets, seeds, design: DesignSpace, optimizers=OPTIMIZERS, workers: int = 1,
+                           progress: Callable[[str], None] | None = None) -> dict:
+    """The comparison over a design space without a certified optimum (the mount rates, --vary).
+
+    Every optimiser runs through the same evaluation path as ``run --design-space`` (the design's
+    names set per evaluation, EvaluationSettings.design) at the same budgets. The reference is
+    the lowest value any run of any optimiser found ("best found", ``certified: false``): the gaps
+    say how far each run is from the best the methods jointly reached, not from the optimum,
+    which may be lower still. A value below the reference cannot occur by construction, so
+    ``below_reference`` is empty and says nothing here.
+    """
+    started = time.perf_counter()
+    overlap = sorted(set(design.names) & set(fixed))
+    if overlap:
+        raise ComparisonError(f"--set {overlap[0]}: {overlap[0]} is a design variable of this design space")
+    settings = EvaluationSettings(str(fmu), horizons[0], fixed, objective=objective, speeds=speeds, horizons=horizons,
+                                  interface=interface, design=design)
+    with LocalEvaluator(settings, workers=workers) as evaluator:
+        check = evaluator.evaluate(design.unbalanced[None, :])
+        if check.errors[0] is not None:
+            raise ComparisonError(f"the FMU rejects these settings: {check.errors[0]}")
+        start_fmu = float(check.values[0])
+        penalty = FAILED_PENALTY_FACTOR * start_fmu
+        runs, calibration = run_comparison(evaluator.evaluate, design, budgets, seeds, optimizers, progress, penalty)
+    found = [r for r in runs if r["best_value"] is not None]
+    if not found:
+        raise ComparisonError("every evaluation of every run failed: no value to compare")
+    best = min(found, key=lambda r: r["best_value"])
+    d_best = best["best_value"]
+    for r in runs:
+        r["gap_percent"] = None if r["best_value"] is None else 100.0 * (r["best_value"] - d_best) / d_best
+    results = {
+        "schema": SCHEMA, "status": "complete",
+        "settings": {"fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "objective": objective,
+                     "unit": interface.variables[objective].unit, "speeds_rad_s": list(speeds),
+                     "horizons_s": list(horizons), "fixed_parameters": fixed, "budgets": list(budgets),
+                     "seeds": list(seeds), "design_space": design.to_dict(),
+                     "value_tolerance_relative": VALUE_TOLERANCE, "failed_penalty": penalty,
+                     "workers": workers, "optimizers": {n: optimizer_settings()[n] for n in optimizers},
+                     "versions": {"scipy": version_of("scipy"), "numpy": np.__version__, "cma": version_of("cma")}},
+        "reference": {"kind": "best_found", "certified": False, "objective": objective,
+                      "speeds_rad_s": list(speeds), "D_star": d_best,
+                      "found_by": {"optimizer": best["optimizer"], "seed": best["seed"], "budget": best["budget"]},
+                      "design": best["best_design"], "unbalanced": start_fmu, "start_design": design.record(
+                          design.unbalanced),
+                      "reduction_vs_unbalanced_percent": 100.0 * (start_fmu - d_best) / start_fmu,
+                      "note": "no certified optimum exists for this design space: D* is the best value any "
+                              "optimiser found in this comparison, not a proven optimum"},
+        "aca_iterations": calibration,
+        "summary": summarise(runs, d_best),
+        "below_reference": [],
+        "runs": runs,
+    }
+    results["aca_vs_best_baseline"] = aca_against_best_baseline(runs, results["summary"])
+    results["wall_time_s"] = time.perf_counter() - started
+    results["command"] = sys.argv
+    results["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version}
     return results

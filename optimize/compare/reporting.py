@@ -48,14 +48,24 @@ def markdown(results: dict) -> str:
     budgets = settings["budgets"]
     rows = {(s["optimizer"], s["budget"]): s for s in results["summary"]}
     names = [n for n in OPTIMIZERS if any(k[0] == n for k in rows)]
+    certified = ref.get("certified", True)
+    if certified:
+        against = (f"gap to the global optimum D* = {factor * d_star:.{decimals + 1}f} {unit} in % of D* (median "
+                   f"[IQR]). Unbalanced engine: {factor * ref['unbalanced']:.{decimals + 1}f} {unit}, so the best "
+                   f"possible reduction is {ref['reduction_vs_unbalanced_percent']:.2f} %.")
+    else:
+        against = (f"gap in % (median [IQR]) to D* = {factor * d_star:.{decimals + 1}f} {unit}, **the best value any "
+                   "optimiser found here: no certified optimum exists for this design space, so D* is not proven "
+                   "optimal and every gap is relative to the best found**. Start design (the FMU's defaults): "
+                   f"{factor * ref['unbalanced']:.{decimals + 1}f} {unit}; the best found is "
+                   f"{ref['reduction_vs_unbalanced_percent']:.2f} % below it.")
     lines = [
         "# Optimiser comparison on EngineMount.fmu",
         "",
-        f"Objective: {objective}{_speeds_text(settings)}. Best value after a budget of evaluations, over "
+        f"Objective: {objective}{_speeds_text(settings)}; design variables: "
+        f"{', '.join(settings['design_space']['names'])}. Best value after a budget of evaluations, over "
         f"{len(settings['seeds'])} seeds per optimiser and budget: median [interquartile range] in {unit}, and the "
-        f"gap to the global optimum D* = {factor * d_star:.{decimals + 1}f} {unit} in % of D* (median [IQR]). "
-        f"Unbalanced engine: {factor * ref['unbalanced']:.{decimals + 1}f} {unit}, so the best possible reduction is "
-        f"{ref['reduction_vs_unbalanced_percent']:.2f} %.",
+        + against,
         "",
         "| optimiser | " + " | ".join(f"{b} evaluations" for b in budgets) + " |",
         "| --- | " + " | ".join("---" for _ in budgets) + " |",
@@ -89,6 +99,14 @@ def markdown(results: dict) -> str:
             used.append(f"{b}: {int(np.median(e))} ({min(e)}–{max(e)})")
         lines += ["", "Evaluations the ACA used, median (range); it stops at the budget or when its iterations "
                   "are done: " + ", ".join(used) + ". Every baseline uses its whole budget."]
+    if not certified:
+        found = ref["found_by"]
+        lines += ["", "## Reference: best value found (not certified)", "",
+                  f"- D* = {d_star!r} {si_unit}, found by {LABELS[found['optimizer']]} (seed {found['seed']}, "
+                  f"budget {found['budget']}); no certificate exists for this design space.",
+                  "- Its design: " + ", ".join(f"{group} = {', '.join(f'{v:.6g}' for v in values)}"
+                                               for group, values in ref["design"].items()) + "."]
+        return _aca_iterations(results, lines, budgets)
     solves = ref["local_solves"]
     lines += [
         "",
@@ -105,6 +123,11 @@ def markdown(results: dict) -> str:
     ]
     if results["below_reference"]:
         lines += ["", f"**{len(results['below_reference'])} run(s) reported a value below D*: see comparison.json.**"]
+    return _aca_iterations(results, lines, budgets)
+
+
+def _aca_iterations(results: dict, lines: list[str], budgets) -> str:
+    """``lines`` with the ACA's iterations per budget, as one text."""
     iters = results["aca_iterations"]
     lines += ["", "ACA iterations per budget (all pilot runs reach the budget): "
               + ", ".join(f"{b}: {iters[str(b)]['iterations']}" for b in budgets if str(b) in iters) + "."]
@@ -148,8 +171,9 @@ def figure(results: dict) -> bytes:
                        yerr=[np.maximum(gap, floor) - np.maximum(gap_low, floor),
                              np.maximum(gap_high, floor) - np.maximum(gap, floor)],
                        marker=markers[n % 7], capsize=3, color=line[0].get_color(), label=LABELS[name])
-    left.axhline(factor * d_star, color="k", ls="--", lw=1,
-                 label=f"certified optimum D* = {factor * d_star:.{decimals}f} {unit}")
+    certified = results["reference"].get("certified", True)
+    what = "certified optimum" if certified else "best found by any optimiser (not certified)"
+    left.axhline(factor * d_star, color="k", ls="--", lw=1, label=f"{what} D* = {factor * d_star:.{decimals}f} {unit}")
     for axis in (left, right):
         axis.set_xscale("log")
         axis.set_xticks(budgets, [str(b) for b in budgets])
@@ -161,7 +185,7 @@ def figure(results: dict) -> bytes:
                    f"{len(settings['seeds'])} seeds, bars: interquartile range", fontsize=10)
     right.set_yscale("log")
     right.set_ylabel("gap to D* [% of D*]")
-    right.set_title("gap to the certified optimum D* (median, IQR; 1e-4 % = at D*)", fontsize=10)
+    right.set_title(f"gap to the {what} D* (median, IQR; 1e-4 % = at D*)", fontsize=10)
     left.legend(fontsize=8)
     right.legend(fontsize=8)
     fig.tight_layout()
