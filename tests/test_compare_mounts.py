@@ -62,6 +62,26 @@ def test_the_optimisers_see_the_mount_rates_at_equal_budgets(fmu_path, mounts_co
     assert "best value found (not certified)" in markdown
 
 
+def test_groups_side_by_side_and_vary_reach_the_optimisers(fmu_path, tmp_path):
+    """crank,mounts with --vary: the FMU's declared crank group (angles periodic), the nine rates,
+    a rate's range replaced and a mount position added, all seen by DE at its exact budget."""
+    out = tmp_path / "c"
+    assert main(["compare", "--fmu", str(fmu_path), "--out", str(out), "--design-space", "crank,mounts",
+                 "--vary", "mount_1_kx=20000:30000", "--vary", "mount_1_x=-0.1:0.05", "--budgets", "12",
+                 "--seeds", "1", "--optimizers", "differential_evolution", "--no-progress"]) == 0
+    results = json.loads((out / "comparison.json").read_text())
+    space = results["settings"]["design_space"]
+    crank = ModelInterface.read(fmu_path).design
+    assert space["names"] == [*crank.names, *MOUNT_RATES, "mount_1_x"]
+    assert space["periodic"] == [*crank.periodic.tolist(), *[False] * 10]
+    k = space["names"].index("mount_1_kx")
+    assert (space["lower"][k], space["upper"][k], space["unbalanced"][k]) == (20000.0, 30000.0, 30000.0)
+    assert (space["lower"][-1], space["upper"][-1]) == (-0.1, 0.05)
+    [run] = results["runs"]
+    assert run["evaluations"] == 12 and 20000.0 <= run["best_design"]["mount_1"][0] <= 30000.0
+    assert -0.1 <= run["best_design"]["mount_1"][3] <= 0.05  # mount_1_x joins mount_1's record
+
+
 def test_compare_refuses_constraints(fmu_path, tmp_path, capsys):
     assert main(["compare", "--fmu", str(fmu_path), "--out", str(tmp_path / "c"), "--design-space", "mounts",
                  "--constraint", "mode_1_frequency>=6", "--budgets", "10", "--seeds", "1", "--no-progress"]) == 2

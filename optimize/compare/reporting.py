@@ -56,7 +56,8 @@ def markdown(results: dict) -> str:
     else:
         against = (f"gap in % (median [IQR]) to D* = {factor * d_star:.{decimals + 1}f} {unit}, **the best value any "
                    "optimiser found here: no certified optimum exists for this design space, so D* is not proven "
-                   "optimal and every gap is relative to the best found**. Start design (the FMU's defaults): "
+                   "optimal and every gap is relative to the best found**. Start design (each variable at the FMU's "
+                   "default, clipped to its range): "
                    f"{factor * ref['unbalanced']:.{decimals + 1}f} {unit}; the best found is "
                    f"{ref['reduction_vs_unbalanced_percent']:.2f} % below it.")
     lines = [
