@@ -41,6 +41,13 @@ The reference optimum D* is computed with :mod:`optimize.reduced` (certified: co
 many agreeing local solves, a dual lower bound and grid checks) for the same FMU parameters,
 objective and speeds, and its design is evaluated on the FMU too.
 
+Over a design space of this tool's groups (``--design-space mounts``, ``crank,mounts``) or with
+``--vary``, no certificate exists: the optimisers run over that space (EvaluationSettings.design,
+the path of ``run --design-space``) and D* is the best value any run found; ``reference`` is then
+``{"kind": "best_found", "certified": false, "D_star", "found_by", "design", "unbalanced" (the
+start design's value), "start_design", "reduction_vs_unbalanced_percent", "note"}``
+(:func:`uncertified_comparison`).
+
 Outputs in ``--out`` (written atomically):
 
 ``comparison.json`` (schema ``engine-mount-aca/comparison/1``)::
