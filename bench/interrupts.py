@@ -13,7 +13,17 @@ line on stderr and no traceback, and leaves no process (the workers and the reso
 read from /proc), nothing in its $TMPDIR and no temporary file, lock file or .replaced copy
 around --out. A study that finished before its signal arrived
 is counted apart (one that was still running when the signal was sent and then exits 0 lost
-the signal: not clean). Linux only (reads /proc). Runs for several minutes: not part of the test suite.
+the signal: not clean).
+
+Then every interrupted trial whose --out holds a checkpoint is continued with
+``engine-mount study --resume DIR`` (same FMU, same workers, same $TMPDIR) to completion, and its
+results.json, table2.md and table2.csv are compared byte for byte with those of the uninterrupted
+study of that worker count (run once per worker count, which also gives the wall time the
+moments are drawn from). A trial stopped before any checkpoint exists must leave no --out
+("nothing to resume"); one that finished before its signal is compared as it is. The closing
+table counts, per signal, worker count and phase: clean exits, resumed to identical bytes,
+nothing to resume, and the failures with what differed. Linux only (reads /proc). Runs for
+about 15 minutes: not part of the test suite.
 """
 from __future__ import annotations
 
@@ -36,6 +46,8 @@ ITERATIONS = 10
 STUDY = ["--iterations", str(ITERATIONS), "--runs", "1", "--crossover", "0.6", "0.7", "--mutation", "0.05",
          "--no-progress"]
 LOCK_NAME = ".engine-mount.lock"
+COMPARED = ("results.json", "table2.md", "table2.csv")
+PHASES = ("start-up", "middle", "finishing")
 
 
 def children(pid: int) -> set[int]:
@@ -78,14 +90,46 @@ def launch(fmu: str, workers: int, base: Path) -> tuple[subprocess.Popen, Path, 
     return process, temporary, out
 
 
-def uninterrupted(fmu: str, workers: int) -> float:
+def uninterrupted(fmu: str, workers: int) -> tuple[float, dict[str, bytes]]:
+    """The wall time of an uninterrupted study and the bytes of its compared files."""
     with tempfile.TemporaryDirectory(prefix="interrupts_") as base:
         started = time.perf_counter()
-        process, _, _ = launch(fmu, workers, Path(base))
+        process, _, out = launch(fmu, workers, Path(base))
         _, err = process.communicate(timeout=600)
         if process.returncode != 0:
             raise SystemExit(f"the uninterrupted study failed: {err}")
-        return time.perf_counter() - started
+        return time.perf_counter() - started, {name: (out / name).read_bytes() for name in COMPARED}
+
+
+def differences(out: Path, reference: dict[str, bytes]) -> list[str]:
+    """The compared files of ``out`` that are missing or differ from ``reference``."""
+    differ = []
+    for name, expected in reference.items():
+        try:
+            found = (out / name).read_bytes()
+        except OSError:
+            differ.append(f"{name} missing")
+            continue
+        if found != expected:
+            at = next((i for i, (a, b) in enumerate(zip(found, expected)) if a != b), min(len(found), len(expected)))
+            differ.append(f"{name} differs from byte {at} ({len(found)} vs {len(expected)} bytes)")
+    return differ
+
+
+def differences_between(first: dict[str, bytes], second: dict[str, bytes]) -> list[str]:
+    return [name for name in first if first[name] != second.get(name)]
+
+
+def resume(fmu: str, workers: int, out: Path, temporary: Path, reference: dict[str, bytes]) -> tuple[str, str]:
+    """Continue the study in ``out`` to completion: ("identical", "") or ("failed", what differed)."""
+    process = subprocess.run([sys.executable, "-m", "optimize", "study", "--resume", str(out), "--fmu", fmu,
+                              "--workers", str(workers), "--no-progress"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, text=True, env={**os.environ, "TMPDIR": str(temporary)},
+                             start_new_session=True, timeout=600)
+    if process.returncode != 0:
+        return "failed", f"--resume exit {process.returncode}: {process.stderr.strip()[-300:]!r}"
+    differ = differences(out, reference)
+    return ("failed", "; ".join(differ)) if differ else ("identical", "")
 
 
 def last_generation_saved(out: Path) -> bool:
@@ -95,9 +139,24 @@ def last_generation_saved(out: Path) -> bool:
         return False  # not written yet (writes are atomic: never torn)
 
 
-def trial(fmu: str, workers: int, signum: int, delay: float, finishing: bool = False) -> dict:
+def outcome(fmu: str, workers: int, out: Path, temporary: Path, reference: dict[str, bytes],
+            finished: bool) -> tuple[str, str]:
+    """What the study left after its signal: "identical" (resumed, or finished, to the
+    uninterrupted bytes), "nothing to resume" (no checkpoint and no --out) or "failed"."""
+    if finished:
+        differ = differences(out, reference)
+        return ("failed", "; ".join(differ)) if differ else ("identical", "")
+    if not (out / "checkpoint.json").is_file():
+        if out.exists():
+            return "failed", f"--out left without a checkpoint, holding {sorted(p.name for p in out.iterdir())}"
+        return "nothing to resume", ""
+    return resume(fmu, workers, out, temporary, reference)
+
+
+def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str, bytes],
+          finishing: bool = False) -> dict:
     """The signal ``delay`` s after the start, or with ``finishing``, ``delay`` s after the
-    checkpoint holds the last generation."""
+    checkpoint holds the last generation; then the study is resumed and compared."""
     base = Path(tempfile.mkdtemp(prefix="interrupts_"))
     try:
         process, temporary, out = launch(fmu, workers, base)
@@ -124,7 +183,8 @@ def trial(fmu: str, workers: int, signum: int, delay: float, finishing: bool = F
         except subprocess.TimeoutExpired:
             os.killpg(process.pid, signal.SIGKILL)
             _, err = process.communicate()
-            return {"clean": False, "why": "did not end within 300 s", "delay": delay}
+            return {"clean": False, "why": "did not end within 300 s", "delay": delay,
+                    "resume": ("failed", "not resumed: the interrupted study did not end")}
         end = time.monotonic() + 10  # the resource tracker ends a moment after its last client
         while time.monotonic() < end and any(alive(p) for p in family):
             time.sleep(0.05)
@@ -136,8 +196,9 @@ def trial(fmu: str, workers: int, signum: int, delay: float, finishing: bool = F
             left_files += [p.name for p in out.iterdir() if p.name.endswith(".tmp") or p.name == LOCK_NAME]
         left_files += [p.name for p in out.parent.glob(".*replaced-*")]
         lines = err.strip().splitlines()
+        resumed = outcome(fmu, workers, out, temporary, reference, finished=process.returncode == 0)
         if process.returncode == 0 and not sent:
-            return {"clean": None, "why": "finished before the signal", "delay": delay}
+            return {"clean": None, "why": "finished before the signal", "delay": delay, "resume": resumed}
         problems = []
         if process.returncode != 128 + signum:
             problems.append(f"exit {process.returncode}")
@@ -147,7 +208,8 @@ def trial(fmu: str, workers: int, signum: int, delay: float, finishing: bool = F
             problems.append(f"processes left: {left_processes}")
         if left_files:
             problems.append(f"files left: {left_files}")
-        return {"clean": not problems, "why": "; ".join(problems), "delay": delay, "line": lines[:1]}
+        return {"clean": not problems, "why": "; ".join(problems), "delay": delay, "line": lines[:1],
+                "resume": resumed}
     finally:
         shutil.rmtree(base, ignore_errors=True)
 
@@ -165,10 +227,16 @@ def main() -> int:
         from optimize.fmu.cache import cached_fmu
 
         fmu = str(cached_fmu(report=lambda text: print(text, file=sys.stderr)))
-    durations = {w: uninterrupted(fmu, w) for w in (1, 2)}
+    baselines = {w: uninterrupted(fmu, w) for w in (1, 2)}
+    durations = {w: d for w, (d, _) in baselines.items()}
+    references = {w: files for w, (_, files) in baselines.items()}
     print("uninterrupted study: " + ", ".join(f"{w} worker(s) {d:.1f} s" for w, d in durations.items()))
+    if references[1] != references[2]:
+        print("note: the uninterrupted studies with 1 and 2 workers differ: "
+              + "; ".join(differences_between(references[1], references[2])))
     rng = random.Random(args.seed)
     totals = {}
+    cells: dict[tuple[str, int, str], dict] = {}
     for signum in (signal.SIGINT, signal.SIGTERM):
         name = signal.Signals(signum).name
         counts = {"clean": 0, "not clean": 0, "finished before the signal": 0}
@@ -178,20 +246,43 @@ def main() -> int:
             phase = ("start-up", "finishing", "middle", "middle")[k % 4]
             delay = {"start-up": rng.uniform(0.0, 1.0), "finishing": rng.uniform(0.0, 4.0),
                      "middle": rng.uniform(1.0, 0.8 * total)}[phase]
-            result = trial(fmu, workers, signum, delay, finishing=phase == "finishing")
+            result = trial(fmu, workers, signum, delay, references[workers], finishing=phase == "finishing")
             key = {True: "clean", False: "not clean", None: "finished before the signal"}[result["clean"]]
             counts[key] += 1
+            resumed, what = result["resume"]
+            cell = cells.setdefault((name, workers, phase), {"trials": 0, "clean": 0, "finished": 0, "identical": 0,
+                                                             "nothing to resume": 0, "finished identical": 0,
+                                                             "failed": []})
+            cell["trials"] += 1
+            cell["clean"] += result["clean"] is True
+            cell["finished"] += result["clean"] is None
+            if resumed == "failed":
+                cell["failed"].append(f"#{k + 1}: {what}")
+            elif result["clean"] is None:
+                cell["finished identical"] += 1
+            else:
+                cell[resumed] += 1
             print(f"{name} #{k + 1:2d} {workers} worker(s) {phase:9s} at {delay:6.2f} s: {key}"
                   + (f" ({result['why']})" if result["why"] and result["clean"] is not True else "")
-                  + (f" {result['line'][0]!r}" if result.get("line") and result["clean"] else ""), flush=True)
+                  + (f" {result['line'][0]!r}" if result.get("line") and result["clean"] else "")
+                  + f"; {resumed}" + (f" ({what})" if what else ""), flush=True)
         totals[name] = counts
     for name, counts in totals.items():
         interrupted = counts["clean"] + counts["not clean"]
         print(f"{name}: {counts['clean']} of {interrupted} interrupted studies ended cleanly (one line, exit "
               f"{130 if name == 'SIGINT' else 143}, no process or temporary file left); "
               f"{counts['finished before the signal']} finished before the signal")
-    return 0 if all(c["not clean"] == 0 for c in totals.values()) else 1
-
+    print()
+    print("| signal | workers | phase | trials | clean exits | finished before the signal "
+          "| resumed to identical bytes | nothing to resume | failures |")
+    print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- |")
+    for (name, workers, phase), cell in sorted(cells.items(), key=lambda item: (
+            item[0][0], item[0][1], PHASES.index(item[0][2]))):
+        finished = f"{cell['finished']}" + (f" ({cell['finished identical']} identical)" if cell["finished"] else "")
+        print(f"| {name} | {workers} | {phase} | {cell['trials']} | {cell['clean']} | {finished} "
+              f"| {cell['identical']} | {cell['nothing to resume']} | {'; '.join(cell['failed']) or 'none'} |")
+    failures = sum(len(c["failed"]) for c in cells.values())
+    return 0 if failures == 0 and all(c["not clean"] == 0 for c in totals.values()) else 1
 
 if __name__ == "__main__":
     sys.exit(main())
