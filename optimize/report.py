@@ -10,6 +10,7 @@ import csv
 import io
 import math
 import multiprocessing
+import sys
 import threading
 from collections.abc import Mapping
 from pathlib import Path
@@ -548,9 +549,25 @@ def _draw_aside(function, *arguments):
     child draws one while this process draws the other, on the machine's second core."""
     if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
         return None
-    child = multiprocessing.get_context("fork").Process(target=function, args=arguments, daemon=True)
+    child = multiprocessing.get_context("fork").Process(target=_quiet_on_interrupt, args=(function, *arguments),
+                                                        daemon=True)
     child.start()
     return child
+
+
+def _quiet_on_interrupt(function, *arguments) -> None:
+    """``function(*arguments)`` in the forked child, which inherits the command's Ctrl-C and
+    SIGTERM handler: a Ctrl-C reaches the child too (the whole process group), and the exception
+    unwinds it (its temporary files removed), but multiprocessing would print "Process
+    ForkProcess-N:" and a traceback, a second line beside the command's one. The parent reports
+    the interrupt; the child only ends, with the signal's status."""
+    from .interrupts import exit_status, ignore
+
+    try:
+        function(*arguments)
+    except KeyboardInterrupt as error:
+        ignore()  # the parent's clean-up terminates this child: that must not raise again here
+        sys.exit(exit_status(error))
 
 
 def write_outputs(results: dict, out: Path) -> list[Path]:

@@ -517,3 +517,20 @@ def test_the_readme_writes_nothing_git_would_track():
     dask = readme[readme.index("## Scaling out with Dask"):]
     assert "dask scheduler --host 127.0.0.1" in dask and "TLS" in dask
     assert dask.index("kill %2") < dask.index("kill %1")  # workers (job 2) before the scheduler (job 1)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the figures' child is forked on Linux")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_in_the_forked_figure_child_ends_it_quietly_with_the_signals_status(signum, tmp_path):
+    # A Ctrl-C reaches the whole process group, so the child that draws the order figures gets it
+    # too, with the command's handler: it must end with 128 + the signal and print nothing (the
+    # command's one line is the parent's), not multiprocessing's "Process ForkProcess-N:".
+    code = ("import os, signal, time\nfrom optimize import interrupts, report\ninterrupts.install()\n"
+            f"def draw(path):\n    os.kill(os.getpid(), {int(signum)})\n    time.sleep(10)\n"
+            "child = report._draw_aside(draw, 'unused')\nassert child is not None\nchild.join(20)\n"
+            "print(child.exitcode)\n")
+    process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert process.returncode == 0, process.stderr
+    assert process.stdout.split() == [str(128 + int(signum))]
+    assert process.stderr == ""
