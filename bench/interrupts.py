@@ -241,7 +241,8 @@ def main() -> int:
         name = signal.Signals(signum).name
         counts = {"clean": 0, "not clean": 0, "finished before the signal": 0}
         for k in range(args.trials):
-            workers = 1 + k % 2
+            # every phase with 1 and with 2 workers: the worker count alternates, and swaps every four trials
+            workers = 1 + (k + k // 4) % 2
             total = durations[workers]
             phase = ("start-up", "finishing", "middle", "middle")[k % 4]
             delay = {"start-up": rng.uniform(0.0, 1.0), "finishing": rng.uniform(0.0, 4.0),
