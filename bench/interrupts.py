@@ -3,7 +3,7 @@
     .venv/bin/python bench/interrupts.py [--trials 20] [--fmu PATH] [--seed 1]
 
 For each signal (SIGINT to the process group, as a terminal's Ctrl-C; SIGTERM to the process,
-as `kill`) ``--trials`` studies are started, half with 1 worker and half with 2, each in its own
+as `kill`) ``--trials`` studies are started, half with 1 worker and half with 2 (in every phase), each in its own
 session, $TMPDIR and --out. The moment is random: a quarter of the trials within the first
 second (start-up: the imports of numpy, scipy and fmpy), a quarter in the finishing phase
 (certified optimum, order analysis, figures: 0 to 4 s after the checkpoint holds the last
@@ -12,8 +12,9 @@ A trial is clean when the process exits 130 (SIGINT) or 143 (SIGTERM), writes ex
 line on stderr and no traceback, and leaves no process (the workers and the resource tracker,
 read from /proc), nothing in its $TMPDIR and no temporary file, lock file or .replaced copy
 around --out. A study that finished before its signal arrived
-is counted apart (one that was still running when the signal was sent and then exits 0 lost
-the signal: not clean).
+is counted apart, as is one whose last write (checkpoint.json marked finished) came before the
+signal, which then arrived while the finished command was exiting (signals are ignored there
+and the status 0 stands); one that exits 0 having completed after the signal lost it: not clean.
 
 Then every interrupted trial whose --out holds a checkpoint is continued with
 ``engine-mount study --resume DIR`` (same FMU, same workers, same $TMPDIR) to completion, and its
@@ -23,7 +24,7 @@ moments are drawn from). A trial stopped before any checkpoint exists must leave
 ("nothing to resume"); one that finished before its signal is compared as it is. The closing
 table counts, per signal, worker count and phase: clean exits, resumed to identical bytes,
 nothing to resume, and the failures with what differed. Linux only (reads /proc). Runs for
-about 15 minutes: not part of the test suite.
+about 10 minutes: not part of the test suite.
 """
 from __future__ import annotations
 
@@ -139,6 +140,16 @@ def last_generation_saved(out: Path) -> bool:
         return False  # not written yet (writes are atomic: never torn)
 
 
+def completed_before(out: Path, moment: float) -> bool:
+    """Whether the study in ``out`` was marked complete (checkpoint.json's "finished", its very
+    last write) before ``moment`` (time.time())."""
+    try:
+        checkpoint = out / "checkpoint.json"
+        return json.loads(checkpoint.read_text()).get("finished") is True and checkpoint.stat().st_mtime < moment
+    except (OSError, ValueError, AttributeError):
+        return False
+
+
 def outcome(fmu: str, workers: int, out: Path, temporary: Path, reference: dict[str, bytes],
             finished: bool) -> tuple[str, str]:
     """What the study left after its signal: "identical" (resumed, or finished, to the
@@ -173,6 +184,7 @@ def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str
             time.sleep(0.02)
         family |= descendants(process.pid)
         sent = process.poll() is None
+        sent_at = time.time()
         if sent:
             if signum == signal.SIGINT:
                 os.killpg(process.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group
@@ -199,6 +211,11 @@ def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str
         resumed = outcome(fmu, workers, out, temporary, reference, finished=process.returncode == 0)
         if process.returncode == 0 and not sent:
             return {"clean": None, "why": "finished before the signal", "delay": delay, "resume": resumed}
+        if process.returncode == 0 and completed_before(out, sent_at):
+            # the study's last write came before the signal: it arrived while the finished
+            # command was exiting, where signals are ignored and the status 0 stands
+            return {"clean": None, "why": "finished before the signal (it arrived during the exit)", "delay": delay,
+                    "resume": resumed}
         problems = []
         if process.returncode != 128 + signum:
             problems.append(f"exit {process.returncode}")
