@@ -10,6 +10,7 @@ import csv
 import io
 import math
 import multiprocessing
+import signal
 import sys
 import threading
 from collections.abc import Mapping
@@ -556,17 +557,24 @@ def _draw_aside(function, *arguments):
 
 
 def _quiet_on_interrupt(function, *arguments) -> None:
-    """``function(*arguments)`` in the forked child, which inherits the command's Ctrl-C and
-    SIGTERM handler: a Ctrl-C reaches the child too (the whole process group), and the exception
-    unwinds it (its temporary files removed), but multiprocessing would print "Process
-    ForkProcess-N:" and a traceback, a second line beside the command's one. The parent reports
-    the interrupt; the child only ends, with the signal's status."""
-    from .interrupts import exit_status, ignore
+    """``function(*arguments)`` in the forked child, which would inherit the command's Ctrl-C and
+    SIGTERM handler: a Ctrl-C reaches the child too (the whole process group), and multiprocessing
+    would print "Process ForkProcess-N:" and a traceback, a second line beside the command's one.
+    Here the first signal unwinds the child (its temporary files removed) and ignores every later
+    one: the parent's own clean-up terminates the child (SIGTERM) while it is still unwinding. The
+    parent reports the interrupt; the child only ends, with the signal's status."""
+    from .interrupts import SIGNALS, Interrupted, exit_status
 
+    def stop_once(signum, frame):
+        for each in SIGNALS:
+            signal.signal(each, signal.SIG_IGN)
+        raise Interrupted(signum)
+
+    for signum in SIGNALS:
+        signal.signal(signum, stop_once)
     try:
         function(*arguments)
     except KeyboardInterrupt as error:
-        ignore()  # the parent's clean-up terminates this child: that must not raise again here
         sys.exit(exit_status(error))
 
 

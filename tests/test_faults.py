@@ -523,10 +523,13 @@ def test_the_readme_writes_nothing_git_would_track():
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_in_the_forked_figure_child_ends_it_quietly_with_the_signals_status(signum, tmp_path):
     # A Ctrl-C reaches the whole process group, so the child that draws the order figures gets it
-    # too, with the command's handler: it must end with 128 + the signal and print nothing (the
-    # command's one line is the parent's), not multiprocessing's "Process ForkProcess-N:".
+    # too, with the command's handler: it must end with 128 + the signal of the first and print
+    # nothing (the command's one line is the parent's), not multiprocessing's "Process ForkProcess-N:".
     code = ("import os, signal, time\nfrom optimize import interrupts, report\ninterrupts.install()\n"
-            f"def draw(path):\n    os.kill(os.getpid(), {int(signum)})\n    time.sleep(10)\n"
+            # the parent's clean-up terminates the child while it still unwinds: a second signal
+            f"def draw(path):\n    try:\n        os.kill(os.getpid(), {int(signum)})\n        time.sleep(10)\n"
+            "    finally:\n        os.kill(os.getpid(), signal.SIGTERM)\n        time.sleep(0.2)\n"
+            "        open('unwound', 'w').close()\n"  # reached only if the second signal did not raise
             "child = report._draw_aside(draw, 'unused')\nassert child is not None\nchild.join(20)\n"
             "print(child.exitcode)\n")
     process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
@@ -534,3 +537,4 @@ def test_a_signal_in_the_forked_figure_child_ends_it_quietly_with_the_signals_st
     assert process.returncode == 0, process.stderr
     assert process.stdout.split() == [str(128 + int(signum))]
     assert process.stderr == ""
+    assert (tmp_path / "unwound").exists()
