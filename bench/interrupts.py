@@ -278,6 +278,8 @@ def main() -> int:
                 cell["failed"].append(f"#{k + 1}: {what}")
             elif result["clean"] is None:
                 cell["finished identical"] += 1
+            elif result["why"].startswith("exit 0"):  # completed though signalled: not a resume
+                cell["failed"].append(f"#{k + 1}: signal lost (exit 0, the study completed; its bytes identical)")
             else:
                 cell[resumed] += 1
             print(f"{name} #{k + 1:2d} {workers} worker(s) {phase:9s} at {delay:6.2f} s: {key}"
