@@ -294,7 +294,7 @@ def main() -> int:
               f"{counts['finished before the signal']} finished before the signal")
     print()
     print("| signal | workers | phase | trials | clean exits | finished before the signal "
-          "| resumed to identical bytes | nothing to resume | failures |")
+          "| resumed to identical bytes | nothing to resume | resume or byte failures |")
     print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- |")
     for (name, workers, phase), cell in sorted(cells.items(), key=lambda item: (
             item[0][0], item[0][1], PHASES.index(item[0][2]))):
