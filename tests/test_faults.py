@@ -145,12 +145,15 @@ def test_sigterm_is_one_line_status_143_and_leaves_nothing(fmu_path, tmp_path, w
 
 
 @linux_only
-@pytest.mark.parametrize("delay", [0.05, 0.25])
+@pytest.mark.parametrize("delay", [0.15, 0.3])
 def test_ctrl_c_during_start_up_is_one_line_and_status_130(fmu_path, tmp_path, delay):
+    """Past the interpreter's own start-up (its first ~0.05 s, which no Python code can cover:
+    docs/reliability.md), during the imports and the set-up, a Ctrl-C is one line and status 130;
+    by then a fast machine may already have saved the first checkpoint, and then the line says so."""
     out = tmp_path / "study"
     process, temporary = start(fmu_path, tmp_path, "study", "--fmu", str(fmu_path), "--out", str(out), *QUICK)
     try:
-        time.sleep(delay)  # still starting: imports, the FMU, the unbalanced engine (no checkpoint yet)
+        time.sleep(delay)
         os.killpg(process.pid, signal.SIGINT)
         _, err = process.communicate(timeout=60)
     finally:
@@ -158,8 +161,13 @@ def test_ctrl_c_during_start_up_is_one_line_and_status_130(fmu_path, tmp_path, d
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
     assert process.returncode == 130, err
-    assert err.strip().splitlines() == ["engine-mount study: interrupted; nothing was saved"]
-    assert not out.exists() and leftovers(temporary) == []
+    if (out / "checkpoint.json").exists():
+        assert err.strip().splitlines() == [f"engine-mount study: interrupted; continue with: engine-mount study "
+                                            f"--resume {out}"]
+        assert leftovers(temporary) == []
+    else:
+        assert err.strip().splitlines() == ["engine-mount study: interrupted; nothing was saved"]
+        assert not out.exists() and leftovers(temporary) == []
 
 
 def test_an_interrupted_overwrite_puts_the_earlier_results_back_and_leaves_nothing(tmp_path):
