@@ -77,3 +77,36 @@ def test_optimize_stops_after_the_rounds_asked_for(rounds):
     seen = []
     aca(iterations=15).optimize(sphere, rounds=rounds, callback=lambda opt: seen.append(opt.nfev))
     assert len(seen) == rounds and seen == sorted(seen)
+
+
+def test_the_result_behaves_as_scipys_optimize_result():
+    """Our OptimizeResult (no scipy import) against scipy's own, field by field and in its errors."""
+    import pickle
+
+    from scipy.optimize import OptimizeResult as ScipyResult
+
+    ours = aca(iterations=3).optimize(sphere).result()
+    theirs = ScipyResult(ours)
+    assert set(dir(ours)) == set(dir(theirs)) == set(ours.keys())
+    for name in ("x", "fun", "nfev", "nit", "message", "success", "status", "stop_reasons", "history"):
+        assert getattr(ours, name) is getattr(theirs, name) is ours[name]
+    for result in (ours, theirs):
+        with pytest.raises(AttributeError, match="no_such_field"):
+            _ = result.no_such_field
+        result.extra = 7
+        assert result["extra"] == 7
+        del result.extra
+        assert "extra" not in result
+    copy = pickle.loads(pickle.dumps(ours))
+    assert type(copy) is type(ours) and np.array_equal(copy.x, ours.x) and copy.stop_reasons == ours.stop_reasons
+    assert repr(ours).splitlines()[0].strip().startswith("message:")
+
+
+def test_importing_the_optimisers_does_not_import_scipy():
+    """scipy.optimize costs about 0.5 s at start-up in every process (docs/performance.md)."""
+    import subprocess
+    import sys
+
+    code = "import sys, optimize.aca, optimize.workflow; print(sorted(m for m in sys.modules if m.startswith('scipy')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -2,11 +2,11 @@
 
 As pycma's ``OOOptimizer``: an optimiser proposes candidates (``ask``), is told their values
 (``tell``; NaN = a failed evaluation), says why it stopped (``stop``: empty while it goes on,
-else ``{criterion: its limit}``) and gives its best so far (``result``: a scipy
-``OptimizeResult`` carrying ``stop_reasons`` and ``status`` beside ``success`` and
-``message``). :meth:`AskTellOptimizer.optimize` is the one loop over them; the study advances
-its runs one ask/tell at a time instead (optimize.execution.generation), since each generation
-is sent to wherever the run is.
+else ``{criterion: its limit}``) and gives its best so far (``result``: an ``OptimizeResult``
+of .result, scipy's behaviour without scipy's import, carrying ``stop_reasons`` and ``status``
+beside ``success`` and ``message``). :meth:`AskTellOptimizer.optimize` is the one loop over
+them; the study advances its runs one ask/tell at a time instead (optimize.execution.generation),
+since each generation is sent to wherever the run is.
 """
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Sequence
 
 import numpy as np
-from scipy.optimize import OptimizeResult
+
+from .result import OptimizeResult
 
 # result().status, as scipy's OptimizeResult.status: an integer with a fixed meaning
 DONE, RUNNING, NO_FINITE_VALUE = 0, 1, 2

@@ -7,7 +7,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 from .interface import AskTellOptimizer, status_of
 from .operators import (
@@ -20,6 +19,7 @@ from .operators import (
 )
 from .options import ACAOptions, _is_int
 from .pattern_search import PatternSearch
+from .result import OptimizeResult
 from .state import from_state_dict, state_dict
 
 

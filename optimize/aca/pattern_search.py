@@ -24,11 +24,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import OptimizeResult
 
 from ..io import from_jsonable, jsonable
 from .interface import AskTellOptimizer, status_of
 from .operators import wrap_periodic
+from .result import OptimizeResult
 
 MAX_STEP = 0.25      # the largest poll step, as a fraction of each variable's range
 EXPANSION = 2.0      # step factor after a poll that improved
