@@ -5,7 +5,7 @@ is that speed, ``start_in_steady_state`` is true and one step covers one 720 deg
 (4 pi / omega), so the peaks are those of the periodic steady state; the (design, speed)
 evaluations go through the execution layer (:class:`~optimize.execution.local.LocalEvaluator`).
 Designs: the unbalanced engine (all balancer masses 0) and, with ``--design RESULTS_DIR``, the
-best design of that study. Outputs (docs/sweep.md): ``sweep.csv`` (layout :data:`CSV_COLUMNS`),
+best design of that study. Outputs (docs/sweep.md): ``sweep.csv`` (layout :func:`csv_columns`),
 ``sweep.png`` and ``sweep.json`` (settings, designs, natural frequencies), each written
 atomically; ``sweep.csv`` is written last, so a directory holding it holds a complete sweep.
 
@@ -31,7 +31,6 @@ from .io import atomic_write_bytes, atomic_write_json, atomic_write_text, file_s
 
 SCHEMA = "engine-mount-aca/sweep/1"
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-PEAK_OUTPUTS = ("peak_mount_displacement", "peak_dynamic_mount_displacement", "peak_dynamic_mount_force")
 # Evaluation settings a sweep fixes itself: the speed, the steady start, and the peak window
 # (the whole cycle), so --set must not change them.
 SWEEP_SETTINGS = EVALUATION_SETTINGS  # omega, start_in_steady_state, settle_time
@@ -42,9 +41,10 @@ LOG_SCALE_RATIO = 30.0  # a panel whose values span more than this factor gets a
 
 
 def csv_columns(labels: Sequence[str], units: Mapping[str, str]) -> list[str]:
-    """``omega_rad_s, speed_rpm``, then per design label the three peaks with their units."""
-    return ["omega_rad_s", "speed_rpm"] + [f"{label}_{name}_{units[name]}"
-                                          for label in labels for name in PEAK_OUTPUTS]
+    """``omega_rad_s, speed_rpm``, then per design label each peak output of ``units`` (peak
+    output -> SI unit, in the FMU's order) with its unit."""
+    return ["omega_rad_s", "speed_rpm"] + [f"{label}_{name}_{unit}"
+                                          for label in labels for name, unit in units.items()]
 
 
 class SweepError(RuntimeError):
@@ -86,9 +86,14 @@ def parse_speed_range(text: str, unit: str = "rad/s") -> tuple[float, float, int
 @dataclass
 class SweepResult:
     omega: np.ndarray                                   # (n,) rad/s
-    peaks: dict[str, np.ndarray] = field(default_factory=dict)   # label -> (n, 3) in PEAK_OUTPUTS order
+    peaks: dict[str, np.ndarray] = field(default_factory=dict)   # label -> (n, outputs) in the order of units
     designs: dict[str, np.ndarray] = field(default_factory=dict)  # label -> design vector
-    units: dict[str, str] = field(default_factory=dict)           # peak output -> SI unit
+    units: dict[str, str] = field(default_factory=dict)           # peak output -> SI unit, the FMU's order
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The peak outputs swept (the FMU's, ModelInterface.peak_outputs), in column order."""
+        return tuple(self.units)
 
     @property
     def rpm(self) -> np.ndarray:
@@ -113,11 +118,13 @@ def run_sweep(fmu: str | Path, fixed: Mapping[str, Any], omega: Sequence[float],
                                   horizons=tuple(cycle_duration(w) for w in omega))
     with LocalEvaluator(settings, workers=workers) as evaluator:
         described = evaluator.describe(np.array(list(checked.values())))
-    sweep = SweepResult(omega, designs=checked, units={n: interface.variables[n].unit for n in PEAK_OUTPUTS})
+    # the columns are the FMU's own peak outputs, read from its model description
+    sweep = SweepResult(omega, designs=checked,
+                        units={n: interface.variables[n].unit for n in interface.peak_outputs()})
     for label, (peaks, message) in zip(checked, described, strict=True):
         if message is not None:
             raise SweepError(label, message)
-        sweep.peaks[label] = np.array([peaks[name] for name in PEAK_OUTPUTS], dtype=float).T
+        sweep.peaks[label] = np.array([peaks[name] for name in sweep.outputs], dtype=float).T
     return sweep
 
 
@@ -187,7 +194,7 @@ def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
     figure, axes = plt.subplots(3, 1, figsize=(8, 8.5), sharex=True)
     rpm = sweep.rpm
     for axis, (name, scale, ylabel) in zip(axes, panels):
-        column = PEAK_OUTPUTS.index(name)
+        column = sweep.outputs.index(name)
         for label, peaks in sweep.peaks.items():
             style = DESIGN_STYLES.get(label, {})
             axis.plot(rpm, scale * peaks[:, column], label=DISPLAY_NAMES.get(label, label),

@@ -67,7 +67,7 @@ def run(args) -> int:
                                     getattr(args, "preset", None))
     with output_directory(args.out, args.overwrite, "sweep.csv") as out:
         sweep.write_sweep(out, result, metadata, natural)
-    dynamic = sweep.PEAK_OUTPUTS.index("peak_dynamic_mount_displacement")
+    dynamic = result.outputs.index("peak_dynamic_mount_displacement")
     for label, peaks in result.peaks.items():
         print(f"{label}: peak dynamic mount displacement {1e3 * peaks[:, dynamic].min():.4f} to "
               f"{1e3 * peaks[:, dynamic].max():.4f} mm over {low * sweep.RPM_PER_RAD_S:.0f} to "
