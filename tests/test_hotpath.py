@@ -98,7 +98,11 @@ def test_a_cycle_too_long_to_compute_is_refused_by_name(values, omega, name):
     with pytest.raises(ParameterError) as refused:
         Simulation(values, omega=omega)
     assert refused.value.name == name and "start_in_steady_state = false" in str(refused.value)
-    Simulation({**values, "start_in_steady_state": False}, omega=omega).advance(1e-3)  # from rest it runs
+    # from rest it runs: a hundred solver steps show it (at solver_step = 1e-9 a millisecond would
+    # be a million RK4 steps, seconds of CPU that test nothing more)
+    rest = Simulation({**values, "start_in_steady_state": False}, omega=omega)
+    rest.advance(100 * rest.step)
+    assert rest.grid_index == 100 and np.all(np.isfinite(rest.state)) and np.any(rest.state != 0.0)
 
 
 @pytest.mark.parametrize("name", ["crank_mass", "gas_pressure_scale"])
