@@ -15,7 +15,7 @@ from optimize.execution.local import EvaluationSettings, LocalEvaluator
 from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
 from optimize.study import Study, StudyConfig, run_study
-from optimize.workflow import certified_optimum, order_analyses
+from optimize.workflow import certified_optimum, mode_table, order_analyses
 
 # with a short polish: its generations go through every backend too
 SHORT = ["--iterations", "4", "--polish", "48", "--runs", "2", "--crossover", "0.6", "0.8", "--mutation", "0.03",
@@ -205,6 +205,7 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
         # what the finishing phase adds at the end (optimize.workflow)
         study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
         study.annotations["order_analysis"] = order_analyses(fmu_path, study.config, study.results())
+        study.annotations["modes"] = mode_table(study.config, study.results())
         study.finished = True
         study.save()
     assert (tmp_path / "results.json").read_bytes() == reference_results
