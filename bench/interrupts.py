@@ -42,6 +42,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # the /proc helpers the signal tests use too
+
+from processes import alive, descendants
 
 ITERATIONS = 10
 STUDY = ["--iterations", str(ITERATIONS), "--runs", "1", "--crossover", "0.6", "0.7", "--mutation", "0.05",
@@ -49,35 +52,6 @@ STUDY = ["--iterations", str(ITERATIONS), "--runs", "1", "--crossover", "0.6", "
 LOCK_NAME = ".engine-mount.lock"
 COMPARED = ("results.json", "table2.md", "table2.csv")
 PHASES = ("start-up", "middle", "finishing")
-
-
-def children(pid: int) -> set[int]:
-    found = set()
-    try:
-        for task in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{task}/children") as handle:
-                found.update(int(p) for p in handle.read().split())
-    except OSError:
-        pass
-    return found
-
-
-def descendants(pid: int) -> set[int]:
-    found, todo = set(), [pid]
-    while todo:
-        for child in children(todo.pop()):
-            if child not in found:
-                found.add(child)
-                todo.append(child)
-    return found
-
-
-def alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def launch(fmu: str, workers: int, base: Path) -> tuple[subprocess.Popen, Path, Path]:

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from processes import alive, children, descendants
 from test_fmu import Instance
 
 from fmu_src.pressure import MAX_TRACE_BYTES, load_pressure_trace
@@ -29,36 +30,6 @@ QUICK = ["--iterations", "30", "--runs", "2", "--crossover", "0.6", "0.7", "--mu
 
 
 # -- helpers: processes ---------------------------------------------------------------------------
-def children(pid: int) -> set[int]:
-    found = set()
-    try:
-        for task in os.listdir(f"/proc/{pid}/task"):
-            with open(f"/proc/{pid}/task/{task}/children") as handle:
-                found.update(int(p) for p in handle.read().split())
-    except OSError:
-        pass
-    return found
-
-
-def descendants(pid: int) -> set[int]:
-    found, todo = set(), [pid]
-    while todo:
-        for child in children(todo.pop()):
-            if child not in found:
-                found.add(child)
-                todo.append(child)
-    return found
-
-
-def alive(pid: int) -> bool:
-    """Running and not a zombie (an orphan's zombie is reaped by init, not by us)."""
-    try:
-        with open(f"/proc/{pid}/stat") as handle:
-            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def wait_until(condition, timeout: float, step: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
