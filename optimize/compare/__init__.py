@@ -144,6 +144,18 @@ class ComparisonError(RuntimeError):
     """The comparison cannot run with these settings (the message says why)."""
 
 
+def _settings(fmu, interface, fixed, objective, speeds, horizons, budgets, seeds, space, penalty, workers,
+              optimizers) -> dict:
+    """comparison.json's settings, certified or not."""
+    return {"fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "objective": objective,
+            "unit": interface.variables[objective].unit, "speeds_rad_s": list(speeds),
+            "horizons_s": list(horizons), "fixed_parameters": fixed, "budgets": list(budgets),
+            "seeds": list(seeds), "design_space": space.to_dict(),
+            "value_tolerance_relative": VALUE_TOLERANCE, "failed_penalty": penalty,
+            "workers": workers, "optimizers": {n: optimizer_settings()[n] for n in optimizers},
+            "versions": {"scipy": version_of("scipy"), "numpy": np.__version__, "cma": version_of("cma")}}
+
+
 def comparison(fmu: Path, interface: ModelInterface, fixed: dict, objective: str, speeds, horizons, budgets, seeds,
                optimizers=OPTIMIZERS, workers: int = 1, reference_starts: int = 50,
                progress: Callable[[str], None] | None = None, announce: Callable[[str], None] | None = None,
@@ -189,13 +201,8 @@ def comparison(fmu: Path, interface: ModelInterface, fixed: dict, objective: str
              for r in runs if r["best_value"] < d_star * (1.0 - VALUE_TOLERANCE)]
     results = {
         "schema": SCHEMA, "status": "complete",
-        "settings": {"fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "objective": objective,
-                     "unit": interface.variables[objective].unit, "speeds_rad_s": list(speeds),
-                     "horizons_s": list(horizons), "fixed_parameters": fixed, "budgets": list(budgets),
-                     "seeds": list(seeds), "design_space": space.to_dict(),
-                     "value_tolerance_relative": VALUE_TOLERANCE, "failed_penalty": penalty,
-                     "workers": workers, "optimizers": {n: optimizer_settings()[n] for n in optimizers},
-                     "versions": {"scipy": version_of("scipy"), "numpy": np.__version__, "cma": version_of("cma")}},
+        "settings": _settings(fmu, interface, fixed, objective, speeds, horizons, budgets, seeds, space, penalty,
+                              workers, optimizers),
         "reference": {**reference.to_dict(), "design": space.record(reference.design),
                       "design_value_fmu": design_fmu, "unbalanced_fmu": unbalanced_fmu},
         "aca_iterations": calibration,
@@ -246,13 +253,8 @@ def uncertified_comparison(fmu: Path, interface: ModelInterface, fixed: dict, ob
         r["gap_percent"] = None if r["best_value"] is None else 100.0 * (r["best_value"] - d_best) / d_best
     results = {
         "schema": SCHEMA, "status": "complete",
-        "settings": {"fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "objective": objective,
-                     "unit": interface.variables[objective].unit, "speeds_rad_s": list(speeds),
-                     "horizons_s": list(horizons), "fixed_parameters": fixed, "budgets": list(budgets),
-                     "seeds": list(seeds), "design_space": design.to_dict(),
-                     "value_tolerance_relative": VALUE_TOLERANCE, "failed_penalty": penalty,
-                     "workers": workers, "optimizers": {n: optimizer_settings()[n] for n in optimizers},
-                     "versions": {"scipy": version_of("scipy"), "numpy": np.__version__, "cma": version_of("cma")}},
+        "settings": _settings(fmu, interface, fixed, objective, speeds, horizons, budgets, seeds, design, penalty,
+                              workers, optimizers),
         "reference": {"kind": "best_found", "certified": False, "objective": objective,
                       "speeds_rad_s": list(speeds), "D_star": d_best,
                       "found_by": {"optimizer": best["optimizer"], "seed": best["seed"], "budget": best["budget"]},
