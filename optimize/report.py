@@ -409,15 +409,20 @@ def _change(value: float, reference: float, decimals: int = 1) -> str:
     return f"{100 * (value / reference - 1):+.{decimals}f} %" if reference else "n/a"
 
 
+# A rise shown as "+0.0 %" is rounding (a static deflection the design barely moves), not a warning.
+RAISE_WARNING_FRACTION = 5e-4
+
+
 def raised_peaks(design: dict, unbalanced: dict, speeds: list[float], units: Mapping[str, str]) -> list[str]:
-    """Every peak output the design raises above the unbalanced engine's, at any speed."""
+    """Every peak output the design raises above the unbalanced engine's by at least 0.05 %
+    (+0.1 % as shown), at any speed."""
     raised = []
     for name, peaks in (design.get("peak_outputs") or {}).items():
         reference = unbalanced.get("peak_outputs", {}).get(name)
         if reference is None:
             continue
         for k, (value, base) in enumerate(zip(peaks["per_speed"], reference["per_speed"])):
-            if value > base:
+            if value > base * (1.0 + RAISE_WARNING_FRACTION):
                 where = f" at {speeds[k]:g} rad/s" if speeds else ""
                 raised.append(f"{name}{where}: {quantity(name, value, units)} against {quantity(name, base, units)} "
                               f"unbalanced ({_change(value, base)})")

@@ -290,3 +290,16 @@ def test_results_json_holds_the_modes_of_the_best_design(short_study):
     found = [mode["frequency"] for mode in results["modes"]["modes"]]
     assert found == pytest.approx(expected.tolist(), rel=1e-9)
     assert results["modes"]["design"] == "best found"
+
+
+def test_the_summary_warns_of_a_raised_peak_only_when_the_rise_shows():
+    from optimize.report import raised_peaks
+
+    def peaks(*values):
+        return {"peak_outputs": {"peak_dynamic_mount_force": {"per_speed": list(values)}}}
+
+    unbalanced = peaks(100.0, 100.0, 100.0)
+    # +0.001 % rounds to "+0.0 %" (no warning), +0.2 % is a real rise, a fall is none.
+    units = {"peak_dynamic_mount_force": "N"}
+    warnings = raised_peaks(peaks(100.001, 100.2, 90.0), unbalanced, [100.0, 159.0, 250.0], units)
+    assert len(warnings) == 1 and "at 159 rad/s" in warnings[0] and "+0.2 %" in warnings[0]
