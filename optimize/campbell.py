@@ -29,6 +29,7 @@ written atomically, ``campbell.csv`` last.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 from collections.abc import Mapping, Sequence
@@ -38,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from .designs import EVALUATION_SETTINGS, check_design
+from .designs import EVALUATION_SETTINGS, REFERENCE_DISPLAY_NAMES, check_design
+from .fmu.description import DesignSpace, ModelInterface
 from .fmu.driver import EvaluationError, FMUDriver
 from .io import atomic_write_bytes, atomic_write_json, atomic_write_text, file_sha256
 from .orders import AXES, HALF_ORDERS, ORDERS, axis_amplitudes, cycle_samples
@@ -70,6 +72,7 @@ class CampbellMap:
     designs: dict[str, np.ndarray] = field(default_factory=dict)       # label -> design vector
     modes_hz: np.ndarray = field(default_factory=lambda: np.zeros(0))  # rigid-body modes, ascending
     modes_source: str = ""
+    space: DesignSpace | None = None                   # of the design vectors; None: the FMU's default
 
     @property
     def rpm(self) -> np.ndarray:
@@ -110,8 +113,6 @@ def present_orders(fixed: Mapping[str, Any], omega: float, designs: Mapping[str,
 def mode_frequencies(fmu: str | Path, fixed: Mapping[str, Any]) -> tuple[np.ndarray, str]:
     """(rigid-body mode frequencies [Hz] ascending, where they come from): the FMU's modal
     outputs if it has them (read after initialisation), else the in-process model's."""
-    from .fmu.description import ModelInterface
-
     interface = ModelInterface.read(fmu)
     names = [f"mode_{k}_frequency" for k in range(1, 7)]
     if all(name in interface.variables for name in names):
@@ -125,21 +126,26 @@ def mode_frequencies(fmu: str | Path, fixed: Mapping[str, Any]) -> tuple[np.ndar
 
 
 def campbell_map(fmu: str | Path, fixed: Mapping[str, Any], omega: Sequence[float],
-                 designs: Mapping[str, Sequence[float]]) -> CampbellMap:
+                 designs: Mapping[str, Sequence[float]], space: DesignSpace | None = None) -> CampbellMap:
     """Per design, speed, present order, mount and direction: the single-sided amplitude of the
     dynamic displacement [m] and transmitted force [N] (optimize.orders' definition), on one FMU
-    driver. ``fixed``: FMU parameters (a study's evaluation settings are dropped). Raises
-    CampbellError for the first evaluation the FMU rejects."""
+    driver. ``fixed``: FMU parameters (a study's evaluation settings are dropped); the designs are
+    vectors of ``space`` (None: the FMU's default design space), which must leave the mounts, and
+    so the modes the diagram is drawn against, alone. Raises CampbellError for the first
+    evaluation the FMU rejects."""
     omega = np.asarray(omega, dtype=float)
     if omega.ndim != 1 or omega.size == 0 or not np.all(np.isfinite(omega) & (omega > 0.0)):
         raise ValueError("omega: one or more finite speeds > 0 rad/s (a stopped engine has no steady cycle)")
     fixed = parameter_values(fixed)
-    with FMUDriver(fmu, instance_name="campbell") as driver:
+    interface = ModelInterface.read(fmu)
+    if space is not None:
+        interface = dataclasses.replace(interface, design=space)
+    with FMUDriver(fmu, instance_name="campbell", interface=interface) as driver:
         space = driver.interface.design
         checked = {label: check_design(design, space, label) for label, design in designs.items()}
         present = present_orders(fixed, float(omega[len(omega) // 2]), checked, space.names)
         index = [ORDERS.index(order) for order in present]
-        result = CampbellMap(omega, present, designs=checked)
+        result = CampbellMap(omega, present, designs=checked, space=space)
         for label in checked:
             result.displacement[label] = np.zeros((omega.size, len(present), 3, 3))
             result.force[label] = np.zeros((omega.size, len(present), 3, 3))
@@ -191,7 +197,7 @@ def read_campbell_csv(path: str | Path) -> list[dict]:
 
 ORDER_CMAP = "viridis"
 DESIGN_LINES = ("-", "--", ":", "-.")
-DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", "design": "best found (the study's design)"}
+DISPLAY_NAMES = {**REFERENCE_DISPLAY_NAMES, "design": "best found (the study's design)"}
 
 
 def _order_colours(orders: Sequence[float]):
@@ -311,9 +317,7 @@ def diagram_figure(result: CampbellMap, label: str | None = None) -> bytes:
 
 def campbell_metadata(result: CampbellMap, fmu: str | Path, fixed: Mapping[str, Any], study: dict | None = None,
                       preset: str | None = None) -> dict:
-    from .fmu.description import ModelInterface
-
-    space = ModelInterface.read(fmu).design
+    space = result.space or ModelInterface.read(fmu).design
     return {
         "schema": SCHEMA, "fmu": str(fmu), "fmu_sha256": file_sha256(fmu), "preset": preset,
         "omega_rad_s": {"low": float(result.omega[0]), "high": float(result.omega[-1]),

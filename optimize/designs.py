@@ -28,6 +28,31 @@ PAPER_DESIGN_NAMES = tuple(f"balancer_mass_{j}" for j in range(1, 5)) + tuple(
 EVALUATION_SETTINGS = ("omega", "start_in_steady_state", "settle_time")
 
 
+# Design variables that balance the engine (the crank discs, the second-order shafts): the start
+# value of each is "no balancer", so their space's start design is the unbalanced engine.
+BALANCER_PREFIXES = ("balancer_", "lanchester_")
+
+
+# How the figures name a view's reference design (reference_label).
+REFERENCE_DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)",
+                           "start": "start design (the design variables at the FMU's defaults)"}
+
+
+def reference_label(space: DesignSpace) -> str:
+    """What the views call a design space's start design (its variables at the FMU's defaults):
+    "unbalanced" for balancer designs, "start" for any other (Table 1's mounts, say)."""
+    return "unbalanced" if all(name.startswith(BALANCER_PREFIXES) for name in space.names) else "start"
+
+
+def paper_design(space: DesignSpace) -> np.ndarray | None:
+    """The paper's Table 2 run 1 as a vector of ``space`` (every other variable at its start
+    value), or None when the space does not hold the four discs."""
+    if not set(PAPER_DESIGN_NAMES) <= set(space.names):
+        return None
+    paper = dict(zip(PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1))
+    return np.array([paper.get(n, u) for n, u in zip(space.names, space.unbalanced)])
+
+
 class DesignError(ValueError):
     """A results directory that holds no usable best design; the message says why."""
 
@@ -117,8 +142,31 @@ def best_design(results: Mapping[str, Any], space: DesignSpace, source: str = "r
                        int(run.get("run", 0)), dict(fixed), status if isinstance(status, str) else repr(status))
 
 
-def load_best_design(directory: str | Path, space: DesignSpace) -> StudyDesign:
-    """:func:`best_design` of ``directory/results.json`` (a study's or a run's output directory)."""
+def load_best_design(directory: str | Path, space: DesignSpace | None = None) -> StudyDesign:
+    """:func:`best_design` of ``directory/results.json`` (a study's or a run's output directory),
+    in ``space``, or (None) in the design space the study recorded (:func:`recorded_space`)."""
+    return load_study_design(directory, space)[1]
+
+
+def recorded_space(results: Mapping[str, Any], default: DesignSpace | None, source: str) -> DesignSpace:
+    """The design space a results.json records (its settings' ``design_space``: the balancer
+    discs, the shafts, the mount rates, a --vary range), else ``default`` (results of the first
+    schema, which only knew the discs)."""
+    recorded = (results.get("settings") or {}).get("design_space")
+    if recorded is None and default is not None:
+        return default
+    try:
+        return DesignSpace.from_dict(recorded)
+    except (KeyError, TypeError, ValueError) as error:
+        raise DesignError(f"{source}: its settings' design_space is not a design space "
+                          f"({error.__class__.__name__}: {error})") from None
+
+
+def load_study_design(directory: str | Path, space: DesignSpace | None = None, default: DesignSpace | None = None
+                      ) -> tuple[DesignSpace, StudyDesign]:
+    """(design space, best design) of ``directory/results.json``: the design in ``space`` if
+    given, else in the space the study recorded (``recorded_space``; ``default`` if it records
+    none)."""
     path = Path(directory) / "results.json"
     try:
         results = json.loads(path.read_text(encoding="utf-8"))
@@ -129,7 +177,9 @@ def load_best_design(directory: str | Path, space: DesignSpace) -> StudyDesign:
     if not isinstance(results, Mapping):
         raise DesignError(f"{str(path)!r} is not a results.json of a study")
     try:
-        return best_design(results, space, str(path))
+        if space is None:
+            space = recorded_space(results, default, str(path))
+        return space, best_design(results, space, str(path))
     except DesignError:
         raise
     except (AttributeError, KeyError, TypeError, ValueError) as error:  # valid JSON, wrong shape

@@ -28,6 +28,7 @@ docs/orders.md).
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import math
 from collections.abc import Mapping, Sequence
@@ -38,8 +39,8 @@ import numpy as np
 
 from fmu_src.model import steady_grid_step
 
-from .designs import EVALUATION_SETTINGS, check_design
-from .fmu.description import CYCLE_ANGLE, SPEED_INPUT, ModelInterface
+from .designs import EVALUATION_SETTINGS, REFERENCE_DISPLAY_NAMES, check_design
+from .fmu.description import CYCLE_ANGLE, SPEED_INPUT, DesignSpace, ModelInterface
 from .fmu.driver import EvaluationError, FMUDriver
 
 SCHEMA = "engine-mount-aca/order-analysis/1"
@@ -117,13 +118,15 @@ def _mount_records(displacement: np.ndarray, force: np.ndarray) -> list[dict]:
 
 
 def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
-                   designs: Mapping[str, Sequence[float]], design_space: tuple[str, ...] | None = None) -> dict:
+                   designs: Mapping[str, Sequence[float]], design_space: tuple[str, ...] | None = None,
+                   space: DesignSpace | None = None) -> dict:
     """Order amplitudes of every mount for each labelled design (8-vector [m1..m4 kg, Δ1..Δ4 deg])
     over one steady-state cycle at ``omega`` [rad/s], with the FMU parameters ``fixed`` (a study's
     --set values as results.json records them: an ``omega`` among them must equal ``omega``, and
     ``start_in_steady_state`` and ``settle_time`` are left out, since the analysis is always of the
     whole steady-state cycle). The design vectors are of the design-space groups ``design_space``
-    (None: the FMU's default). Returns the JSON-ready dictionary
+    (None: the FMU's default), or of ``space`` if given (any design space: the mount rates, a
+    --vary range). Returns the JSON-ready dictionary
     of :data:`LAYOUT`. Raises OrderAnalysisError if the FMU rejects an evaluation."""
     omega = float(omega)
     if not (math.isfinite(omega) and omega > 0.0):
@@ -136,7 +139,10 @@ def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
         fixed.pop(name, None)
     result = {"schema": SCHEMA, "omega_rad_s": omega, "speed_rpm": omega * 30.0 / math.pi,
               "fixed_parameters": fixed, "orders": list(ORDERS), "designs": {}}
-    with FMUDriver(fmu, instance_name="orders", interface=ModelInterface.read(fmu, design_space)) as driver:
+    interface = ModelInterface.read(fmu, design_space)
+    if space is not None:
+        interface = dataclasses.replace(interface, design=space)
+    with FMUDriver(fmu, instance_name="orders", interface=interface) as driver:
         space = driver.interface.design
         checked = {label: check_design(design, space, label) for label, design in designs.items()}
         h = steady_grid_step(omega, solver_step_of(driver, fixed))
@@ -152,7 +158,7 @@ def order_analysis(fmu: str | Path, fixed: Mapping[str, Any], omega: float,
 
 
 DESIGN_COLOURS = ("tab:red", "tab:green", "tab:blue", "tab:purple", "tab:orange")
-DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", PAPER_LABEL: "paper's Table 2, run 1",
+DISPLAY_NAMES = {**REFERENCE_DISPLAY_NAMES, PAPER_LABEL: "paper's Table 2, run 1",
                  "optimum": "best found (the study's best design)"}
 AXIS_MARKERS = {"x": "^", "y": "s", "z": "o"}
 FLOOR = 1e-5  # bars below this fraction of a panel's largest amplitude are not drawn (log axis)

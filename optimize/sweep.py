@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from .designs import EVALUATION_SETTINGS, check_design
+from .designs import EVALUATION_SETTINGS, REFERENCE_DISPLAY_NAMES, check_design
 from .execution.local import EvaluationSettings, LocalEvaluator
-from .fmu.description import ModelInterface, cycle_duration
+from .fmu.description import DesignSpace, ModelInterface, cycle_duration
 from .io import atomic_write_bytes, atomic_write_json, atomic_write_text, file_sha256
 
 SCHEMA = "engine-mount-aca/sweep/1"
@@ -89,6 +89,7 @@ class SweepResult:
     peaks: dict[str, np.ndarray] = field(default_factory=dict)   # label -> (n, outputs) in the order of units
     designs: dict[str, np.ndarray] = field(default_factory=dict)  # label -> design vector
     units: dict[str, str] = field(default_factory=dict)           # peak output -> SI unit, the FMU's order
+    space: DesignSpace | None = None                              # of the design vectors; None: the FMU's default
 
     @property
     def outputs(self) -> tuple[str, ...]:
@@ -102,24 +103,28 @@ class SweepResult:
 
 # -- evaluation ------------------------------------------------------------------------------------
 def run_sweep(fmu: str | Path, fixed: Mapping[str, Any], omega: Sequence[float],
-              designs: Mapping[str, Sequence[float]], workers: int = 1) -> SweepResult:
+              designs: Mapping[str, Sequence[float]], workers: int = 1, space: DesignSpace | None = None
+              ) -> SweepResult:
     """The three steady-state peaks of each labelled design at each speed [rad/s].
 
     ``fixed`` holds FMU parameters for every evaluation; it must not set the sweep's own
-    settings (SWEEP_SETTINGS). Raises SweepError for the first design the FMU rejects."""
+    settings (SWEEP_SETTINGS). The designs are vectors of ``space`` (None: the FMU's default
+    design space). Raises SweepError for the first design the FMU rejects."""
     clash = sorted(set(fixed) & set(SWEEP_SETTINGS))
     if clash:
         raise ValueError(f"fixed parameters {clash} are set by the sweep itself (one steady-state cycle per speed)")
     interface = ModelInterface.read(fmu)
     omega = np.asarray(omega, dtype=float)
-    checked = {label: check_design(design, interface.design, label) for label, design in designs.items()}
+    checked = {label: check_design(design, space or interface.design, label) for label, design in designs.items()}
     settings = EvaluationSettings(str(fmu), cycle_duration(omega[0]), {**fixed, "start_in_steady_state": True},
                                   speeds=tuple(float(w) for w in omega),
-                                  horizons=tuple(cycle_duration(w) for w in omega))
+                                  horizons=tuple(cycle_duration(w) for w in omega),
+                                  design=space if space is not None and space.names != interface.design.names
+                                  else None)
     with LocalEvaluator(settings, workers=workers) as evaluator:
         described = evaluator.describe(np.array(list(checked.values())))
     # the columns are the FMU's own peak outputs, read from its model description
-    sweep = SweepResult(omega, designs=checked,
+    sweep = SweepResult(omega, designs=checked, space=space,
                         units={n: interface.variables[n].unit for n in interface.peak_outputs()})
     for label, (peaks, message) in zip(checked, described, strict=True):
         if message is not None:
@@ -173,8 +178,9 @@ def resonance_speeds(natural: Sequence[float], orders: Sequence[float] = RESONAN
     return {float(order): np.asarray(natural, dtype=float) / order for order in orders}
 
 
-DESIGN_STYLES = {"unbalanced": {"color": "tab:red", "lw": 1.6}, "design": {"color": "tab:blue", "lw": 1.6}}
-DISPLAY_NAMES = {"unbalanced": "unbalanced (all balancer masses 0)", "design": "best found (the study's design)"}
+DESIGN_STYLES = {"unbalanced": {"color": "tab:red", "lw": 1.6}, "start": {"color": "tab:red", "lw": 1.6},
+                 "design": {"color": "tab:blue", "lw": 1.6}}
+DISPLAY_NAMES = {**REFERENCE_DISPLAY_NAMES, "design": "best found (the study's design)"}
 
 
 def sweep_figure(sweep: SweepResult, natural: Sequence[float] | None = None,
@@ -230,7 +236,7 @@ def sweep_metadata(sweep: SweepResult, fmu: str | Path, fixed: Mapping[str, Any]
                    study: dict | None = None, preset: str | None = None) -> dict:
     """sweep.json: what was swept, with which FMU and parameters, the mount modes and the orders
     present in the phasing whose crossings with them are drawn."""
-    space = ModelInterface.read(fmu).design
+    space = sweep.space or ModelInterface.read(fmu).design
     orders = resonance_orders(sweep, fixed, space.names)
     return {
         "schema": SCHEMA,

@@ -22,12 +22,11 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import numpy as np
 from threadpoolctl import threadpool_limits
 
 from . import orders, report
 from .aca.constraints import Constraint, constraint_record, parse_constraints
-from .designs import EVALUATION_SETTINGS, PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1
+from .designs import EVALUATION_SETTINGS, paper_design
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .execution.objective import operating_points
 from .fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
@@ -164,9 +163,8 @@ def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
     best = report.chosen_run(results)["best"]
     space = config.design
     designs = {"unbalanced": space.unbalanced}
-    if set(PAPER_DESIGN_NAMES) <= set(space.names):  # the paper's design, no shafts
-        paper = dict(zip(PAPER_DESIGN_NAMES, PAPER_TABLE2_RUN1))
-        designs[orders.PAPER_LABEL] = np.array([paper.get(n, u) for n, u in zip(space.names, space.unbalanced)])
+    if (paper := paper_design(space)) is not None:  # the paper's design, no shafts
+        designs[orders.PAPER_LABEL] = paper
     designs["optimum"] = space.from_record(best)
     fixed = {k: v for k, v in config.fixed.items() if k not in EVALUATION_SETTINGS}
     try:

@@ -193,3 +193,61 @@ def test_a_study_whose_parameters_the_fmu_does_not_know_is_refused(fmu_path, tmp
                  "--design", str(tmp_path)]) == 2
     error = capsys.readouterr().err
     assert "the study's fixed parameters do not fit this FMU: unknown parameter 'cylinder_count'" in error
+
+
+def recorded_study(directory, space, design, fixed) -> None:
+    """A results.json of a study over ``space`` (recorded in its settings, as the tool writes it)
+    whose best design is ``design``."""
+    best = {**space.record(design), "peak_dynamic_mount_force": 1.0}
+    directory.mkdir()
+    (directory / "results.json").write_text(json.dumps({
+        "status": "complete", "best_combination": {"crossover": 0.8, "mutation": 0.04},
+        "settings": {"objective": "peak_dynamic_mount_force", "fixed_parameters": fixed,
+                     "design_space": space.to_dict()},
+        "runs": [{"crossover": 0.8, "mutation": 0.04, "run": 1, "best": best}]}))
+
+
+@pytest.mark.parametrize("groups, design", [
+    (("lanchester",), (0.004, 0.003, 170.0, 200.0)),
+    ("mounts", (1.3, 0.7, 1.9, 0.6, 1.5, 1.1, 0.8, 1.7, 1.2)),  # x Table 1's rate of each variable
+])
+def test_the_speed_views_take_a_study_of_another_design_space(fmu_path, tmp_path, groups, design):
+    """A shaft or mount-rate study's best design is swept and order-analysed in its own design
+    space; each equals the same values set as plain parameters (the in-process model for the
+    sweep, the FMU with --set for the orders)."""
+    from optimize.fmu.description import ModelInterface
+    from optimize.fmu.design_groups import mounts_group
+
+    interface = ModelInterface.read(fmu_path, None if groups == "mounts" else groups)
+    space = mounts_group(interface) if groups == "mounts" else interface.design
+    if groups == "mounts":
+        design = tuple(f * P.DEFAULTS[n] for f, n in zip(design, space.names))
+    fixed = {"crank_phase_2": 180.0, "crank_phase_3": 180.0, "firing_angle_2": 540.0, "firing_angle_3": 180.0,
+             "firing_angle_4": 360.0, "side_force_model": 1}
+    study = tmp_path / "study"
+    recorded_study(study, space, np.array(design), fixed)
+    reference = "unbalanced" if groups != "mounts" else "start"
+    table = sweep(fmu_path, tmp_path / "sweep", "--omega", "100:300:3", "--design", str(study))
+    assert list(table) == csv_columns([reference, "design"], UNITS)
+    for label, values in ((reference, space.unbalanced), ("design", design)):
+        parameters = {**fixed, **dict(zip(space.names, values))}
+        for k, omega in enumerate((100.0, 200.0, 300.0)):
+            expected = peak_outputs(parameters, omega)
+            for name in PEAK_OUTPUTS:
+                got = table[f"{label}_{name}_{'N' if name.endswith('force') else 'm'}"][k]
+                assert got == pytest.approx(expected[name], rel=1e-12), (label, omega, name)
+    out = tmp_path / "orders"
+    assert main(["orders", "--fmu", str(fmu_path), "--design", str(study), "--out", str(out)]) == 0
+    analysis = json.loads((out / "orders.json").read_text())
+    assert list(analysis["designs"]) == [reference, "optimum"]  # no paper design outside the crank discs
+    assert analysis["designs"]["optimum"] | {"mounts": None} == {**space.record(design), "mounts": None}
+    plain = tmp_path / "plain"
+    assignments = {**fixed, **dict(zip(space.names, design))}
+    assert main(["orders", "--fmu", str(fmu_path), "--out", str(plain),
+                 *(a for n, v in assignments.items() for a in ("--set", f"{n}={v!r}"))]) == 0
+    assert analysis["designs"]["optimum"]["mounts"] == json.loads((plain / "orders.json").read_text())[
+        "designs"]["unbalanced"]["mounts"]
+    # the Campbell diagram takes the shafts and refuses the mount rates, which move its modes
+    status = main(["campbell", "--fmu", str(fmu_path), "--rpm", "1000:2000:2", "--design", str(study),
+                   "--out", str(tmp_path / "campbell")])
+    assert status == (2 if groups == "mounts" else 0)

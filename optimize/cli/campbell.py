@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import campbell, sweep
+from ..designs import reference_label
 from .common import (
     UsageError,
     add_fmu_option,
@@ -40,8 +41,12 @@ def run(args) -> int:
     low, high, count = speed_range(args)
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
-    space = interface.design
-    study, fixed = study_design(args.design, interface, "campbell")
+    study, fixed, space = study_design(args.design, interface, "campbell")
+    if reference_label(space) != "unbalanced":
+        raise UsageError(f"--design {args.design}: the study varies {', '.join(space.names)}; the Campbell "
+                         "diagram compares balancer designs (crank, lanchester groups) against one set of "
+                         "rigid-body modes: fix the study's values with --set (engine-mount modes --design lists "
+                         "a mount design's), or use engine-mount sweep --design")
     # --preset arrives with --set (add_set_option) in an installation that has presets
     preset = getattr(args, "preset", None)
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED, **({"preset": preset} if preset else {})))
@@ -49,7 +54,7 @@ def run(args) -> int:
     if study is not None:
         designs["design"] = study.design
     try:
-        result = campbell.campbell_map(fmu, fixed, sweep.speeds(low, high, count), designs)
+        result = campbell.campbell_map(fmu, fixed, sweep.speeds(low, high, count), designs, space=space)
     except campbell.CampbellError as error:
         raise UsageError(f"the FMU rejects these settings: {error}") from None
     metadata = campbell.campbell_metadata(result, fmu, fixed, study.record(space) if study else None, preset)

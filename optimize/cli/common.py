@@ -280,14 +280,18 @@ def read_interface(fmu: Path, design_space: str | None = None) -> ModelInterface
 
 def study_design(path: Path | None, interface: ModelInterface, command: str = ""):
     """(the best design of the study in ``path``, its engine parameters checked against the
-    FMU), or (None, {}) without ``--design``. An unfinished study's best design so far is used,
-    with a warning that says so."""
+    FMU, the design space it is a vector of: the one the study recorded, e.g. the shafts or the
+    mount rates), or (None, {}, the FMU's default space) without ``--design``. An unfinished
+    study's best design so far is used, with a warning that says so."""
     if path is None:
-        return None, {}
-    from ..designs import DesignError, load_best_design
+        return None, {}, interface.design
+    from ..designs import DesignError, load_study_design
 
     try:
-        study = load_best_design(path, interface.design)
+        space, study = load_study_design(path, default=interface.design)
+        unknown = [name for name in space.names if name not in interface.variables]
+        if unknown:
+            raise DesignError(f"{path}: the study's design variables {unknown} are not parameters of this FMU")
         parameters = study.engine_parameters(interface.convert)
     except DesignError as error:
         raise UsageError(f"--design {error}") from None
@@ -295,7 +299,7 @@ def study_design(path: Path | None, interface: ModelInterface, command: str = ""
         print(f"engine-mount {command or 'command'}: warning: --design {path} is an unfinished study (status "
               f"{study.status!r}): using its best design so far; complete it with: engine-mount study --resume "
               f"{path}", file=sys.stderr)
-    return study, parameters
+    return study, parameters, space
 
 
 def objective_of(interface: ModelInterface, name: str) -> str:

@@ -5,7 +5,7 @@ import math
 from pathlib import Path
 
 from .. import orders
-from ..designs import EVALUATION_SETTINGS, PAPER_TABLE2_RUN1
+from ..designs import EVALUATION_SETTINGS, paper_design, reference_label
 from ..fmu.description import SPEED_INPUT
 from ..io import atomic_write_bytes, atomic_write_json, atomic_write_text, file_sha256
 from .common import (
@@ -46,19 +46,20 @@ def run(args) -> int:
                          "steady cycle)")
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
-    space = interface.design
-    study, fixed = study_design(args.design, interface, "orders")
+    study, fixed, space = study_design(args.design, interface, "orders")
     omega = None if given is None else factor * given
     if omega is None and study is not None and SPEED_INPUT in study.fixed_parameters:
         omega = float(study.fixed_parameters[SPEED_INPUT])
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED, preset=args.preset))
     if omega is None:
         omega = interface.start_speed()
-    designs = {"unbalanced": space.unbalanced, orders.PAPER_LABEL: PAPER_TABLE2_RUN1}
+    designs = {reference_label(space): space.unbalanced}
+    if (paper := paper_design(space)) is not None:
+        designs[orders.PAPER_LABEL] = paper
     if study is not None:
         designs["optimum"] = study.design
     try:
-        analysis = orders.order_analysis(fmu, fixed, omega, designs)
+        analysis = orders.order_analysis(fmu, fixed, omega, designs, space=space)
     except orders.OrderAnalysisError as error:
         raise UsageError(f"the FMU rejects these settings at omega = {omega:g} rad/s: {error.message}") from None
     analysis["fmu"] = str(fmu)

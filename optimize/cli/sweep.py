@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .. import sweep
+from ..designs import reference_label
 from .common import (
     UsageError,
     add_fmu_option,
@@ -52,14 +53,14 @@ def run(args) -> int:
     low, high, count = speed_range(args)
     fmu = resolve_fmu(args.fmu)
     interface = read_interface(fmu)
-    space = interface.design
-    study, fixed = study_design(args.design, interface, "sweep")
+    study, fixed, space = study_design(args.design, interface, "sweep")
     fixed.update(fixed_parameters(interface, args.fixed, RESERVED, preset=args.preset))
-    designs = {"unbalanced": space.unbalanced}
+    designs = {reference_label(space): space.unbalanced}
     if study is not None:
         designs["design"] = study.design
     try:
-        result = sweep.run_sweep(fmu, fixed, sweep.speeds(low, high, count), designs, workers=args.workers)
+        result = sweep.run_sweep(fmu, fixed, sweep.speeds(low, high, count), designs, workers=args.workers,
+                                 space=space)
     except sweep.SweepError as error:  # the message names the speed
         raise UsageError(f"the FMU rejects these settings: {error.message}") from None
     natural = sweep.natural_frequencies(fixed)
