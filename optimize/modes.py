@@ -55,20 +55,10 @@ def assignments(texts) -> dict:
 def study_design(directory):
     """(design space, best design) of the study or run in ``directory``, from its results.json
     (which records its design space: the balancer discs, the mount rates, ...)."""
-    import json
-    from pathlib import Path
+    from .designs import DesignError, load_study_design
 
-    from .designs import DesignError, load_best_design
-    from .fmu.description import DesignSpace
-
-    directory = Path(directory)
     try:
-        settings = json.loads((directory / "results.json").read_text(encoding="utf-8"))["settings"]
-        space = DesignSpace.from_dict(settings["design_space"])
-    except (OSError, ValueError, KeyError, TypeError) as error:
-        raise ModesError(f"--design {str(directory)!r}: no results.json with a design space ({error})") from None
-    try:
-        return space, load_best_design(directory, space)
+        return load_study_design(directory)
     except DesignError as error:
         raise ModesError(f"--design {error}") from None
 
