@@ -363,7 +363,8 @@ def print_peaks() -> None:
 
 def print_sensitivity() -> None:
     """How the unknowns and the start mode move the unbalanced peak (docs/model.md, eq. 7-8)."""
-    undamped = {f"mount_{i}_c{a}": 0.0 for i in (1, 2, 3) for a in "xyz"}
+    # undamped: no loss-factor damping and no extra dashpots (the paper's mounts)
+    undamped = {"mount_loss_factor": 0.0, **{f"mount_{i}_c{a}": 0.0 for i in (1, 2, 3) for a in "xyz"}}
     level = {f"mount_{i}_x": 0.0 for i in (1, 2, 3)}
     from_rest = {"start_in_steady_state": False}
     print("\n| case | gas on [mm] | gas off [mm] |")

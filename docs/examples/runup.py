@@ -6,8 +6,8 @@ The engine speed ``omega`` is the FMU's input, driven by fmpy's ``simulate_fmu(i
   80 rad/s (764 rpm); the static load and the idle forcing come on at once, so the mounts ring
   at their natural frequencies (2.3-6.5 Hz);
 - 0-10 s: idle, while that start transient rings down (the slowest mode, roll at 14.7 rad/s with
-  2.2 % damping, decays with 1 / (zeta omega_n) = 3.1 s; after 10 s the envelope is within 4 % of
-  the steady state);
+  0.35 % damping under the default loss-factor damping, decays with 1 / (zeta omega_n) = 20 s;
+  after 10 s the envelope is still about 2.8 times the steady state);
 - 10-18 s: a linear ramp to rated speed, 420 rad/s (4011 rpm), 42.5 rad/s^2 (406 rpm/s);
 - communication step 0.5 ms: 36,000 steps; at rated speed 30 samples per period of order 1 and
   7.5 of order 4, so a sampled peak misses the true one by at most 1 - cos(pi / 30) = 0.5 % for
