@@ -92,7 +92,7 @@ def ramp_deviation(fmu_path, duration: float, speeds=(175.0, 200.0, 225.0), step
 def test_a_slow_run_up_approaches_the_steady_state_sweep(fmu_path):
     slow, slow_bound = ramp_deviation(fmu_path, 3.0)   # 33 rad/s^2
     fast, fast_bound = ramp_deviation(fmu_path, 1.0)   # 100 rad/s^2
-    # measured: slow +0.3 to +1.7 %, fast +2.9 to +10 %; explained bounds 6.3 % and 17 %
+    # measured: slow +0.4 to +3.5 %, fast +4.5 to +14.5 %; explained bounds 6.3 % and 17 %
     assert np.abs(slow).max() <= slow_bound, (slow, slow_bound)
     assert np.abs(fast).max() <= fast_bound, (fast, fast_bound)
     assert np.abs(slow).max() < 0.5 * np.abs(fast).max()  # slower ramp, closer to the steady state
