@@ -27,12 +27,13 @@ from fmu_src import parameters as P  # noqa: E402
 from fmu_src.model import steady_grid_step as grid_step  # noqa: E402
 from fmu_src.parameters import DESIGN_PARAMETERS as DESIGN_NAMES  # noqa: E402
 from fmu_src.simulation import OUTPUT_NAMES, PEAK_OUTPUTS, Simulation, peak_outputs  # noqa: E402
-from optimize.designs import PAPER_TABLE2_RUN1, UNBALANCED  # noqa: E402
+from optimize.designs import PAPER_TABLE2_RUN1  # noqa: E402
 from optimize.orders import ORDERS, order_analysis  # noqa: E402
 from optimize.runup import communication_points, held_speeds, simulate_runup, speed_profile  # noqa: E402
 from optimize.sweep import run_sweep, speeds  # noqa: E402
 
 BALANCED = (0.45, 0.3, 0.8, 0.1, 171.0, 95.0, 200.0, 310.0)
+UNBALANCED = (0.0, 0.0, 0.0, 0.0, 180.0, 180.0, 180.0, 180.0)  # all balancer masses 0
 
 
 def values(design, extra=None) -> dict:
