@@ -68,6 +68,75 @@ def test_fmpy_gives_the_fmi2_builds_peaks_exactly(fmu_path, fmu3, design):
     assert results[1][PEAKS[1]][-1] > 0.0
 
 
+def fmpy_fmi2_rows(fmu, values, step, steps):
+    """fmpy's FMU2Slave on the FMI 2.0 build with the C host's calls: ``values`` set before
+    initialisation, then ``steps`` steps of ``step`` (the time summed as the host sums it); the
+    peaks after initialisation and after every step."""
+    from fmpy.fmi2 import FMU2Slave
+
+    description = fmpy.read_model_description(str(fmu))
+    variables = {v.name: v for v in description.modelVariables}
+    slave = FMU2Slave(guid=description.guid, unzipDirectory=fmpy.extract(str(fmu)), modelIdentifier="EngineMount",
+                      instanceName="fmi2")
+    slave.instantiate()
+    for name, value in values.items():
+        setter = {"Real": slave.setReal, "Integer": slave.setInteger, "Boolean": slave.setBoolean}
+        setter[variables[name].type]([variables[name].valueReference], [value])
+    slave.setupExperiment(startTime=0.0)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    references = [variables[name].valueReference for name in PEAKS]
+    time, rows = 0.0, []
+    for k in range(steps + 1):
+        if k:
+            slave.doStep(time, step)
+            time += step
+        rows.append({"time": time, **dict(zip(PEAKS, slave.getReal(references)))})
+    slave.terminate()
+    slave.freeInstance()
+    return rows
+
+
+@pytest.fixture(scope="module")
+def host3(tmp_path_factory):
+    """optimize/fmu/c_host/host.c compiled as an FMI 3.0 master (-DHOST_FMI_VERSION=3)."""
+    from optimize.fmu import native_host
+
+    if native_host.find_compiler() is None:
+        pytest.skip("no C compiler")
+    return native_host.compile(output=tmp_path_factory.mktemp("c_host3") / "host3", fmi_version=3)
+
+
+def test_an_fmi3_c_host_gives_the_fmi2_builds_peaks_through_fmpy_exactly(fmu_path, fmu3, host3, tmp_path):
+    """The C host as an FMI 3.0 master, in a process without Python (PATH only), on EngineMount3.fmu:
+    every output row of the default experiment and of three changed designs equals fmpy's on the
+    FMI 2.0 build, to the last bit."""
+    from optimize.fmu import native_host
+
+    extracted = native_host.extract(fmu3, tmp_path / "EngineMount3")
+    assert extracted.fmi_version == "3.0" and extracted.own_binary
+    for design, values in DESIGNS.items():
+        expected = fmpy_fmi2_rows(fmu_path, values, CYCLE / 80, 80)
+        result = native_host.run(host3, extracted, step=CYCLE / 80, steps=80, outputs=PEAKS, values=values)
+        assert result.returncode == 0, (design, result.stderr)
+        assert result.stderr == "", design
+        assert len(result.rows) == len(expected) == 81
+        assert result.rows == expected, design
+        assert result.rows[-1][PEAKS[1]] > 0.0
+
+
+def test_the_fmi3_c_host_reports_a_refusal_in_fmi3_terms(fmu3, host3, tmp_path):
+    from optimize.fmu import native_host
+
+    extracted = native_host.extract(fmu3, tmp_path / "EngineMount3")
+    result = native_host.run(host3, extracted, step=0.001, steps=3, outputs=PEAKS, values={"engine_mass": -5.0})
+    assert result.returncode == 5, result.stderr
+    assert result.stderr.splitlines()[-2:] == ["host: fmi3ExitInitializationMode returned fmi3Error",
+                                               "host: run 1 failed (exit status 5)"]
+    assert ("[fmi3Error] host (logStatusError): Initialisation failed: engine_mass = -5 kg is not allowed"
+            in result.stderr)
+
+
 def test_a_bad_value_is_fmi3error_with_the_reason(fmu3):
     messages = []
     with pytest.raises(fmpy.fmi1.FMICallException) as failure:

@@ -6,8 +6,9 @@ found) a host without Python needs nothing: the binary starts the interpreter re
 environment (PATH only). With pythonfmu's stock binary (the fallback) the host must preload the
 shared libpython and point the embedded interpreter at its standard library (PYTHONHOME) and at a
 site-packages with numpy and scipy (PYTHONPATH): :func:`python_embedding` works these out for the
-running interpreter. :func:`compile` builds the C host with the FMI 2.0 headers that fmpy ships;
-:func:`run` runs it and parses its CSV. Used by ``engine-mount doctor``, optimize.fmu.build and
+running interpreter. :func:`compile` builds the C host with the FMI headers that fmpy ships, as an
+FMI 2.0 master or (``fmi_version=3``) an FMI 3.0 one; :func:`extract` reads either version's model
+description; :func:`run` runs the host and parses its CSV. Used by ``engine-mount doctor``, optimize.fmu.build and
 the tests.
 """
 from __future__ import annotations
@@ -28,7 +29,11 @@ from typing import Any
 from .description import MODEL_IDENTIFIER
 
 HOST_SOURCE = Path(__file__).resolve().parent / "c_host" / "host.c"
-OWN_BINARY_MARK = f"binaries/linux64/{MODEL_IDENTIFIER}_bridge.so"  # only the FMU's own binary has it
+# only the FMU's own binary has the bridge; FMI 3.0 names the platform directory <arch>-<os>
+OWN_BINARY_MARKS = {"2.0": f"binaries/linux64/{MODEL_IDENTIFIER}_bridge.so",
+                    "3.0": f"binaries/x86_64-linux/{MODEL_IDENTIFIER}_bridge.so"}
+# FMI 3.0's variable elements under the FMI 2.0 type names the host's arguments use
+FMI3_KINDS = {"Float64": "Real", "Int32": "Integer", "Boolean": "Boolean", "String": "String"}
 PYTHON_ENVIRONMENT = "resources/python-environment.txt"
 BARE_PATH = "/usr/local/bin:/usr/bin:/bin"
 
@@ -174,7 +179,7 @@ class RecordedPython:
 def has_own_binary(fmu: str | Path) -> bool:
     """True if the FMU carries its own Linux binary (fmu_src/native/), False for pythonfmu's stock one."""
     with zipfile.ZipFile(fmu) as archive:
-        return OWN_BINARY_MARK in archive.namelist()
+        return bool(set(OWN_BINARY_MARKS.values()) & set(archive.namelist()))
 
 
 def recorded_python(fmu: str | Path) -> RecordedPython | None:
@@ -238,8 +243,11 @@ def find_compiler() -> str | None:
 
 
 def compile(host_source: str | Path = HOST_SOURCE, output: str | Path = "host", compiler: str | None = None,
-            timeout: float = 120) -> Path:
-    """Compile the C host; return the executable. Raises NativeHostError with the compiler's words."""
+            timeout: float = 120, fmi_version: int = 2) -> Path:
+    """Compile the C host, an FMI 2.0 master or (``fmi_version=3``) an FMI 3.0 one; return the
+    executable. Raises NativeHostError with the compiler's words."""
+    if fmi_version not in (2, 3):
+        raise ValueError(f"fmi_version = {fmi_version!r}: must be 2 or 3")
     if not sys.platform.startswith("linux"):
         raise NativeHostError("the C host loads binaries/linux64/*.so and is built on Linux only")
     compiler = compiler or find_compiler()
@@ -249,8 +257,8 @@ def compile(host_source: str | Path = HOST_SOURCE, output: str | Path = "host", 
     if not host_source.is_file():
         raise NativeHostError(f"{host_source} does not exist")
     output.parent.mkdir(parents=True, exist_ok=True)
-    command = [compiler, "-std=c99", "-O2", "-Wall", "-I", str(fmi_headers()), str(host_source), "-o", str(output),
-               "-ldl"]
+    command = [compiler, "-std=c99", "-O2", "-Wall", f"-DHOST_FMI_VERSION={fmi_version}", "-I", str(fmi_headers()),
+               str(host_source), "-o", str(output), "-ldl"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=timeout)
     if result.returncode != 0:
         raise NativeHostError(f"{' '.join(command)} failed:\n{result.stderr}")
@@ -261,12 +269,13 @@ def compile(host_source: str | Path = HOST_SOURCE, output: str | Path = "host", 
 @dataclass
 class ExtractedFMU:
     directory: Path
-    guid: str
-    variables: dict[str, tuple[int, str, str]]  # name -> (value reference, type, causality)
+    guid: str  # FMI 3.0: the instantiation token
+    variables: dict[str, tuple[int, str, str]]  # name -> (value reference, FMI 2.0 type name, causality)
+    fmi_version: str = "2.0"
 
     @property
     def own_binary(self) -> bool:
-        return (self.directory / OWN_BINARY_MARK).is_file()
+        return (self.directory / OWN_BINARY_MARKS[self.fmi_version]).is_file()
 
     def outputs(self) -> dict[str, int]:
         return {n: vr for n, (vr, _, causality) in self.variables.items() if causality == "output"}
@@ -290,19 +299,28 @@ class ExtractedFMU:
 
 
 def extract(fmu: str | Path, directory: str | Path) -> ExtractedFMU:
-    """Unzip ``fmu`` into ``directory`` and read its GUID and value references."""
+    """Unzip ``fmu`` into ``directory`` and read its GUID (FMI 3.0: instantiation token) and the
+    value references of its scalar variables (the C host sets and reads scalars; an FMI 3.0 array
+    is left out)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     with zipfile.ZipFile(fmu) as archive:
         archive.extractall(directory)
     root = ET.parse(directory / "modelDescription.xml").getroot()
+    version = root.get("fmiVersion")
     variables = {}
     for variable in root.find("ModelVariables"):
-        kind = next(child.tag for child in variable if child.tag in ("Real", "Integer", "Boolean", "String",
-                                                                     "Enumeration"))
+        if version == "3.0":
+            if variable.find("Dimension") is not None or variable.get("causality") == "independent":
+                continue
+            kind = FMI3_KINDS.get(variable.tag, variable.tag)
+        else:
+            kind = next(child.tag for child in variable if child.tag in ("Real", "Integer", "Boolean", "String",
+                                                                         "Enumeration"))
         variables[variable.get("name")] = (int(variable.get("valueReference")), kind,
                                            variable.get("causality", "local"))
-    return ExtractedFMU(directory, root.get("guid"), variables)
+    guid = root.get("instantiationToken") if version == "3.0" else root.get("guid")
+    return ExtractedFMU(directory, guid, variables, "3.0" if version == "3.0" else "2.0")
 
 
 # --- running it -----------------------------------------------------------------------------------

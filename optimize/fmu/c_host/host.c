@@ -1,5 +1,8 @@
 /*
- * A minimal FMI 2.0 co-simulation master written in C: a host process without Python.
+ * A minimal FMI 2.0 co-simulation master written in C: a host process without Python. Compiled with
+ * -DHOST_FMI_VERSION=3 it is an FMI 3.0 master instead (fmi3InstantiateCoSimulation, the FMI 3.0
+ * getters and setters, fmi3DoStep on binaries/x86_64-linux/ID.so): the same program, so that both
+ * versions of an FMU are driven by the same sequence of calls and their outputs can be compared.
  *
  * It loads an extracted FMU's shared library with dlopen(RTLD_NOW | RTLD_LOCAL), as the FMI
  * Library used by OMSimulator and the OSP cosim tools does, instantiates it with a logger that
@@ -9,8 +12,9 @@
  *   host FMU_DIR GUID --step H --steps N [options] [[r|b|i|s:]VR=VALUE ...]
  *
  *   FMU_DIR            the extracted FMU (modelDescription.xml, binaries/, resources/)
- *   GUID               the guid attribute of modelDescription.xml
+ *   GUID               the guid attribute of modelDescription.xml (FMI 3.0: instantiationToken)
  *   --identifier ID    modelIdentifier (default EngineMount): loads binaries/linux64/ID.so
+ *                      (FMI 3.0: binaries/x86_64-linux/ID.so)
  *   --instance NAME    instance name (default host)
  *   --start T          start time [s] (default 0)
  *   --step H           communication step size [s]
@@ -43,7 +47,11 @@
  * binary (a build without a C compiler) destroys its interpreter state twice there and crashes
  * some exits after the results are out; --exit-immediately avoids that.
  *
+ * In the FMI 3.0 build every message names the FMI 3.0 call and status (fmi3DoStep, fmi3Error) and
+ * the exit statuses keep their meaning (4: fmi3InstantiateCoSimulation returned NULL).
+ *
  * Build: gcc -std=c99 -O2 -I <site-packages>/fmpy/c-code host.c -o host -ldl
+ *        gcc -std=c99 -O2 -DHOST_FMI_VERSION=3 -I <site-packages>/fmpy/c-code host.c -o host3 -ldl
  */
 #define _XOPEN_SOURCE 700
 #include <dlfcn.h>
@@ -56,17 +64,38 @@
 
 #include "fmi2Functions.h"
 
+#ifndef HOST_FMI_VERSION
+#define HOST_FMI_VERSION 2
+#endif
+#if HOST_FMI_VERSION == 3
+#include "fmi3Functions.h"
+#define FMI "fmi3"
+#define BINARIES "x86_64-linux"
+#define REAL_NAME "Float64"
+#define INTEGER_NAME "Int32"
+#define INSTANTIATE_NAME "fmi3InstantiateCoSimulation"
+#elif HOST_FMI_VERSION == 2
+#define FMI "fmi2"
+#define BINARIES "linux64"
+#define REAL_NAME "Real"
+#define INTEGER_NAME "Integer"
+#define INSTANTIATE_NAME "fmi2Instantiate"
+#else
+#error "HOST_FMI_VERSION must be 2 or 3"
+#endif
+
 #define MAX_OUTPUTS 256
 #define MAX_SETS 512
 
+/* fmi3Status has fmi2Status's values for OK ... Fatal: one table for both versions. */
 static const char *status_name(fmi2Status status)
 {
     switch (status) {
-    case fmi2OK: return "fmi2OK";
-    case fmi2Warning: return "fmi2Warning";
-    case fmi2Discard: return "fmi2Discard";
-    case fmi2Error: return "fmi2Error";
-    case fmi2Fatal: return "fmi2Fatal";
+    case fmi2OK: return FMI "OK";
+    case fmi2Warning: return FMI "Warning";
+    case fmi2Discard: return FMI "Discard";
+    case fmi2Error: return FMI "Error";
+    case fmi2Fatal: return FMI "Fatal";
     case fmi2Pending: return "fmi2Pending";
     default: return "unknown status";
     }
@@ -87,6 +116,114 @@ static void logger(fmi2ComponentEnvironment environment, fmi2String instance_nam
     fputc('\n', stderr);
     fflush(stderr);
 }
+
+#if HOST_FMI_VERSION == 3
+/* The FMI 3.0 calls behind the FMI 2.0 signatures the rest of the host uses: FMI 3.0 has the same
+ * value references, statuses and sequence (set, initialise, step, get, terminate); it differs in
+ * the instantiation, in the start time (an argument of fmi3EnterInitializationMode, not a call of
+ * its own), in nValues beside nValueReferences, in a C bool for Boolean, and in fmi3DoStep's
+ * results. One FMU is loaded at a time, so its functions live in one static table. */
+static struct {
+    fmi3InstantiateCoSimulationTYPE *instantiate;
+    fmi3FreeInstanceTYPE *free_instance;
+    fmi3ResetTYPE *reset;
+    fmi3EnterInitializationModeTYPE *enter_initialization_mode;
+    fmi3ExitInitializationModeTYPE *exit_initialization_mode;
+    fmi3SetFloat64TYPE *set_float64;
+    fmi3SetBooleanTYPE *set_boolean;
+    fmi3SetInt32TYPE *set_int32;
+    fmi3SetStringTYPE *set_string;
+    fmi3GetFloat64TYPE *get_float64;
+    fmi3GetInt32TYPE *get_int32;
+    fmi3GetBooleanTYPE *get_boolean;
+    fmi3DoStepTYPE *do_step;
+    fmi3TerminateTYPE *terminate;
+} fmi3;
+static double start_time3; /* fmi2SetupExperiment's start time, for fmi3EnterInitializationMode */
+
+/* FMI 3.0 messages are plain text (no %% or ## escapes); the environment is the instance name. */
+static void logger3(fmi3InstanceEnvironment environment, fmi3Status status, fmi3String category, fmi3String message)
+{
+    fprintf(stderr, "[%s] %s (%s): %s\n", status_name((fmi2Status)status),
+            environment ? (const char *)environment : "?", category ? category : "", message ? message : "");
+    fflush(stderr);
+}
+
+/* resourceLocation is file://DIR/resources (FMI 2.0); FMI 3.0 takes the path with a trailing '/'. */
+static fmi2Component instantiate3(fmi2String name, fmi2Type type, fmi2String token, fmi2String resource_location,
+                                  const fmi2CallbackFunctions *functions, fmi2Boolean visible, fmi2Boolean logging)
+{
+    (void)type, (void)functions;
+    static char resources[PATH_MAX + 64];
+    const char *path = strncmp(resource_location, "file://", 7) ? resource_location : resource_location + 7;
+    snprintf(resources, sizeof resources, "%s/", path);
+    return fmi3.instantiate(name, token, resources, visible != fmi2False, logging != fmi2False, fmi3False, fmi3False,
+                            NULL, 0, (fmi3InstanceEnvironment)name, logger3, NULL);
+}
+static void free_instance3(fmi2Component c) { fmi3.free_instance(c); }
+static fmi2Status reset3(fmi2Component c) { return (fmi2Status)fmi3.reset(c); }
+static fmi2Status setup_experiment3(fmi2Component c, fmi2Boolean tolerance_defined, fmi2Real tolerance,
+                                    fmi2Real start, fmi2Boolean stop_defined, fmi2Real stop)
+{
+    (void)c, (void)tolerance_defined, (void)tolerance, (void)stop_defined, (void)stop;
+    start_time3 = start;
+    return fmi2OK;
+}
+static fmi2Status enter_initialization_mode3(fmi2Component c)
+{
+    return (fmi2Status)fmi3.enter_initialization_mode(c, fmi3False, 0.0, start_time3, fmi3False, 0.0);
+}
+static fmi2Status exit_initialization_mode3(fmi2Component c) { return (fmi2Status)fmi3.exit_initialization_mode(c); }
+static fmi2Status set_real3(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real value[])
+{
+    return (fmi2Status)fmi3.set_float64(c, vr, n, value, n);
+}
+static fmi2Status set_integer3(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer value[])
+{
+    return (fmi2Status)fmi3.set_int32(c, vr, n, value, n);
+}
+static fmi2Status set_string3(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String value[])
+{
+    return (fmi2Status)fmi3.set_string(c, vr, n, value, n);
+}
+static fmi2Status get_real3(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real value[])
+{
+    return (fmi2Status)fmi3.get_float64(c, vr, n, value, n);
+}
+static fmi2Status get_integer3(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer value[])
+{
+    return (fmi2Status)fmi3.get_int32(c, vr, n, value, n);
+}
+/* The host reads and writes one Boolean at a time. */
+static fmi2Status set_boolean3(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean value[])
+{
+    if (n != 1) return fmi2Error;
+    fmi3Boolean b = value[0] != fmi2False;
+    return (fmi2Status)fmi3.set_boolean(c, vr, 1, &b, 1);
+}
+static fmi2Status get_boolean3(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean value[])
+{
+    if (n != 1) return fmi2Error;
+    fmi3Boolean b = fmi3False;
+    fmi2Status status = (fmi2Status)fmi3.get_boolean(c, vr, 1, &b, 1);
+    value[0] = b ? fmi2True : fmi2False;
+    return status;
+}
+static fmi2Status do_step3(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_set_prior)
+{
+    fmi3Boolean event_handling_needed, terminate_simulation, early_return;
+    fmi3Float64 last_successful_time;
+    fmi2Status status = (fmi2Status)fmi3.do_step(c, t, h, no_set_prior != fmi2False, &event_handling_needed,
+                                                 &terminate_simulation, &early_return, &last_successful_time);
+    if (status <= fmi2Warning && (early_return || terminate_simulation)) {
+        fprintf(stderr, "host: fmi3DoStep returned early at t = %.17g%s\n", last_successful_time,
+                terminate_simulation ? " and asks to terminate" : "");
+        return fmi2Discard;
+    }
+    return status;
+}
+static fmi2Status terminate3(fmi2Component c) { return (fmi2Status)fmi3.terminate(c); }
+#endif
 
 static void usage(void)
 {
@@ -168,6 +305,31 @@ static int load(const Run *run, Api *api)
         fprintf(stderr, "host: cannot load the FMU: %s\n", dlerror());
         return 3;
     }
+#if HOST_FMI_VERSION == 3
+#define LOAD3(field, name, adapter)                                                                \
+    *(void **)(&fmi3.field) = dlsym(api->library, name);                                           \
+    if (!fmi3.field) {                                                                             \
+        fprintf(stderr, "host: %s has no function %s: %s\n", run->library_path, name, dlerror());  \
+        return 3;                                                                                  \
+    }                                                                                              \
+    api->adapter = adapter##3;
+    LOAD3(instantiate, "fmi3InstantiateCoSimulation", instantiate)
+    LOAD3(free_instance, "fmi3FreeInstance", free_instance)
+    LOAD3(reset, "fmi3Reset", reset)
+    api->setup_experiment = setup_experiment3;
+    LOAD3(enter_initialization_mode, "fmi3EnterInitializationMode", enter_initialization_mode)
+    LOAD3(exit_initialization_mode, "fmi3ExitInitializationMode", exit_initialization_mode)
+    LOAD3(set_float64, "fmi3SetFloat64", set_real)
+    LOAD3(set_boolean, "fmi3SetBoolean", set_boolean)
+    LOAD3(set_int32, "fmi3SetInt32", set_integer)
+    LOAD3(set_string, "fmi3SetString", set_string)
+    LOAD3(get_float64, "fmi3GetFloat64", get_real)
+    LOAD3(get_int32, "fmi3GetInt32", get_integer)
+    LOAD3(get_boolean, "fmi3GetBoolean", get_boolean)
+    LOAD3(do_step, "fmi3DoStep", do_step)
+    LOAD3(terminate, "fmi3Terminate", terminate)
+#undef LOAD3
+#else
 #define LOAD(field, name)                                                                          \
     *(void **)(&api->field) = dlsym(api->library, name);                                           \
     if (!api->field) {                                                                             \
@@ -190,6 +352,7 @@ static int load(const Run *run, Api *api)
     LOAD(do_step, "fmi2DoStep")
     LOAD(terminate, "fmi2Terminate")
 #undef LOAD
+#endif
     return 0;
 }
 
@@ -233,15 +396,15 @@ static int print_outputs(const Run *run, const Api *api, fmi2Component c, double
         const Output *out = &run->outputs[k];
         if (out->kind == 'i') {
             fmi2Integer value;
-            CHECK(api->get_integer(c, &out->vr, 1, &value), "fmi2GetInteger");
+            CHECK(api->get_integer(c, &out->vr, 1, &value), FMI "Get" INTEGER_NAME);
             printf(",%d", (int)value);
         } else if (out->kind == 'b') {
             fmi2Boolean value;
-            CHECK(api->get_boolean(c, &out->vr, 1, &value), "fmi2GetBoolean");
+            CHECK(api->get_boolean(c, &out->vr, 1, &value), FMI "GetBoolean");
             printf(",%d", value ? 1 : 0);
         } else {
             fmi2Real value;
-            CHECK(api->get_real(c, &out->vr, 1, &value), "fmi2GetReal");
+            CHECK(api->get_real(c, &out->vr, 1, &value), FMI "Get" REAL_NAME);
             printf(",%.17g", value);
         }
     }
@@ -254,9 +417,9 @@ static int simulate(const Run *run, const Api *api, fmi2Component c, unsigned lo
 {
     int status = apply(run, api, c, number, 0);
     if (status) return status;
-    CHECK(api->setup_experiment(c, fmi2False, 0.0, run->start, fmi2False, 0.0), "fmi2SetupExperiment");
-    CHECK(api->enter_initialization_mode(c), "fmi2EnterInitializationMode");
-    CHECK(api->exit_initialization_mode(c), "fmi2ExitInitializationMode");
+    CHECK(api->setup_experiment(c, fmi2False, 0.0, run->start, fmi2False, 0.0), "fmi2SetupExperiment");  /* FMI 3.0: no call */
+    CHECK(api->enter_initialization_mode(c), FMI "EnterInitializationMode");
+    CHECK(api->exit_initialization_mode(c), FMI "ExitInitializationMode");
     printf("time");
     for (size_t k = 0; k < run->n_outputs; ++k) printf(",%s", run->outputs[k].name);
     printf("\n");
@@ -265,7 +428,7 @@ static int simulate(const Run *run, const Api *api, fmi2Component c, unsigned lo
         if (k > 0) {
             if ((status = apply(run, api, c, number, k))) return status;
             char label[96];
-            snprintf(label, sizeof label, "fmi2DoStep(t = %.17g, h = %.17g)", time, run->step);
+            snprintf(label, sizeof label, FMI "DoStep(t = %.17g, h = %.17g)", time, run->step);
             fflush(stdout);
             CHECK(api->do_step(c, time, run->step, fmi2True), label);
             time += run->step;
@@ -273,7 +436,7 @@ static int simulate(const Run *run, const Api *api, fmi2Component c, unsigned lo
         if ((status = print_outputs(run, api, c, time))) return status;
     }
     fflush(stdout);
-    CHECK(api->terminate(c), "fmi2Terminate");
+    CHECK(api->terminate(c), FMI "Terminate");
     return 0;
 }
 
@@ -282,7 +445,7 @@ static fmi2Component instantiate(const Run *run, const Api *api)
     static const fmi2CallbackFunctions callbacks = {logger, calloc, free, NULL, NULL};
     fmi2Component c = api->instantiate(run->instance_name, fmi2CoSimulation, run->guid, run->resources, &callbacks,
                                        fmi2False, run->logging ? fmi2True : fmi2False);
-    if (!c) fprintf(stderr, "host: fmi2Instantiate returned NULL\n");
+    if (!c) fprintf(stderr, "host: " INSTANTIATE_NAME " returned NULL\n");
     return c;
 }
 
@@ -405,7 +568,7 @@ int main(int argc, char **argv)
         return 2;
     }
     static char library_path[PATH_MAX + 64], resources[PATH_MAX + 64];
-    snprintf(library_path, sizeof library_path, "%s/binaries/linux64/%s.so", absolute, identifier);
+    snprintf(library_path, sizeof library_path, "%s/binaries/" BINARIES "/%s.so", absolute, identifier);
     snprintf(resources, sizeof resources, "file://%s/resources", absolute);
     run.library_path = library_path;
     run.resources = resources;
@@ -417,7 +580,7 @@ int main(int argc, char **argv)
         if (component && reuse) {
             fmi2Status reset = api.reset(component);
             if (reset > fmi2Warning) {
-                fprintf(stderr, "host: fmi2Reset returned %s\n", status_name(reset));
+                fprintf(stderr, "host: " FMI "Reset returned %s\n", status_name(reset));
                 status = 5;
                 break;
             }
