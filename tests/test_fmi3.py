@@ -46,13 +46,14 @@ def test_the_same_variables_units_ranges_and_start_values(fmu_path, fmu3):
     def table(description):
         return {v.name: (v.valueReference, v.causality, v.variability if v.type in ("Real", "Float64") else None,
                          v.unit or (v.declaredType.unit if v.declaredType else None), v.min, v.max, v.start,
-                         v.description) for v in description.modelVariables if v.causality != "independent"}
+                         v.description) for v in description.modelVariables
+                if v.causality != "independent" and not v.dimensions}
 
     two, three = fmpy.read_model_description(str(fmu_path)), fmpy.read_model_description(str(fmu3))
     assert table(three) == table(two)
     kinds = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
     assert {v.name: kinds[v.type] for v in two.modelVariables} == {
-        v.name: v.type for v in three.modelVariables if v.causality != "independent"}
+        v.name: v.type for v in three.modelVariables if v.causality != "independent" and not v.dimensions}
     assert [v.name for v in three.modelVariables if v.causality == "independent"] == ["time"]
     assert three.coSimulation.modelIdentifier == "EngineMount"
     assert three.guid == two.guid  # the instantiation token
@@ -163,8 +164,8 @@ def test_model_exchange_and_unsupported_calls_refuse_with_a_reason(fmu3):
     assert messages[-1] == "fmi3GetFloat32 (no variable of this type) is not supported by EngineMount"
     with pytest.raises(fmpy.fmi1.FMICallException):
         slave.setFloat64([0, 1], [0.4])
-    assert messages[-1] == ("fmi3SetFloat64: 1 values for 2 value references (EngineMount has scalar variables "
-                            "only)")
+    assert messages[-1] == ("fmi3SetFloat64: 1 values for 2 value references that take 2 (an array takes one "
+                            "value per element)")
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     state = slave.getFMUState()
@@ -226,3 +227,151 @@ def test_the_repository_entry_point_writes_dist_enginemount3(tmp_path):
     assert result.returncode == 0, result.stderr
     assert not (tmp_path / "dist" / "EngineMount.fmu").exists()
     assert validate_fmu(str(tmp_path / "dist" / "EngineMount3.fmu")) == []
+
+
+# --- FMI 3.0 arrays of the mount vectors -----------------------------------------------------------
+ARRAYS = {  # array: the scalar of mount i and axis a, row-major [mount, axis]
+    "mount_position": "mount_{i}_{a}", "mount_stiffness": "mount_{i}_k{a}", "mount_damping": "mount_{i}_c{a}",
+    "mount_displacement": "mount_{i}_displacement_{a}", "mount_force": "mount_{i}_force_{a}",
+    "mount_dynamic_displacement": "mount_{i}_dynamic_displacement_{a}",
+}
+
+
+def elements(array):
+    return [ARRAYS[array].format(i=i, a=a) for i in (1, 2, 3) for a in "xyz"]
+
+
+def fmi3_slave(fmu3, messages=None):
+    from fmpy.fmi3 import FMU3Slave
+
+    description = fmpy.read_model_description(str(fmu3))
+    slave = FMU3Slave(guid=description.guid, unzipDirectory=fmpy.extract(str(fmu3)), modelIdentifier="EngineMount",
+                      instanceName="arrays")
+    sink = [] if messages is None else messages
+    slave.instantiate(logMessage=lambda environment, status, category, message: sink.append(message.decode()))
+    return slave, {v.name: v for v in description.modelVariables}
+
+
+def test_the_arrays_are_declared_after_the_scalars_with_the_scalars_attributes(fmu3):
+    variables = {v.name: v for v in fmpy.read_model_description(str(fmu3)).modelVariables}
+    time = variables["time"].valueReference
+    assert time == max(v.valueReference for v in variables.values() if not v.dimensions and v.name != "time") + 1
+    assert sorted(variables[a].valueReference for a in ARRAYS) == list(range(time + 1, time + 1 + len(ARRAYS)))
+    for array in ARRAYS:
+        v, first = variables[array], variables[elements(array)[0]]
+        assert [int(d.start) for d in v.dimensions] == [3, 3], array
+        assert (v.type, v.causality, v.variability, v.unit, v.min, v.max) == (
+            "Float64", first.causality, first.variability, first.unit, first.min, first.max), array
+        if v.causality == "parameter":
+            assert v.start.split() == [variables[name].start for name in elements(array)], array
+    outputs = fmpy.read_model_description(str(fmu3)).outputs
+    assert {variables[a].valueReference for a in ("mount_displacement", "mount_force",
+                                                  "mount_dynamic_displacement")} <= {u.variable.valueReference
+                                                                                    for u in outputs}
+
+
+def test_fmpy_reads_every_array_as_its_scalars_exactly_and_mixed_calls_count_values(fmu3):
+    slave, v = fmi3_slave(fmu3)
+    slave.setFloat64([v["mount_1_cy"].valueReference, v["omega"].valueReference], [250.0, 140.0])
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    time = 0.0
+    for _ in range(7):
+        slave.doStep(time, 0.001)
+        time += 0.001
+    for array in ARRAYS:
+        scalars = slave.getFloat64([v[name].valueReference for name in elements(array)])
+        assert slave.getFloat64([v[array].valueReference], 9) == scalars, array
+    assert any(x != 0.0 for x in slave.getFloat64([v["mount_force"].valueReference], 9))
+    assert slave.getFloat64([v["mount_damping"].valueReference], 9)[1] == 250.0  # [1, y]
+    # arrays, scalars and time in one call: nValues counts every element
+    mixed = [v["peak_mount_displacement"].valueReference, v["mount_displacement"].valueReference,
+             v["time"].valueReference, v["mount_force"].valueReference, v["omega"].valueReference]
+    got = slave.getFloat64(mixed, 1 + 9 + 1 + 9 + 1)
+    expected = (slave.getFloat64([mixed[0]]) + slave.getFloat64([mixed[1]], 9) + [time]
+                + slave.getFloat64([mixed[3]], 9) + [140.0])
+    assert got == expected
+    slave.terminate()
+    slave.freeInstance()
+
+
+def run_peaks(fmu3, calls):
+    """The peaks after one engine cycle of 80 steps, with ``calls`` (value references, values) set
+    by fmi3SetFloat64 before initialisation."""
+    slave, v = fmi3_slave(fmu3)
+    for names, values in calls:
+        references = [v[name].valueReference for name in names]
+        slave.setFloat64(references, values)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    time = 0.0
+    for _ in range(80):
+        slave.doStep(time, CYCLE / 80)
+        time += CYCLE / 80
+    stiffness = slave.getFloat64([v["mount_stiffness"].valueReference], 9)
+    peaks = slave.getFloat64([v[name].valueReference for name in PEAKS])
+    slave.terminate()
+    slave.freeInstance()
+    return stiffness, peaks
+
+
+def test_setting_mount_stiffness_as_an_array_gives_the_peaks_of_the_nine_scalars(fmu3):
+    stiffness = [41000.0, 70000.0, 30000.0, 26000.0, 90000.0, 33000.0, 31000.0, 82000.0, 40000.0]
+    as_array = run_peaks(fmu3, [(["mount_stiffness"], stiffness)])
+    as_scalars = run_peaks(fmu3, [(elements("mount_stiffness"), stiffness)])
+    default = run_peaks(fmu3, [])
+    assert as_array == as_scalars
+    assert as_array[0] == stiffness
+    assert as_array[1] != default[1]  # the stiffness acts
+
+
+def test_an_array_and_one_of_its_elements_in_one_step_the_last_write_wins(fmu3):
+    stiffness = [41000.0, 70000.0, 30000.0, 26000.0, 90000.0, 33000.0, 31000.0, 82000.0, 40000.0]
+    changed = stiffness[:4] + [60000.0] + stiffness[5:]  # [2, y]: mount_2_ky
+    expected = run_peaks(fmu3, [(elements("mount_stiffness"), changed)])
+    # in one call, the element after the array; in two calls, the scalar after the array
+    assert run_peaks(fmu3, [(["mount_stiffness", "mount_2_ky"], stiffness + [60000.0])]) == expected
+    assert run_peaks(fmu3, [(["mount_stiffness"], stiffness), (["mount_2_ky"], [60000.0])]) == expected
+    # the array after the element: the array's value wins
+    assert run_peaks(fmu3, [(["mount_2_ky", "mount_stiffness"], [60000.0] + stiffness)]) == run_peaks(
+        fmu3, [(elements("mount_stiffness"), stiffness)])
+
+
+def test_array_calls_refuse_with_the_reason(fmu3):
+    messages = []
+    slave, v = fmi3_slave(fmu3, messages)
+    stiffness = v["mount_stiffness"].valueReference
+    for call, message in [
+        (lambda: slave.getFloat64([stiffness], 3),
+         "fmi3GetFloat64: 3 values for 1 value references that take 9 (an array takes one value per element)"),
+        (lambda: slave.setFloat64([v["time"].valueReference], [1.0]),
+         f"fmi3SetFloat64: time (value reference {v['time'].valueReference}) is the independent variable and "
+         "cannot be set; no value of this call was set"),
+        (lambda: slave.getInt32([stiffness]), f"fmi3GetInt32: value reference {stiffness} (mount_stiffness) is a "
+                                              "Float64 variable"),
+        (lambda: slave.getFloat64([stiffness + 100]), f"fmi3GetFloat64: value reference {stiffness + 100} is not a "
+                                                      f"variable of EngineMount (it has 0 to {stiffness + 4})"),
+    ]:
+        with pytest.raises(fmpy.fmi1.FMICallException) as failure:
+            call()
+        assert failure.value.status == 3
+        assert messages[-1] == message
+    # an invalid element is refused by the model, which names the element's scalar
+    slave.setFloat64([stiffness], [35000.0] * 4 + [-1.0] + [35000.0] * 4)
+    slave.enterInitializationMode()
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.exitInitializationMode()
+    assert messages[-1].startswith("Initialisation failed: mount_2_ky = -1 N/m is not allowed")
+    slave.freeInstance()
+
+
+def test_the_independent_variable_reads_the_fmus_time(fmu3):
+    slave, v = fmi3_slave(fmu3)
+    slave.enterInitializationMode(startTime=0.25)
+    slave.exitInitializationMode()
+    time = [v["time"].valueReference]
+    assert slave.getFloat64(time) == [0.25]
+    slave.doStep(0.25, 0.002)
+    assert slave.getFloat64(time) == [0.252]
+    slave.terminate()
+    slave.freeInstance()

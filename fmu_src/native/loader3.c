@@ -10,8 +10,8 @@
  *   fmi3InstantiateCoSimulation      -> instantiate; the FMI 3.0 logger behind an FMI 2.0 one
  *                                       (messages unescaped: FMI 3.0 messages are not printf-like)
  *   fmi3EnterInitializationMode      -> setup_experiment, then enter_initialization_mode
- *   fmi3Get/SetFloat64, Int32, Boolean, String -> the Real, Integer, Boolean, String functions
- *                                       (scalars: nValues must equal nValueReferences)
+ *   fmi3Get/SetFloat64, Int32, Boolean, String -> the Real, Integer, Boolean, String functions;
+ *                                       Float64 arrays and `time` mapped onto the slave's scalars
  *   fmi3DoStep                       -> do_step; lastSuccessfulTime from get_real_status
  *   FMU states, fmi3Reset, fmi3Terminate, fmi3FreeInstance -> the same functions
  *
@@ -24,6 +24,18 @@
 #include "loader.c"
 
 #include "fmi3Functions.h"
+
+/* An FMI 3.0 array variable over scalar variables of the slave (row-major). */
+typedef struct {
+    fmi3ValueReference vr;
+    const char *name;
+    size_t n;
+    const fmi3ValueReference *elements;
+} Array3;
+
+/* FMU3_TIME_VR, FMU3_LAST_VR, FMU3_ARRAYS, FMU3_N_ARRAYS: written by the build from the FMI 3.0
+ * model description (optimize/fmu/build.py, fmi3_loader_header). */
+#include "fmu3_variables.h"
 
 #define INSTANCE3_MAGIC 0x454d4933u /* "EMI3" */
 
@@ -183,15 +195,83 @@ fmi3Status fmi3Terminate(fmi3Instance instance) { FORWARD3(terminate(in->compone
 
 fmi3Status fmi3Reset(fmi3Instance instance) { FORWARD3(reset(in->component)); }
 
-/* Scalars only: one value per value reference. */
-static int scalars(Instance3 *in, const char *call, size_t nvr, size_t n_values)
+/* -- variables --------------------------------------------------------------------------------------
+ * The FMI 2.0 slave has scalar variables 0 .. FMU3_TIME_VR - 1. The FMI 3.0 description adds the
+ * independent variable `time` (FMU3_TIME_VR: the FMU's current time, read only) and Float64 arrays
+ * (FMU3_ARRAYS, up to FMU3_LAST_VR) whose elements are scalar variables, row-major: a getter or
+ * setter call is expanded into one call of the bridge on the scalar value references, in call
+ * order, so setting an array and one of its elements in one call means the later one in the call
+ * wins, as two scalar writes would. FMI 3.0 counts nValues over all the references of a call
+ * (an array reference takes as many values as it has elements). */
+static const Array3 *array_of(fmi3ValueReference vr)
 {
-    if (nvr == n_values) return 1;
-    char message[256];
-    snprintf(message, sizeof message, "%s: %zu values for %zu value references (%s has scalar variables only)",
-             call, n_values, nvr, FMU_MODEL_IDENTIFIER);
+    if (vr <= FMU3_TIME_VR || vr > FMU3_LAST_VR) return NULL;
+    for (size_t k = 0; k < FMU3_N_ARRAYS; ++k)
+        if (FMU3_ARRAYS[k].vr == vr) return &FMU3_ARRAYS[k];
+    return NULL;
+}
+
+static void refuse(Instance3 *in, const char *format, ...)
+{
+    char message[MESSAGE_SIZE];
+    va_list args;
+    va_start(args, format);
+    vsnprintf(message, sizeof message, format, args);
+    va_end(args);
     bridge->log(in->component, fmi2Error, "logStatusError", message);
-    return 0;
+}
+
+/* 1 if the references of a call take n_values values (Float64: an array takes its elements), 0
+ * after a logged refusal: a wrong count, a reference that is no variable, or (other types) one of
+ * the Float64 variables the slave does not have. *plain: only the slave's own scalars. */
+static int values_taken(Instance3 *in, const char *call, int float64, const fmi3ValueReference vr[], size_t nvr,
+                           size_t n_values, int *plain)
+{
+    size_t count = 0;
+    *plain = 1;
+    for (size_t k = 0; k < nvr; ++k) {
+        if (vr[k] < FMU3_TIME_VR) {
+            ++count;
+            continue;
+        }
+        const Array3 *array = array_of(vr[k]);
+        if (vr[k] > FMU3_LAST_VR || (vr[k] != FMU3_TIME_VR && !array)) {
+            refuse(in, "%s: value reference %u is not a variable of %s (it has 0 to %u)", call, (unsigned)vr[k],
+                   FMU_MODEL_IDENTIFIER, (unsigned)FMU3_LAST_VR);
+            return 0;
+        }
+        if (!float64) {
+            refuse(in, "%s: value reference %u (%s) is a Float64 variable", call, (unsigned)vr[k],
+                   array ? array->name : "time");
+            return 0;
+        }
+        *plain = 0;
+        count += array ? array->n : 1;
+    }
+    if (count != n_values) {
+        refuse(in, "%s: %zu values for %zu value references that take %zu (an array takes one value per element)",
+               call, n_values, nvr, count);
+        return 0;
+    }
+    return 1;
+}
+
+/* The scalar value references a call stands for, in call order; time's place is (fmi3ValueReference)-1. */
+static fmi3ValueReference *expand(const fmi3ValueReference vr[], size_t nvr, size_t n_values)
+{
+    fmi3ValueReference *scalars = malloc((n_values ? n_values : 1) * sizeof *scalars);
+    if (!scalars) return NULL;
+    size_t at = 0;
+    for (size_t k = 0; k < nvr; ++k) {
+        const Array3 *array = array_of(vr[k]);
+        if (array) {
+            memcpy(scalars + at, array->elements, array->n * sizeof *scalars);
+            at += array->n;
+        } else {
+            scalars[at++] = vr[k] == FMU3_TIME_VR ? (fmi3ValueReference)-1 : vr[k];
+        }
+    }
+    return scalars;
 }
 
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[],
@@ -199,8 +279,30 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3GetFloat64", nvr, nValues)) return fmi3Error;
-    return (fmi3Status)bridge->get_real(in->component, vr, nvr, values);
+    int plain;
+    if (!values_taken(in, "fmi3GetFloat64", 1, vr, nvr, nValues, &plain)) return fmi3Error;
+    if (plain) return (fmi3Status)bridge->get_real(in->component, vr, nvr, values);
+    fmi3ValueReference *scalars = expand(vr, nvr, nValues);
+    size_t *place = malloc(nValues * sizeof *place);
+    fmi3Float64 *got = malloc(nValues * sizeof *got);
+    fmi2Status status = scalars && place && got ? fmi2OK : fmi2Error;
+    size_t m = 0;
+    for (size_t k = 0; status == fmi2OK && k < nValues; ++k) {
+        if (scalars[k] == (fmi3ValueReference)-1) {
+            fmi2Real time = 0.0;
+            bridge->get_real_status(in->component, fmi2LastSuccessfulTime, &time);
+            values[k] = time;
+        } else {
+            scalars[m] = scalars[k];
+            place[m++] = k;
+        }
+    }
+    if (status == fmi2OK && m) status = bridge->get_real(in->component, scalars, m, got);
+    for (size_t j = 0; status <= fmi2Warning && j < m; ++j) values[place[j]] = got[j];
+    free(scalars);
+    free(place);
+    free(got);
+    return (fmi3Status)status;
 }
 
 fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
@@ -208,8 +310,27 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3SetFloat64", nvr, nValues)) return fmi3Error;
-    return (fmi3Status)bridge->set_real(in->component, vr, nvr, values);
+    int plain;
+    if (!values_taken(in, "fmi3SetFloat64", 1, vr, nvr, nValues, &plain)) return fmi3Error;
+    if (plain) return (fmi3Status)bridge->set_real(in->component, vr, nvr, values);
+    for (size_t k = 0; k < nvr; ++k)
+        if (vr[k] == FMU3_TIME_VR) {
+            refuse(in, "fmi3SetFloat64: time (value reference %u) is the independent variable and cannot be set; "
+                   "no value of this call was set", (unsigned)FMU3_TIME_VR);
+            return fmi3Error;
+        }
+    fmi3ValueReference *scalars = expand(vr, nvr, nValues);
+    if (!scalars) return fmi3Error;
+    fmi2Status status = bridge->set_real(in->component, scalars, nValues, values);
+    free(scalars);
+    return (fmi3Status)status;
+}
+
+/* The other types have scalars only: one value per value reference. */
+static int scalars(Instance3 *in, const char *call, const fmi3ValueReference vr[], size_t nvr, size_t n_values)
+{
+    int plain;
+    return values_taken(in, call, 0, vr, nvr, n_values, &plain);
 }
 
 fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Int32 values[],
@@ -217,7 +338,7 @@ fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference vr[], si
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3GetInt32", nvr, nValues)) return fmi3Error;
+    if (!scalars(in, "fmi3GetInt32", vr, nvr, nValues)) return fmi3Error;
     return (fmi3Status)bridge->get_integer(in->component, vr, nvr, values);
 }
 
@@ -226,7 +347,7 @@ fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference vr[], si
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3SetInt32", nvr, nValues)) return fmi3Error;
+    if (!scalars(in, "fmi3SetInt32", vr, nvr, nValues)) return fmi3Error;
     return (fmi3Status)bridge->set_integer(in->component, vr, nvr, values);
 }
 
@@ -236,7 +357,7 @@ fmi3Status fmi3GetBoolean(fmi3Instance instance, const fmi3ValueReference vr[], 
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3GetBoolean", nvr, nValues)) return fmi3Error;
+    if (!scalars(in, "fmi3GetBoolean", vr, nvr, nValues)) return fmi3Error;
     fmi2Boolean *copy = calloc(nvr ? nvr : 1, sizeof *copy);
     if (!copy) return fmi3Error;
     fmi2Status status = bridge->get_boolean(in->component, vr, nvr, values ? copy : NULL);
@@ -250,7 +371,7 @@ fmi3Status fmi3SetBoolean(fmi3Instance instance, const fmi3ValueReference vr[], 
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3SetBoolean", nvr, nValues)) return fmi3Error;
+    if (!scalars(in, "fmi3SetBoolean", vr, nvr, nValues)) return fmi3Error;
     fmi2Boolean *copy = calloc(nvr ? nvr : 1, sizeof *copy);
     if (!copy) return fmi3Error;
     for (size_t k = 0; values && k < nvr; ++k) copy[k] = values[k] ? fmi2True : fmi2False;
@@ -264,7 +385,7 @@ fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference vr[], s
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3GetString", nvr, nValues)) return fmi3Error;
+    if (!scalars(in, "fmi3GetString", vr, nvr, nValues)) return fmi3Error;
     return (fmi3Status)bridge->get_string(in->component, vr, nvr, values);
 }
 
@@ -273,7 +394,7 @@ fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference vr[], s
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    if (!scalars(in, "fmi3SetString", nvr, nValues)) return fmi3Error;
+    if (!scalars(in, "fmi3SetString", vr, nvr, nValues)) return fmi3Error;
     return (fmi3Status)bridge->set_string(in->component, vr, nvr, values);
 }
 

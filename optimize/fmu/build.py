@@ -36,6 +36,7 @@ import uuid
 import warnings
 import xml.etree.ElementTree as ET
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import fmu_src
@@ -229,12 +230,83 @@ def complete_model_description(xml_bytes: bytes, digest: str) -> bytes:
 
 FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "String": "String"}
 
+# The FMI 3.0 arrays over the mount vectors: [mount, axis], row i = mount i, columns x, y, z, each
+# element the scalar variable of that mount and axis (``{mount}``, ``{axis}`` in the pattern).
+MOUNTS, AXES = (1, 2, 3), ("x", "y", "z")
+FMI3_ARRAYS = (
+    ("mount_position", "mount_{mount}_{axis}", "Positions of the mounts from the block's centre of mass"),
+    ("mount_stiffness", "mount_{mount}_k{axis}", "Stiffnesses of the mounts (Table 1)"),
+    ("mount_damping", "mount_{mount}_c{axis}", "Viscous damping of the mounts added to their loss-factor damping"),
+    ("mount_displacement", "mount_{mount}_displacement_{axis}", "Deflections of the mounts"),
+    ("mount_force", "mount_{mount}_force_{axis}", "Forces of the mounts on the chassis (k u + c u')"),
+    ("mount_dynamic_displacement", "mount_{mount}_dynamic_displacement_{axis}",
+     "Deflections of the mounts about their static deflections at the current speed (u - u_static)"),
+)
+
+
+@dataclass(frozen=True)
+class Fmi3Array:
+    name: str
+    value_reference: int
+    elements: tuple[str, ...]             # the scalar variables, row-major
+    element_references: tuple[int, ...]
+    description: str
+
+
+@dataclass(frozen=True)
+class Fmi3Layout:
+    """What the FMI 3.0 twin adds to the FMI 2.0 variables (whose value references it keeps): the
+    independent variable ``time`` at the next free value reference, then the arrays."""
+    time_reference: int
+    arrays: tuple[Fmi3Array, ...]
+
+
+def fmi3_layout(fmi2_xml: bytes) -> Fmi3Layout:
+    scalars = {v.get("name"): v for v in ET.fromstring(fmi2_xml).find("ModelVariables").findall("ScalarVariable")}
+    references = {name: int(v.get("valueReference")) for name, v in scalars.items()}
+    time_reference = max(references.values()) + 1
+    arrays = []
+    for offset, (name, pattern, description) in enumerate(FMI3_ARRAYS, start=1):
+        elements = tuple(pattern.format(mount=m, axis=a) for m in MOUNTS for a in AXES)
+        missing = [e for e in elements if e not in scalars]
+        if missing:
+            raise ValueError(f"the FMI 3.0 array {name} needs the scalar variables {', '.join(missing)}")
+        for key in ("causality", "variability", "initial"):
+            if len({scalars[e].get(key) for e in elements}) != 1:
+                raise ValueError(f"the elements of the FMI 3.0 array {name} differ in {key}")
+        for key in ("unit", "min", "max"):
+            if len({scalars[e][0].get(key) for e in elements}) != 1:
+                raise ValueError(f"the elements of the FMI 3.0 array {name} differ in {key}")
+        arrays.append(Fmi3Array(name, time_reference + offset, elements, tuple(references[e] for e in elements),
+                                f"{description}, [mount, axis]: row i is mount i, columns x, y, z; element [i, j] "
+                                f"is {pattern.format(mount='i', axis='<j>')}"))
+    return Fmi3Layout(time_reference, tuple(arrays))
+
+
+def fmi3_loader_header(layout: Fmi3Layout) -> str:
+    """fmu3_variables.h, compiled into loader3.c: where the independent variable and the arrays are,
+    and the scalar value references each array stands for."""
+    lines = ["/* Written by optimize/fmu/build.py from the FMI 3.0 model description: the variables that the",
+             " * FMI 2.0 slave does not have. */",
+             f"#define FMU3_TIME_VR {layout.time_reference}u",
+             f"#define FMU3_LAST_VR {max([layout.time_reference] + [a.value_reference for a in layout.arrays])}u"]
+    for k, array in enumerate(layout.arrays):
+        lines.append(f"static const fmi3ValueReference FMU3_ELEMENTS_{k}[] = "
+                     f"{{{', '.join(map(str, array.element_references))}}};")
+    lines.append("static const Array3 FMU3_ARRAYS[] = {")
+    lines += [f'    {{{a.value_reference}u, "{a.name}", {len(a.elements)}, FMU3_ELEMENTS_{k}}},'
+              for k, a in enumerate(layout.arrays)]
+    lines += ["};", f"#define FMU3_N_ARRAYS {len(layout.arrays)}"]
+    return "\n".join(lines) + "\n"
+
 
 def fmi3_model_description(fmi2_xml: bytes) -> bytes:
     """The FMI 3.0 model description of a completed FMI 2.0 one: the same variables (value
     references, causality, variability, units, ranges, start values, descriptions), units, log
     categories, default experiment and design space (FMI 3.0 Annotations), the GUID as the
-    instantiation token."""
+    instantiation token; then the independent variable ``time`` and the arrays of
+    :func:`fmi3_layout` (the mount vectors as [3, 3] Float64 arrays)."""
+    layout = fmi3_layout(fmi2_xml)
     old = ET.fromstring(fmi2_xml)
     attributes = {"fmiVersion": "3.0", "instantiationToken": old.get("guid")}
     for key in ("modelName", "description", "author", "version", "copyright", "license", "generationTool"):
@@ -271,8 +343,22 @@ def fmi3_model_description(fmi2_xml: bytes) -> bytes:
                 element.set("start", kind.get("start"))
     # FMI 3.0 requires one independent variable; the next free value reference, since the slave
     # numbers its variables from 0 and the FMI 2.0 build has none (its time is implicit)
-    ET.SubElement(variables, "Float64", name="time", valueReference=str(len(references)), causality="independent",
-                  variability="continuous", description="Simulation time", unit="s")
+    ET.SubElement(variables, "Float64", name="time", valueReference=str(layout.time_reference),
+                  causality="independent", variability="continuous", description="Simulation time", unit="s")
+    scalars = {element.get("name"): element for element in variables}
+    for array in layout.arrays:
+        first = scalars[array.elements[0]]
+        element = ET.SubElement(variables, "Float64", name=array.name, valueReference=str(array.value_reference),
+                                description=array.description)
+        for key in ("causality", "variability", "initial", "unit", "min", "max"):
+            if first.get(key) is not None:
+                element.set(key, first.get(key))
+        if first.get("start") is not None:  # row-major, as the elements
+            element.set("start", " ".join(scalars[name].get("start") for name in array.elements))
+        for size in (len(MOUNTS), len(AXES)):
+            ET.SubElement(element, "Dimension", start=str(size))
+    array_outputs = [str(a.value_reference) for a in layout.arrays if scalars[a.elements[0]].get("causality")
+                     == "output"]
     structure = ET.SubElement(root, "ModelStructure")
     for tag, new_tag in (("Outputs", "Output"), ("InitialUnknowns", "InitialUnknown")):
         section = old.find("ModelStructure").find(tag)
@@ -280,6 +366,8 @@ def fmi3_model_description(fmi2_xml: bytes) -> bytes:
             node = ET.SubElement(structure, new_tag, valueReference=references[int(unknown.get("index")) - 1])
             if unknown.get("dependencies") is not None:
                 node.set("dependencies", unknown.get("dependencies"))
+        for reference in array_outputs:  # like their elements: the state only
+            ET.SubElement(structure, new_tag, valueReference=reference, dependencies="")
     vendor = old.find("VendorAnnotations")
     if vendor is not None:  # FMI 3.0 schema: Annotations come last
         annotations = ET.SubElement(root, "Annotations")
@@ -327,11 +415,14 @@ def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
 
 
 def compile_native_binary(directory: Path, guid: str, model_identifier: str = MODEL_IDENTIFIER,
-                          fmi_version: int = 2) -> dict[str, bytes]:
+                          fmi_version: int = 2, fmi3_header: str | None = None) -> dict[str, bytes]:
     """Compile fmu_src/native/ for this machine and this interpreter: {archive name: content} of
     the two libraries and the environment file of the FMU ``model_identifier`` with ``guid``
     (any pythonfmu FMU works), with the FMI 2.0 entry points (loader.c) or the FMI 3.0 ones
-    (loader3.c, ``fmi_version=3``) over the same bridge. Raises NativeBinaryUnavailable with the reason."""
+    (loader3.c, ``fmi_version=3``, with ``fmi3_header``: :func:`fmi3_loader_header`) over the same
+    bridge. Raises NativeBinaryUnavailable with the reason."""
+    if fmi_version == 3 and fmi3_header is None:
+        raise ValueError("fmi_version = 3 needs fmi3_header (fmi3_loader_header of the FMI 3.0 layout)")
     if not sys.platform.startswith("linux"):
         raise NativeBinaryUnavailable(f"the FMU's own binary is built on Linux only (this is {sys.platform})")
     compiler = find_compiler()
@@ -346,6 +437,9 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
     loader, bridge = directory / f"{model_identifier}.so", directory / f"{model_identifier}_bridge.so"
     common = [compiler, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wno-format-truncation",
               "-I", str(include), "-I", str(fmi_headers())]
+    if fmi_version == 3:
+        (directory / "fmu3_variables.h").write_text(fmi3_header, encoding="utf-8")
+        common += ["-I", str(directory)]
     commands = [
         common + [f'-DFMU_MODEL_IDENTIFIER="{model_identifier}"', f'-DFMU_GUID="{guid}"',
                   str(NATIVE_SOURCE / ("loader3.c" if fmi_version == 3 else "loader.c")), "-o", str(loader),
@@ -421,10 +515,14 @@ def build(output: str | Path, binary: str = "auto", fmi_version: int = 2) -> Pat
             script, dest=temporary / "raw" / f"{MODEL_IDENTIFIER}.fmu",
             project_files=[package, staging / "requirements.txt"],
             canGetAndSetFMUstate=True, canSerializeFMUstate=True)
+        with zipfile.ZipFile(raw) as archive:
+            fmi2_description = complete_model_description(archive.read("modelDescription.xml"), digest)
         replacements = {}
         if binary != "stock":
             try:
-                replacements = compile_native_binary(temporary / "native", guid_for(digest), fmi_version=fmi_version)
+                header = fmi3_loader_header(fmi3_layout(fmi2_description)) if fmi_version == 3 else None
+                replacements = compile_native_binary(temporary / "native", guid_for(digest), fmi_version=fmi_version,
+                                                     fmi3_header=header)
             except NativeBinaryUnavailable as error:
                 if binary == "native" or fmi_version == 3:
                     raise
@@ -435,8 +533,7 @@ def build(output: str | Path, binary: str = "auto", fmi_version: int = 2) -> Pat
         def description(name, data):
             if name != "modelDescription.xml":
                 return data
-            data = complete_model_description(data, digest)
-            return fmi3_model_description(data) if fmi_version == 3 else data
+            return fmi3_model_description(fmi2_description) if fmi_version == 3 else fmi2_description
 
         # the FMI 3.0 twin has no FMI 2.0 binaries (pythonfmu's win64 DLL is FMI 2.0)
         keep = (lambda name: not name.startswith("binaries/")) if fmi_version == 3 else None

@@ -214,11 +214,12 @@ class ModelInterface:
             raise FMUError(f"{str(path)!r} is the FMU of model {identifier!r}, not {MODEL_IDENTIFIER!r}")
         if description.fmiVersion not in FMI_VERSIONS:
             raise FMUError(f"{str(path)!r} is FMI {description.fmiVersion}; this tool drives FMI 2.0 and 3.0")
-        # FMI 3.0 (the twin build): the FMI 2.0 type names, so one code path serves both versions
+        # FMI 3.0 (the twin build): the FMI 2.0 type names, so one code path serves both versions; its
+        # arrays of the mount vectors are left out (the tool sets and reads their scalar elements)
         variables = {
             v.name: Variable(v.name, v.valueReference, FMI3_TYPES.get(v.type, v.type), v.causality, v.variability,
                              v.start, getattr(v, "unit", None), v.description)
-            for v in description.modelVariables if v.causality != "independent"}
+            for v in description.modelVariables if v.causality != "independent" and not v.dimensions}
         if SPEED_INPUT not in variables:
             raise FMUError(f"{str(path)!r} lacks the input {SPEED_INPUT!r} of the EngineMount interface")
         experiment = description.defaultExperiment
