@@ -375,3 +375,35 @@ def test_the_independent_variable_reads_the_fmus_time(fmu3):
     assert slave.getFloat64(time) == [0.252]
     slave.terminate()
     slave.freeInstance()
+
+
+def test_a_host_that_reads_an_array_as_one_value_gets_the_scalars_nan_and_a_warning(fmu3):
+    """fmi4c (ecos 0.7) ignores dimensions: nValues == nValueReferences with arrays among them. The
+    scalars of the call keep their values (ecos reads every variable in one call and ignores the
+    status), each array's place is NaN, the status fmi3Warning, the reason said once."""
+    messages = []
+    slave, v = fmi3_slave(fmu3, messages)
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    slave.doStep(0.0, 0.001)
+    references = [v["peak_mount_displacement"].valueReference, v["mount_force"].valueReference,
+                  v["time"].valueReference, v["mount_1_force_x"].valueReference, v["mount_stiffness"].valueReference]
+    from fmpy.fmi3 import fmi3Float64, fmi3ValueReference
+
+    status = slave.dll.fmi3GetFloat64  # the status itself (fmpy raises only above fmi3Warning)
+    values = (fmi3Float64 * 5)()
+    assert status(slave.component, (fmi3ValueReference * 5)(*references), 5, values, 5) == 1  # fmi3Warning
+    peak, force_x = slave.getFloat64([references[0], references[3]])
+    assert values[0] == peak and values[2] == 0.001 and values[3] == force_x and force_x != 0.0
+    assert math.isnan(values[1]) and math.isnan(values[4])
+    assert status(slave.component, (fmi3ValueReference * 5)(*references), 5, values, 5) == 1
+    said = [m for m in messages if "one value per value reference" in m]
+    assert said == [
+        "fmi3GetFloat64 was called with one value per value reference, also for arrays (mount_force has 9 "
+        "elements): the arrays' places get NaN, the scalars their values. FMI 3.0 counts nValues over the "
+        "elements; a host that cannot read arrays can read their scalar elements (said once per instance)"]
+    # a setter cannot guess nine values from one
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.setFloat64([v["mount_damping"].valueReference], [1.0])
+    slave.terminate()
+    slave.freeInstance()

@@ -23,6 +23,8 @@
 #define FMU_LOADER_CORE_ONLY
 #include "loader.c"
 
+#include <math.h>
+
 #include "fmi3Functions.h"
 
 /* An FMI 3.0 array variable over scalar variables of the slave (row-major). */
@@ -45,6 +47,7 @@ typedef struct {
     fmi3InstanceEnvironment environment;   /* the host's, handed back to its logger */
     fmi3LogMessageCallback log_message;    /* may be NULL */
     fmi2CallbackFunctions callbacks;       /* what the bridge calls; componentEnvironment = this */
+    int warned_scalar_view;                /* the host read an array as one value (said once) */
 } Instance3;
 
 static Instance3 *instance3_of(fmi3Instance instance)
@@ -221,11 +224,12 @@ static void refuse(Instance3 *in, const char *format, ...)
     bridge->log(in->component, fmi2Error, "logStatusError", message);
 }
 
-/* 1 if the references of a call take n_values values (Float64: an array takes its elements), 0
- * after a logged refusal: a wrong count, a reference that is no variable, or (other types) one of
- * the Float64 variables the slave does not have. *plain: only the slave's own scalars. */
+/* 1 if the references of a call take n_values values (Float64: an array takes its elements, or
+ * one value in a host's scalar view, below), 0 after a logged refusal: a wrong count, a reference
+ * that is no variable, or (other types) one of the Float64 variables the slave does not have.
+ * *plain: only the slave's own scalars. */
 static int values_taken(Instance3 *in, const char *call, int float64, const fmi3ValueReference vr[], size_t nvr,
-                           size_t n_values, int *plain)
+                        size_t n_values, int *plain, int scalar_view)
 {
     size_t count = 0;
     *plain = 1;
@@ -246,7 +250,7 @@ static int values_taken(Instance3 *in, const char *call, int float64, const fmi3
             return 0;
         }
         *plain = 0;
-        count += array ? array->n : 1;
+        count += array && !scalar_view ? array->n : 1;
     }
     if (count != n_values) {
         refuse(in, "%s: %zu values for %zu value references that take %zu (an array takes one value per element)",
@@ -256,19 +260,39 @@ static int values_taken(Instance3 *in, const char *call, int float64, const fmi3
     return 1;
 }
 
-/* The scalar value references a call stands for, in call order; time's place is (fmi3ValueReference)-1. */
-static fmi3ValueReference *expand(const fmi3ValueReference vr[], size_t nvr, size_t n_values)
+/* A host that reads an array with one value (nValues == nValueReferences although a reference is an
+ * array: fmi4c in ecos 0.7 ignores dimensions) cannot mean FMI 3.0's count, which would be larger.
+ * Refusing the whole call would cost it every scalar of the call too (ecos reads all variables in
+ * one call and ignores the status), so such a read gets the scalars, NaN in each array's place and
+ * fmi3Warning, with the reason logged once per instance. Setters are refused: nothing could say
+ * what one value for nine elements means. */
+static int scalar_view(const fmi3ValueReference vr[], size_t nvr, size_t n_values)
+{
+    if (n_values != nvr) return 0;
+    for (size_t k = 0; k < nvr; ++k)
+        if (array_of(vr[k])) return 1;
+    return 0;
+}
+
+#define TIME_PLACE ((fmi3ValueReference)-1)
+#define NAN_PLACE ((fmi3ValueReference)-2)
+
+/* The scalar value references a call stands for, in call order: TIME_PLACE for time, and in a
+ * scalar view NAN_PLACE for an array. */
+static fmi3ValueReference *expand(const fmi3ValueReference vr[], size_t nvr, size_t n_values, int view)
 {
     fmi3ValueReference *scalars = malloc((n_values ? n_values : 1) * sizeof *scalars);
     if (!scalars) return NULL;
     size_t at = 0;
     for (size_t k = 0; k < nvr; ++k) {
         const Array3 *array = array_of(vr[k]);
-        if (array) {
+        if (array && view) {
+            scalars[at++] = NAN_PLACE;
+        } else if (array) {
             memcpy(scalars + at, array->elements, array->n * sizeof *scalars);
             at += array->n;
         } else {
-            scalars[at++] = vr[k] == FMU3_TIME_VR ? (fmi3ValueReference)-1 : vr[k];
+            scalars[at++] = vr[k] == FMU3_TIME_VR ? TIME_PLACE : vr[k];
         }
     }
     return scalars;
@@ -279,19 +303,21 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
 {
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
-    int plain;
-    if (!values_taken(in, "fmi3GetFloat64", 1, vr, nvr, nValues, &plain)) return fmi3Error;
+    int plain, view = scalar_view(vr, nvr, nValues);
+    if (!values_taken(in, "fmi3GetFloat64", 1, vr, nvr, nValues, &plain, view)) return fmi3Error;
     if (plain) return (fmi3Status)bridge->get_real(in->component, vr, nvr, values);
-    fmi3ValueReference *scalars = expand(vr, nvr, nValues);
+    fmi3ValueReference *scalars = expand(vr, nvr, nValues, view);
     size_t *place = malloc(nValues * sizeof *place);
     fmi3Float64 *got = malloc(nValues * sizeof *got);
     fmi2Status status = scalars && place && got ? fmi2OK : fmi2Error;
     size_t m = 0;
     for (size_t k = 0; status == fmi2OK && k < nValues; ++k) {
-        if (scalars[k] == (fmi3ValueReference)-1) {
+        if (scalars[k] == TIME_PLACE) {
             fmi2Real time = 0.0;
             bridge->get_real_status(in->component, fmi2LastSuccessfulTime, &time);
             values[k] = time;
+        } else if (scalars[k] == NAN_PLACE) {
+            values[k] = NAN;
         } else {
             scalars[m] = scalars[k];
             place[m++] = k;
@@ -302,6 +328,20 @@ fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
     free(scalars);
     free(place);
     free(got);
+    if (view && status <= fmi2Warning) {
+        if (!in->warned_scalar_view) {
+            in->warned_scalar_view = 1;
+            const Array3 *array = NULL;
+            for (size_t k = 0; !array && k < nvr; ++k) array = array_of(vr[k]);
+            char message[MESSAGE_SIZE];
+            snprintf(message, sizeof message, "fmi3GetFloat64 was called with one value per value reference, also "
+                     "for arrays (%s has %zu elements): the arrays' places get NaN, the scalars their values. "
+                     "FMI 3.0 counts nValues over the elements; a host that cannot read arrays can read their "
+                     "scalar elements (said once per instance)", array->name, array->n);
+            bridge->log(in->component, fmi2Warning, "logStatusWarning", message);
+        }
+        status = fmi2Warning;
+    }
     return (fmi3Status)status;
 }
 
@@ -311,7 +351,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
     Instance3 *in = instance3_of(instance);
     if (!in) return fmi3Error;
     int plain;
-    if (!values_taken(in, "fmi3SetFloat64", 1, vr, nvr, nValues, &plain)) return fmi3Error;
+    if (!values_taken(in, "fmi3SetFloat64", 1, vr, nvr, nValues, &plain, 0)) return fmi3Error;
     if (plain) return (fmi3Status)bridge->set_real(in->component, vr, nvr, values);
     for (size_t k = 0; k < nvr; ++k)
         if (vr[k] == FMU3_TIME_VR) {
@@ -319,7 +359,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
                    "no value of this call was set", (unsigned)FMU3_TIME_VR);
             return fmi3Error;
         }
-    fmi3ValueReference *scalars = expand(vr, nvr, nValues);
+    fmi3ValueReference *scalars = expand(vr, nvr, nValues, 0);
     if (!scalars) return fmi3Error;
     fmi2Status status = bridge->set_real(in->component, scalars, nValues, values);
     free(scalars);
@@ -330,7 +370,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
 static int scalars(Instance3 *in, const char *call, const fmi3ValueReference vr[], size_t nvr, size_t n_values)
 {
     int plain;
-    return values_taken(in, call, 0, vr, nvr, n_values, &plain);
+    return values_taken(in, call, 0, vr, nvr, n_values, &plain, 0);
 }
 
 fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Int32 values[],
