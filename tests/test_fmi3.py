@@ -146,7 +146,7 @@ def test_a_bad_value_is_fmi3error_with_the_reason(fmu3):
     assert failure.value.status == 3  # fmi3Error, not fmi3Fatal
     assert "fmi3ExitInitializationMode" in str(failure.value)
     assert (3, b"Initialisation failed: engine_mass = -5 kg is not allowed: a finite number > 0 kg (the instance "
-               b"cannot step until fmi2Reset)") in messages
+               b"cannot step until fmi3Reset)") in messages
 
 
 def test_model_exchange_and_unsupported_calls_refuse_with_a_reason(fmu3):
@@ -406,4 +406,45 @@ def test_a_host_that_reads_an_array_as_one_value_gets_the_scalars_nan_and_a_warn
     with pytest.raises(fmpy.fmi1.FMICallException):
         slave.setFloat64([v["mount_damping"].valueReference], [1.0])
     slave.terminate()
+    slave.freeInstance()
+
+
+def test_the_fmi3_builds_messages_name_the_fmi3_calls(fmu3):
+    """The slave and the bridge are FMI 2.0 code; what an FMI 3.0 master reads names its own calls
+    (the FMI 2.0 build's messages are asserted unchanged in tests/test_native_fmu.py and
+    tests/test_fmu.py)."""
+    messages = []
+    slave, v = fmi3_slave(fmu3, messages)
+    mass = v["engine_mass"].valueReference
+    for call, message in [
+        (lambda: slave.setBoolean([mass], [True]),
+         f"value reference {mass} is not a Boolean variable of EngineMount; value True ignored"),
+        (lambda: slave.setInt32([mass], [3]),
+         f"value reference {mass} is not an Int32 variable of EngineMount; value 3 ignored"),
+    ]:
+        with pytest.raises(fmpy.fmi1.FMICallException):
+            call()
+        assert messages[-1] == message
+        slave.reset()
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.setFloat64([mass], [300.0])
+    assert messages[-1] == ("engine_mass is a fixed parameter: set it before initialisation or after fmi3Reset; "
+                            "value 300.0 ignored")
+    slave.reset()
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    slave.setFloat64([v["omega"].valueReference], [-10.0])
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.doStep(0.0, 0.001)
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.doStep(0.0, 0.001)
+    assert messages[-1] == ("fmi3DoStep is not allowed after fmi3DoStep returned fmi3Error: call fmi3Reset (or "
+                            "fmi3SetFMUState with a state saved before)")
+    with pytest.raises(fmpy.fmi1.FMICallException):
+        slave.setFMUState(None)
+    assert messages[-1] == "fmi3SetFMUState: not an FMUState of this FMU (NULL, freed or foreign)"
+    assert not any("fmi2" in message for message in messages), messages
+    slave.reset()
     slave.freeInstance()

@@ -56,7 +56,86 @@ static Instance3 *instance3_of(fmi3Instance instance)
     return in && in->magic == INSTANCE3_MAGIC && in->component ? in : NULL;
 }
 
-/* The bridge's FMI 2.0 log call, to the FMI 3.0 logger: "%%" and "##" back to "%" and "#". */
+/* The slave, the bridge and loader.c are FMI 2.0 code and name FMI 2.0 calls and statuses in their
+ * messages ("... until fmi2Reset"). A master of this FMU calls FMI 3.0 functions, so every message
+ * passes through this table on its way to the FMI 3.0 logger: each FMI 2.0 name, as a whole word,
+ * becomes the FMI 3.0 name of the call or status that the master made or gets. One place, for
+ * every message of every layer, and the FMI 2.0 build's messages stay as they are. */
+static const struct {
+    const char *fmi2, *fmi3;
+} FMI3_NAMES[] = {
+    {"fmi2Instantiate", "fmi3InstantiateCoSimulation"},
+    {"fmi2FreeInstance", "fmi3FreeInstance"},
+    {"fmi2SetupExperiment", "fmi3EnterInitializationMode"}, /* FMI 3.0 has it as arguments of this call */
+    {"fmi2EnterInitializationMode", "fmi3EnterInitializationMode"},
+    {"fmi2ExitInitializationMode", "fmi3ExitInitializationMode"},
+    {"fmi2Terminate", "fmi3Terminate"},
+    {"fmi2Reset", "fmi3Reset"},
+    {"fmi2DoStep", "fmi3DoStep"},
+    {"fmi2SetDebugLogging", "fmi3SetDebugLogging"},
+    {"fmi2GetReal", "fmi3GetFloat64"},
+    {"fmi2SetReal", "fmi3SetFloat64"},
+    {"fmi2GetInteger", "fmi3GetInt32"},
+    {"fmi2SetInteger", "fmi3SetInt32"},
+    {"fmi2GetBoolean", "fmi3GetBoolean"},
+    {"fmi2SetBoolean", "fmi3SetBoolean"},
+    {"fmi2GetString", "fmi3GetString"},
+    {"fmi2SetString", "fmi3SetString"},
+    {"fmi2GetFMUstate", "fmi3GetFMUState"},
+    {"fmi2SetFMUstate", "fmi3SetFMUState"},
+    {"fmi2FreeFMUstate", "fmi3FreeFMUState"},
+    {"fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"},
+    {"fmi2SerializeFMUstate", "fmi3SerializeFMUState"},
+    {"fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"},
+    {"FMUstate", "FMUState"},
+    {"fmi2OK", "fmi3OK"},
+    {"fmi2Warning", "fmi3Warning"},
+    {"fmi2Discard", "fmi3Discard"},
+    {"fmi2Error", "fmi3Error"},
+    {"fmi2Fatal", "fmi3Fatal"},
+    {"fmi2Real", "fmi3Float64"},
+    {"fmi2Integer", "fmi3Int32"},
+    /* the slave names the variable types of FMI 2.0 */
+    {"a Real variable", "a Float64 variable"},
+    {"a Integer variable", "an Int32 variable"},
+    {"of type Real", "of type Float64"},
+    {"of type Integer", "of type Int32"},
+};
+
+static int word_character(char c) { return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || (c >= '0' && c <= '9') || c == '_'; }
+
+/* `message` with the FMI 3.0 names (FMI3_NAMES); the caller frees it (NULL: out of memory). No
+ * FMI 3.0 name is more than twice as long as the FMI 2.0 name it replaces. */
+static char *fmi3_names(const char *message)
+{
+    char *text = malloc(2 * strlen(message) + 1);
+    if (!text) return NULL;
+    char *q = text;
+    for (const char *p = message; *p;) {
+        int replaced = 0;
+        if (p == message || !word_character(p[-1])) {
+            for (size_t k = 0; k < sizeof FMI3_NAMES / sizeof FMI3_NAMES[0]; ++k) {
+                size_t n = strlen(FMI3_NAMES[k].fmi2);
+                if (strncmp(p, FMI3_NAMES[k].fmi2, n) != 0) continue;
+                int plural = p[n] == 's' && !word_character(p[n + 1]) && !strcmp(FMI3_NAMES[k].fmi2, "FMUstate");
+                if (!word_character(p[n]) || plural) {
+                    size_t m = strlen(FMI3_NAMES[k].fmi3);
+                    memcpy(q, FMI3_NAMES[k].fmi3, m);
+                    q += m;
+                    p += n;
+                    replaced = 1;
+                    break;
+                }
+            }
+        }
+        if (!replaced) *q++ = *p++;
+    }
+    *q = '\0';
+    return text;
+}
+
+/* The bridge's FMI 2.0 log call, to the FMI 3.0 logger: "%%" and "##" back to "%" and "#" (FMI 3.0
+ * messages are plain text), and the FMI 3.0 names. */
 static void log_to_fmi3(fmi2ComponentEnvironment environment, fmi2String instance_name, fmi2Status status,
                         fmi2String category, fmi2String message, ...)
 {
@@ -64,19 +143,21 @@ static void log_to_fmi3(fmi2ComponentEnvironment environment, fmi2String instanc
     Instance3 *in = (Instance3 *)environment;
     if (!in || !in->log_message) return;
     size_t length = strlen(message);
-    char *text = malloc(length + 1);
-    if (!text) {
+    char *plain = malloc(length + 1);
+    if (!plain) {
         in->log_message(in->environment, (fmi3Status)status, category, message);
         return;
     }
-    char *q = text;
+    char *q = plain;
     for (const char *p = message; *p; ++p) {
         *q++ = *p;
         if ((*p == '%' || *p == '#') && p[1] == *p) ++p;
     }
     *q = '\0';
-    in->log_message(in->environment, (fmi3Status)status, category, text);
+    char *text = fmi3_names(plain);
+    in->log_message(in->environment, (fmi3Status)status, category, text ? text : plain);
     free(text);
+    free(plain);
 }
 
 static void refuse_without_instance(fmi3LogMessageCallback log_message, fmi3InstanceEnvironment environment,
@@ -88,7 +169,9 @@ static void refuse_without_instance(fmi3LogMessageCallback log_message, fmi3Inst
     va_start(args, format);
     vsnprintf(message, sizeof message, format, args);
     va_end(args);
-    log_message(environment, fmi3Error, "logStatusError", message);
+    char *text = fmi3_names(message); /* loader.c's reasons (no usable Python, ...) */
+    log_message(environment, fmi3Error, "logStatusError", text ? text : message);
+    free(text);
 }
 
 /* ================================ FMI 3.0 functions ================================================ */
