@@ -18,6 +18,7 @@ C compiler); the `ecos` command line comes with ecospy.
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import math
 import os
@@ -276,6 +277,9 @@ def main(argv=None) -> int:
     parser.add_argument("--fmu", type=Path, default=None, help="the FMU (default: build one with build_fmu.py)")
     parser.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
                         help="3: run the hosts on the FMI 3.0 twin (--fmu3) against fmpy on the FMI 2.0 build (--fmu)")
+    parser.add_argument("--system", action="store_true",
+                        help="the system instead (SpeedProfile.fmu driving omega, as SSP and OSP): the engine's peaks "
+                             "in every host that runs structures, against the FMU alone")
     parser.add_argument("--fmu3", type=Path, default=None,
                         help="the FMI 3.0 twin (default: build one with build_fmu.py --fmi-version 3)")
     parser.add_argument("--exits", type=int, default=10, help="process exits per host (default 10)")
@@ -292,6 +296,13 @@ def main(argv=None) -> int:
 
             fmu = build_fmu.build(scratch / "EngineMount.fmu")
         fmu = Path(fmu).resolve()
+        if args.system:
+            table = system_table(args, pythons, scratch, fmu)
+            print("\n| host | how | peak_dynamic_mount_displacement | against the FMU alone | crashes in exits |"
+                  "\n|---|---|---|---|---|")
+            for row in table:
+                print("| " + " | ".join(row) + " |")
+            return 0
         references = {points: fmpy_reference(fmu, points) for points in ("uniform", "libcosim")}
         names = references["uniform"][0]
         if args.fmi_version == 3:  # the hosts run the twin; the reference stays fmpy on the FMI 2.0 build
@@ -409,6 +420,172 @@ def main(argv=None) -> int:
     for row in table:
         print("| " + " | ".join(row) + " |")
     return 0
+
+
+# --- the system: SpeedProfile.fmu drives EngineMount's omega (optimize/fmu/system/) ----------------
+SYSTEM_STOP = 0.16  # s: 160 steps of STEP, the system of tests/test_system.py
+# Each program prints one JSON line {"peaks": [...], "version": "..."}: the engine's peaks after
+# SYSTEM_STOP. Both FMUs at their defaults (SpeedProfile's speed is EngineMount's 159 rad/s start
+# value), so no host needs to apply the structure's parameter values. {ssp}, {osp}, {engine},
+# {speed}, {stop}, {step}, {peaks} are filled in.
+SYSTEM_HOSTS = {
+    "libcosimpy OSP": ("libcosimpy", "libcosim (libcosimpy), OspSystemStructure.xml", """
+import json, importlib.metadata
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimObserver import CosimObserver
+e = CosimExecution.from_osp_config_file({osp!r})
+o = CosimObserver.create_last_value(); e.add_observer(o)
+i = e.slave_index_from_instance_name("engine")
+v = {{x.name.decode(): x.reference for x in e.slave_variables(i)}}
+assert e.step(round({stop} / {step}))
+print(json.dumps({{"peaks": o.last_real_values(i, [v[n] for n in {peaks!r}]),
+                   "version": "libcosimpy " + importlib.metadata.version("libcosimpy")}}))
+"""),
+    "libcosimpy SSP": ("libcosimpy", "libcosim (libcosimpy), .ssp", """
+import json, importlib.metadata
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimObserver import CosimObserver
+e = CosimExecution.from_ssp_file({ssp!r}, round({step} * 1e9))
+o = CosimObserver.create_last_value(); e.add_observer(o)
+i = e.slave_index_from_instance_name("engine")
+v = {{x.name.decode(): x.reference for x in e.slave_variables(i)}}
+assert e.step(round({stop} / {step}))
+print(json.dumps({{"peaks": o.last_real_values(i, [v[n] for n in {peaks!r}]),
+                   "version": "libcosimpy " + importlib.metadata.version("libcosimpy")}}))
+"""),
+    "fmpy.ssp": ("fmpy", "fmpy.ssp.simulate_ssp, .ssp", """
+import json, fmpy
+from fmpy.ssp.simulation import simulate_ssp
+result = simulate_ssp({ssp!r}, stop_time={stop}, step_size={step})
+print(json.dumps({{"peaks": [float(result["engine." + n][-1]) for n in {peaks!r}],
+                   "version": "fmpy " + fmpy.__version__}}))
+"""),
+    "ecospy SSP": ("ecospy", "EcosSimulation(ssp_path=...), .ssp, in the host's Python", """
+import json, importlib.metadata
+from ecospy import EcosSimulation
+with EcosSimulation(step_size={step}, ssp_path={ssp!r}) as sim:
+    sim.init()
+    sim.step(round({stop} / {step}))
+    peaks = [sim.get_real("engine::" + n) for n in {peaks!r}]
+    sim.terminate()
+print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.version("ecospy")}}))
+"""),
+    "ecospy connected": ("ecospy", "EcosSimulationStructure with make_real_connection, in the host's Python", """
+import json, importlib.metadata
+from ecospy import EcosSimulation, EcosSimulationStructure
+with EcosSimulationStructure() as ss:
+    ss.add_model("speed", {speed!r})
+    ss.add_model("engine", {engine!r})
+    ss.make_real_connection("speed::omega", "engine::omega")
+    with EcosSimulation(structure=ss, step_size={step}) as sim:
+        sim.init()
+        sim.step(round({stop} / {step}))
+        peaks = [sim.get_real("engine::" + n) for n in {peaks!r}]
+        sim.terminate()
+print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.version("ecospy")}}))
+"""),
+    "ecospy proxy": ("ecospy", "the same, both FMUs through proxyfmu:// (processes without Python)", """
+import json, importlib.metadata
+from ecospy import EcosSimulation, EcosSimulationStructure
+with EcosSimulationStructure() as ss:
+    ss.add_model("speed", "proxyfmu://localhost?file=" + {speed!r})
+    ss.add_model("engine", "proxyfmu://localhost?file=" + {engine!r})
+    ss.make_real_connection("speed::omega", "engine::omega")
+    with EcosSimulation(structure=ss, step_size={step}) as sim:
+        sim.init()
+        sim.step(round({stop} / {step}))
+        peaks = [sim.get_real("engine::" + n) for n in {peaks!r}]
+        sim.terminate()
+print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.version("ecospy") + " (proxyfmu)"}}))
+"""),
+}
+
+
+def system_table(args, pythons: dict, scratch: Path, fmu: Path) -> list[tuple]:
+    """The system in every host that runs SSP or OSP structures here, args.exits processes each:
+    the engine's peaks after SYSTEM_STOP against the FMU alone in fmpy at the same speed."""
+    from fmpy import simulate_fmu
+
+    from optimize.fmu import system
+
+    speed = system.build_speed_profile(scratch / "SpeedProfile.fmu")
+    ssp = system.write_ssp(fmu, speed, scratch / "EngineOnMounts.ssp", SYSTEM_STOP)
+    osp = system.write_osp(fmu, speed, scratch / "osp")
+    alone = simulate_fmu(str(fmu), stop_time=SYSTEM_STOP, step_size=STEP, output_interval=STEP,
+                         output=list(system.PEAKS))
+    reference = [float(alone[name][-1]) for name in system.PEAKS]
+    print(f"system: the FMU alone (fmpy), peaks {reference}", flush=True)
+    table = [("the FMU alone (fmpy " + importlib.metadata.version("fmpy") + ")", "simulate_fmu, omega = 159 rad/s",
+              f"{reference[1] * 1e3:.4f} mm", "—", "")]
+
+    def row(name, how, results, peaks_of):
+        crashes = [r for r in results if r.returncode != 0]
+        good = [r for r in results if r.returncode == 0 and peaks_of(r) is not None]
+        exits = f"{len(crashes)} of {len(results)}"
+        if not good:
+            said = (results[0].stderr.strip() or results[0].stdout.strip()).splitlines() or [
+                f"exit status {results[0].returncode}, nothing printed"]
+            table.append((name, how, "does not run: " + said[-1][:200], "", exits))
+            return
+        version, peaks = peaks_of(good[0])
+        worst = max(abs(a - b) / abs(b) for a, b in zip(peaks, reference, strict=True))
+        same = all(peaks_of(r)[1] == peaks for r in good)
+        table.append((version, how, f"{peaks[1] * 1e3:.4f} mm",
+                      ("bit for bit" if worst == 0 else f"{worst:.3g}") + ("" if same else " (runs differ)"), exits))
+
+    def parse(result):
+        line = next((x for x in reversed(result.stdout.splitlines()) if x.startswith('{"peaks"')), None)
+        if line is None:
+            return None
+        data = json.loads(line)
+        return data["version"], data["peaks"]
+
+    for name, (module, how, template) in SYSTEM_HOSTS.items():
+        python = pythons.get(module, sys.executable)
+        if not installed(python, module):
+            table.append((name, how, f"not installed for {python}", "", ""))
+            continue
+        code = template.format(ssp=str(ssp), osp=str(osp), engine=str(fmu), speed=str(speed), stop=SYSTEM_STOP,
+                               step=STEP, peaks=list(system.PEAKS))
+        print(f"system, {name}: {args.exits} runs", flush=True)
+        results = []
+        for _ in range(args.exits):
+            with tempfile.TemporaryDirectory(prefix="engine_mount_system_") as directory:
+                results.append(subprocess.run([python, "-c", code], capture_output=True, text=True, timeout=600,
+                                              cwd=directory, env={**os.environ, "TMPDIR": directory}))
+        row(name, how, results, parse)
+    ecos = _ecos_command_line(pythons.get("ecospy", sys.executable))
+    if ecos is not None:
+        print(f"system, ecos simulate: {args.exits} runs", flush=True)
+        results, written = [], []
+        for k in range(args.exits):
+            directory = scratch / f"ecos_system{k}"
+            directory.mkdir()
+            shutil.copyfile(ssp, directory / ssp.name)
+            results.append(subprocess.run([str(ecos), "simulate", "--path", ssp.name, "--stopTime", repr(SYSTEM_STOP),
+                                           "--stepSize", repr(STEP), "-l", "err", "--noParallel"], cwd=directory,
+                                          capture_output=True, text=True, env=native_host.bare_environment(),
+                                          timeout=600))
+            written.append(sorted(directory.glob("*.csv")))
+        crashes = [r for r in results if r.returncode != 0]
+        how = "`ecos simulate --path EngineOnMounts.ssp`, PATH only"
+        if not any(written):
+            table.append(("ecos simulate", how, "does not run: no CSV", "", f"{len(crashes)} of {len(results)}"))
+        else:
+            # the CSV has 6 decimals and its last row is iteration k, the outputs after k steps
+            header, *lines = next(files for files in written if files)[0].read_text().splitlines()
+            columns = [c.strip() for c in header.split(",")]
+            last = [x.strip() for x in lines[-1].split(",")]
+            steps = int(last[0])
+            peaks = [float(last[columns.index(f"engine::{n}[REAL]")]) for n in system.PEAKS]
+            earlier = simulate_fmu(str(fmu), stop_time=steps * STEP, step_size=STEP, output_interval=STEP,
+                                   output=list(system.PEAKS))
+            worst = max(abs(peaks[k] - float(earlier[n][-1])) for k, n in enumerate(system.PEAKS))
+            table.append(("ecos simulate", how,
+                          f"{peaks[1] * 1e3:.3f} mm (after step {steps}, its last CSV row)",
+                          f"within {worst:.2g} of the FMU alone after step {steps} (absolute; 6 decimals)",
+                          f"{len(crashes)} of {len(results)}"))
+    return table
 
 
 def _libcosim_c_api(scratch: Path, compiler: str, fmu: Path, extracted, names, exits):
