@@ -258,6 +258,21 @@ def difference(rows, names, reference_names, reference) -> float:
     return worst
 
 
+def failure(result) -> str:
+    """Why a host's process did not give results: its last line of error output (or of output)."""
+    lines = [line for line in (result.stderr.strip() or result.stdout.strip()).splitlines()
+             if "[debug]" not in line and "[info]" not in line]
+    last = lines[-1][:240] if lines else "nothing printed"
+    if result.returncode < 0:
+        return f"killed by signal {-result.returncode} (last line: {last})"
+    return f"{last} (exit status {result.returncode})"
+
+
+def signals_of(crashes) -> str:
+    signals = sorted({-r.returncode for r in crashes if r.returncode < 0})
+    return f" (signals {signals})" if signals else ""
+
+
 def run_python_host(name: str, python: str, fmu: Path, names: list[str], proxy: bool = False):
     module, template = ("fmpy", FMPY3_HOST) if name == "fmpy3" else PYTHON_HOSTS[name]
     code = template.format(fmu=str(fmu), steps=STEPS, step=STEP, design=DESIGN, names=names, proxy=proxy,
@@ -323,18 +338,16 @@ def main(argv=None) -> int:
             crashes = [r for r in results if r.returncode != 0]
             good = [r for r in results if r.returncode == 0 and ('{"rows"' in r.stdout or host in NATIVE_HOSTS)]
             if not good:
-                said = (results[0].stderr.strip() or results[0].stdout.strip()).splitlines() or [
-                    f"exit status {results[0].returncode}, nothing printed"]
-                table.append((host, how, "does not run: " + said[-1], "", f"{len(crashes)} of {len(results)}"))
+                table.append((host, how, "does not run: " + failure(results[0]), "",
+                              f"{len(crashes)} of {len(results)}" + signals_of(crashes)))
                 return
             version, rows, row_names, points = parse(good[0])
             reference_names, reference = references[points]
             worst = difference(rows, row_names, reference_names, reference)
-            signals = sorted({-r.returncode for r in crashes if r.returncode < 0})
             table.append((version or host, how, f"{worst:.3g}" + (" (same points)" if points ==
                                                                                    "libcosim" else ""),
                           f"{len(rows)} steps x {len(row_names)} outputs",
-                          f"{len(crashes)} of {len(results)}" + (f" (signals {signals})" if signals else "")))
+                          f"{len(crashes)} of {len(results)}" + signals_of(crashes)))
 
         def parse_json(result):
             data = json.loads(next(line for line in reversed(result.stdout.splitlines())
@@ -523,9 +536,7 @@ def system_table(args, pythons: dict, scratch: Path, fmu: Path) -> list[tuple]:
         good = [r for r in results if r.returncode == 0 and peaks_of(r) is not None]
         exits = f"{len(crashes)} of {len(results)}"
         if not good:
-            said = (results[0].stderr.strip() or results[0].stdout.strip()).splitlines() or [
-                f"exit status {results[0].returncode}, nothing printed"]
-            table.append((name, how, "does not run: " + said[-1][:200], "", exits))
+            table.append((name, how, "does not run: " + failure(results[0]), "", exits + signals_of(crashes)))
             return
         version, peaks = peaks_of(good[0])
         worst = max(abs(a - b) / abs(b) for a, b in zip(peaks, reference, strict=True))
