@@ -294,6 +294,15 @@ def signals_of(crashes) -> str:
     return f" (signals {signals})" if signals else ""
 
 
+def exits_of(results) -> str:
+    """For a host that gave no results: how many exits crashed (a signal), and how the others ended."""
+    signalled = [r for r in results if r.returncode < 0]
+    statuses = sorted({r.returncode for r in results if r.returncode > 0})
+    text = f"{len(signalled)} of {len(results)}" + signals_of(signalled)
+    failed = sum(r.returncode > 0 for r in results)
+    return text + (f"; {failed} exit with status {', '.join(map(str, statuses))}" if failed else "")
+
+
 def run_python_host(name: str, python: str, fmu: Path, names: list[str], proxy: bool = False):
     module, template = ("fmpy", FMPY3_HOST) if name == "fmpy3" else PYTHON_HOSTS[name]
     code = template.format(fmu=str(fmu), steps=STEPS, step=STEP, design=DESIGN, names=names, proxy=proxy,
@@ -366,8 +375,7 @@ def main(argv=None) -> int:
             crashes = [r for r in results if r.returncode != 0]
             good = [r for r in results if r.returncode == 0 and ('{"rows"' in r.stdout or host in NATIVE_HOSTS)]
             if not good:
-                table.append((host, how, "does not run: " + failure(results[0]), "",
-                              f"{len(crashes)} of {len(results)}" + signals_of(crashes)))
+                table.append((host, how, "does not run: " + failure(results[0]), "", exits_of(results)))
                 return
             version, rows, row_names, points = parse(good[0])
             reference_names, reference = references[points]
@@ -567,7 +575,7 @@ def system_table(args, pythons: dict, scratch: Path, fmu: Path) -> list[tuple]:
         good = [r for r in results if r.returncode == 0 and peaks_of(r) is not None]
         exits = f"{len(crashes)} of {len(results)}"
         if not good:
-            table.append((name, how, "does not run: " + failure(results[0]), "", exits + signals_of(crashes)))
+            table.append((name, how, "does not run: " + failure(results[0]), "", exits_of(results)))
             return
         version, peaks = peaks_of(good[0])
         worst = max(abs(a - b) / abs(b) for a, b in zip(peaks, reference, strict=True))
