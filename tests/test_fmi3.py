@@ -126,6 +126,24 @@ def test_an_fmi3_c_host_gives_the_fmi2_builds_peaks_through_fmpy_exactly(fmu_pat
         assert result.rows[-1][PEAKS[1]] > 0.0
 
 
+def test_the_fmi3_c_host_reloads_and_resets_to_the_same_numbers(fmu3, host3, tmp_path):
+    """A second run after unloading the library, and a second run of the same instance after
+    fmi3Reset, give the first run's rows (a Boolean and an Integer set through the FMI 3.0 setters)."""
+    from optimize.fmu import native_host
+
+    extracted = native_host.extract(fmu3, tmp_path / "EngineMount3")
+    values = {"start_in_steady_state": False, "side_force_model": 1, "balancer_mass_2": 0.3}
+    for reuse in (False, True):
+        result = native_host.run(host3, extracted, step=0.001, steps=12, outputs=PEAKS, values=values, runs=2,
+                                 reuse=reuse)
+        assert result.returncode == 0, result.stderr
+        assert len(result.runs) == 2 and result.runs[0] == result.runs[1]
+        assert result.runs[0][-1][PEAKS[0]] > 0.0
+    steady = native_host.run(host3, extracted, step=0.001, steps=12, outputs=PEAKS,
+                             values={**values, "start_in_steady_state": True})
+    assert steady.rows != result.runs[0]  # the Boolean reached the model
+
+
 def test_the_fmi3_c_host_reports_a_refusal_in_fmi3_terms(fmu3, host3, tmp_path):
     from optimize.fmu import native_host
 

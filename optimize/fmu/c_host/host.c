@@ -31,7 +31,7 @@
  *                      is then the last run's
  *   --at RUN:STEP:ASSIGNMENT
  *                      set a variable in run RUN only (0: every run) before step STEP (0: before
- *                      initialisation), e.g. --at 1:5:r:80=-10 (80: omega)
+ *                      initialisation), e.g. --at 1:5:r:96=-10 (96: omega in EngineMount.fmu)
  *   --exit-immediately end with _exit() instead of returning from main(), skipping the exit
  *                      handlers (pythonfmu's stock binary corrupts the heap in them; see below)
  *   r:VR=X  b:VR=X  i:VR=X  s:VR=X   set a Real (default kind), Boolean (true/false/1/0),
