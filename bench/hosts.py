@@ -1,10 +1,14 @@
 """EngineMount.fmu in other FMI hosts: does it load and run, does it agree with fmpy, does the
-host process exit cleanly? The table of docs/fmi-tools.md ("Hosts the FMU was run in").
+host process exit cleanly? The tables of docs/fmi-tools.md ("Hosts the FMU was run in", "EngineMount
+in a system", "FMI 3.0 hosts").
 
     .venv/bin/python bench/hosts.py                         # the hosts installed in this venv
     .venv/bin/python bench/hosts.py --exits 20 \\
         --python ecospy=/tmp/hosts-venv/bin/python --python cofmupy=/tmp/cofmupy-venv/bin/python \\
         --python gemseo-fmu=/tmp/gemseo-venv/bin/python
+    .venv/bin/python bench/hosts.py --system ...            # SpeedProfile.fmu driving omega (SSP, OSP)
+    .venv/bin/python bench/hosts.py --fmi-version 3 ...     # the hosts on EngineMount3.fmu
+    .venv/bin/python bench/hosts.py --only fmipp,mosaik-fmi ...
 
 Every host runs the same experiment (the DESIGN below, STEPS steps of STEP) in a
 process of its own, once per exit counted: the outputs after each step are compared with fmpy's
@@ -13,7 +17,9 @@ process ends by a signal or with a status other than the host's success. The hos
 Python packages are run with the interpreter given for them by --python NAME=PATH (a throwaway
 virtual environment: they pin their own fmpy versions), or this one; a host that is not
 installed there is reported as such. The C host and libcosim's C API are compiled here (needs a
-C compiler); the `ecos` command line comes with ecospy.
+C compiler); the `ecos` command line comes with ecospy. With --fmi-version 3 the hosts run the FMI
+3.0 twin and are compared with fmpy on the FMI 2.0 build; with --system the engine's peaks in the
+system are compared with the FMU alone.
 """
 from __future__ import annotations
 
