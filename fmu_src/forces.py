@@ -16,7 +16,6 @@ evaluation cheap.
 """
 from __future__ import annotations
 
-import cmath
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -31,14 +30,25 @@ LANCHESTER_SENSE = (1.0, -1.0)  # shaft 1 turns with the crank, shaft 2 against 
 CYCLE_ANGLE_RAD = 4.0 * math.pi  # one four-stroke cycle of the crank
 
 
+def _balancer_terms(masses, lead_angles_deg, stations) -> list[float]:
+    """``[1, a0, b0, a1, b1]`` as floats, in real arithmetic: the same doubles as summing the
+    phasors ``m e^{i Δ}`` (cmath.exp of an imaginary number is exactly cos + i sin, and a real
+    factor times a complex differs only in the sign of a zero part, which the sums starting at
+    +0.0 absorb), at a fraction of the cost of complex numbers on the hot path."""
+    a0 = b0 = a1 = b1 = 0.0
+    for mass, angle, station in zip(masses, lead_angles_deg, stations):
+        radians = math.radians(angle)
+        x, y = mass * math.cos(radians), mass * math.sin(radians)
+        a0 += x
+        b0 += y
+        a1 += x * station
+        b1 += y * station
+    return [1.0, a0, b0, a1, b1]
+
+
 def balancer_coefficients(masses, lead_angles_deg, stations) -> np.ndarray:
     """``(1, a0, b0, a1, b1)``: ``a0 + i b0 = sum m_j e^{i Δ_j}`` [kg], ``a1 + i b1 = sum m_j z_j e^{i Δ_j}`` [kg m]."""
-    resultant = moment = 0j
-    for mass, angle, station in zip(masses, lead_angles_deg, stations):
-        phasor = mass * cmath.exp(1j * math.radians(angle))  # four terms: scalar math beats numpy here
-        resultant += phasor
-        moment += phasor * station
-    return np.array([1.0, resultant.real, resultant.imag, moment.real, moment.imag])
+    return np.array(_balancer_terms(masses, lead_angles_deg, np.asarray(stations, dtype=float).tolist()))
 
 
 def lanchester_coefficients(unbalances, phases_deg) -> tuple[float, float, float, float]:
@@ -55,8 +65,8 @@ def lanchester_coefficients(unbalances, phases_deg) -> tuple[float, float, float
 
 def design_coefficients(masses, lead_angles_deg, stations, unbalances, phases_deg) -> np.ndarray:
     """The nine coefficients ``(1, a0, b0, a1, b1, c1, d1, c2, d2)`` a design enters the forcing by."""
-    return np.concatenate([balancer_coefficients(masses, lead_angles_deg, stations),
-                           lanchester_coefficients(unbalances, phases_deg)])
+    return np.array(_balancer_terms(masses, lead_angles_deg, np.asarray(stations, dtype=float).tolist())
+                    + list(lanchester_coefficients(unbalances, phases_deg)))
 
 
 def _generalised(fx: np.ndarray, fy: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -14,13 +14,14 @@ shaft coefficients, see :mod:`fmu_src.forces`); the physical state is the basis 
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
 from . import parameters as P
-from .forces import CRANK_COLUMNS, design_coefficients
+from .forces import CRANK_COLUMNS, _balancer_terms, lanchester_coefficients
 from .model import (
     CHUNK_STEPS,
     MIN_STEPS_PER_PERIOD,
@@ -80,13 +81,14 @@ REAL_OUTPUT_NAMES: tuple[str, ...] = tuple(n for n in OUTPUT_NAMES if n not in I
 MODAL_OUTPUTS: tuple[str, ...] = tuple(n for n in OUTPUT_NAMES if n.startswith(("mode_", "coordinate_")))  # fixed
 OMEGA_INPUT = ("rad/s", "Crankshaft speed, held constant over each communication step")
 GRID_TOLERANCE = 1e-9  # in steps: a time this close to a grid point is on it
+_WHOLE = slice(None)  # every point of a stored orbit (compared by identity: an index may be an array)
 
 
 class DesignTable:
     """The design variables' defaults and checks, derived from a parameter table (name -> spec).
 
     :meth:`check` has a fast path for the common, valid case (plain numbers inside each
-    variable's closed range, periodic ones finite); anything else goes through the specs' own
+    variable's closed range, every one finite); anything else goes through the specs' own
     checks, which give the error message."""
 
     def __init__(self, specs: Mapping[str, P.ParameterSpec], names: tuple[str, ...] = P.DESIGN_PARAMETERS):
@@ -94,11 +96,14 @@ class DesignTable:
         self.specs = tuple(specs[name] for name in names)
         self.defaults = tuple(spec.default for spec in self.specs)
         self.bounds = tuple(self._closed_range(spec) for spec in self.specs)
+        self._named_defaults = tuple(zip(names, self.defaults))
 
     @staticmethod
     def _closed_range(spec: P.ParameterSpec) -> tuple[float, float]:
-        low = -math.inf if spec.minimum is None else spec.minimum
-        high = math.inf if spec.maximum is None else spec.maximum
+        """The closed range of finite values: an open side is the largest finite double, so that
+        one chained comparison also refuses infinities and NaN."""
+        low = -sys.float_info.max if spec.minimum is None else spec.minimum
+        high = sys.float_info.max if spec.maximum is None else spec.maximum
         if spec.exclusive_minimum:
             low = math.nextafter(low, math.inf)
         if spec.exclusive_maximum:
@@ -108,10 +113,13 @@ class DesignTable:
     def check(self, values: Mapping[str, Any]) -> tuple[float, ...]:
         """Checked design values in the order of ``names`` (missing ones take their defaults)."""
         get = values.get
-        design = [get(name, default) for name, default in zip(self.names, self.defaults)]
+        return self.check_sequence([get(name, default) for name, default in self._named_defaults])
+
+    def check_sequence(self, design) -> tuple[float, ...]:
+        """Checked design values given in the order of ``names``."""
         try:
             for x, (low, high) in zip(design, self.bounds):
-                if not (low <= x <= high and -math.inf < x < math.inf):  # NaN fails the comparisons
+                if not low <= x <= high:  # NaN fails the comparisons
                     break
             else:
                 return tuple(map(float, design))
@@ -135,26 +143,104 @@ _MASSES, _ANGLES = _slice(_CRANK[:4]), _slice(_CRANK[4:])
 _UNBALANCES, _PHASES = _slice(_SHAFTS[:2]), _slice(_SHAFTS[2:])
 
 
-def _configure(values: Mapping[str, Any], model: EngineMountModel | None = None
-               ) -> tuple[EngineMountModel, tuple[float, ...], np.ndarray]:
-    """Model, design values (DESIGN_PARAMETERS order) and their nine forcing coefficients
-    (``model``, if given, is the one for their non-design values)."""
-    model = model_for(values) if model is None else model
+def _configure(values: Mapping[str, Any]) -> tuple[EngineMountModel, tuple[float, ...], np.ndarray, np.ndarray]:
+    """Model, design values (DESIGN_PARAMETERS order), their nine forcing coefficients and those
+    a peak contracts with (_coefficients)."""
+    model = model_for(values)
     design = DESIGN_TABLE.check(values)
-    coefficients = design_coefficients(design[_MASSES], design[_ANGLES], model.balancer_z,
-                                       design[_UNBALANCES], design[_PHASES])
-    return model, design, coefficients
+    return (model, design, *_coefficients(design, model.balancer_z.tolist()))
+
+
+def _coefficients(design: tuple[float, ...], stations: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The nine forcing coefficients of checked design values (design_coefficients, from the
+    balancer stations as floats) and those a peak contracts with: without shafts (the paper's
+    designs) their four columns are left out, so those designs cost what they did before the
+    shafts existed."""
+    shafts = lanchester_coefficients(design[_UNBALANCES], design[_PHASES])
+    coefficients = np.array(_balancer_terms(design[_MASSES], design[_ANGLES], stations) + list(shafts))
+    return coefficients, coefficients if any(shafts) else coefficients[:CRANK_COLUMNS]
+
+
+class _Start:
+    """How a run at one speed starts, whatever the design: the checked speed, the grid step and
+    the start state, on the stored periodic orbit if there is one. The last one on an orbit is
+    kept (``_LAST_START``): the optimiser evaluates design after design at one speed, and each
+    needs nothing of this again."""
+
+    __slots__ = ("model", "omega", "steady", "step", "orbit", "state", "settle_time", "theta", "stations")
+
+    def __init__(self, model: EngineMountModel, omega: float):
+        v = model.values
+        self.model = model
+        self.steady = bool(v["start_in_steady_state"])
+        self.omega = omega = model.check_omega(omega)
+        if v["solver_step"] > model.max_solver_step(omega):
+            raise ParameterError(
+                "solver_step", v["solver_step"],
+                f"at most {model.max_solver_step(omega):.4g} s at omega = {omega:g} rad/s "
+                f"({MIN_STEPS_PER_PERIOD} steps per period of the 4th engine order and of the highest "
+                "natural frequency)", "s")
+        # A stopped engine has no cycle: its steady state is the block at rest.
+        on_orbit = self.steady and omega > 0.0
+        self.step = model.grid_step(omega, on_orbit)
+        self.settle_time = float(v["settle_time"])
+        self.theta = float(v["crank_angle_start"])
+        self.stations = model.balancer_z.tolist()
+        # On the periodic orbit the trajectory is known: steps are slices of it until the forcing
+        # changes (a new speed or tunable parameter), after which the RK4 recurrence takes over.
+        self.orbit, self.state = self._steady_start() if on_orbit else (None, model.zero_state())
+
+    def _steady_start(self) -> tuple[Orbit | None, np.ndarray]:
+        """The stored orbit and its first state; for a cycle longer than ORBIT_MAX_STEPS steps, no
+        orbit and its start state only (the run then steps from it, in bounded memory)."""
+        model, omega = self.model, self.omega
+        steps = model.cycle_steps(omega, self.step)
+        if steps <= ORBIT_MAX_STEPS:
+            orbit = model.orbit(self.theta, omega, self.step)
+            return orbit, orbit.modal[..., 0]
+        if steps > PERIODIC_START_MAX_STEPS:
+            h = model.values["solver_step"]
+            limit = PERIODIC_START_MAX_STEPS
+            if h < P.DEFAULTS["solver_step"]:  # the step made the cycle long: say how small it may be
+                name, value, unit = "solver_step", h, "s"
+                bound = f"solver_step >= {4.0 * math.pi / (limit * omega):.4g} s at omega = {omega:g} rad/s"
+            else:
+                name, value, unit = "omega", omega, "rad/s"
+                bound = f"omega >= {4.0 * math.pi / (limit * h):.4g} rad/s at solver_step = {h:g} s"
+            raise ParameterError(name, value, (
+                f"with start_in_steady_state = true, a 720 deg cycle of at most {limit:,} solver steps: {bound} "
+                f"(this cycle has {steps:,}); for lower speeds or smaller steps set start_in_steady_state = false"),
+                unit)
+        return None, model.periodic_start(self.theta, omega, self.step)
+
+
+_LAST_START: _Start | None = None
+
+
+def _start(model: EngineMountModel, omega: float) -> _Start:
+    """The start at this speed: the kept one if it is this model's at this speed (a float: a bool
+    or another type goes through the checks), else a new one, kept if it is on an orbit (the
+    start state off an orbit is the run's own, to step from)."""
+    global _LAST_START
+    start = _LAST_START
+    if start is not None and start.model is model and start.omega == omega and type(omega) is float:
+        return start
+    start = _Start(model, omega)
+    if start.orbit is not None:
+        _LAST_START = start
+    return start
 
 
 class _Window:
     """Grid points that entered the peaks but have not been folded into every one of them yet:
     which points (``index`` into ``source``, a Trajectory or a single state) under which design
-    (``coefficients``)."""
+    (``coefficients``); ``cycle``: every point of a stored orbit (the optimiser's case)."""
 
-    __slots__ = ("source", "index", "coefficients", "points")
+    __slots__ = ("source", "index", "coefficients", "points", "cycle")
 
-    def __init__(self, source, index, coefficients, points):
-        self.source, self.index, self.coefficients, self.points = source, index, coefficients, points
+    def __init__(self, source, index, coefficients, points, cycle=False):
+        self.source, self.index, self.coefficients, self.points, self.cycle = (
+            source, index, coefficients, points, cycle)
 
 
 class _StatePoint(Trajectory):
@@ -164,15 +250,9 @@ class _StatePoint(Trajectory):
         super().__init__(model, omega, state[..., None], model.mount_basis(state[..., None]))
 
 
-def _peak_coefficients(coefficients: np.ndarray) -> np.ndarray:
-    """The coefficients a peak contracts with: without shafts (the paper's designs) their four
-    columns are left out, so those designs cost what they did before the shafts existed."""
-    return coefficients if coefficients[CRANK_COLUMNS:].any() else coefficients[:CRANK_COLUMNS]
-
-
 def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
     """Largest mount norm of a (columns, 3, 3, m) basis contracted with a design's coefficients
-    (its leading columns: see _peak_coefficients).
+    (its leading columns: see _coefficients).
 
     Every point is computed: one matrix product and three squares. A bound that skips blocks of
     points was measured slower here (docs/performance.md, "The peak of a design")."""
@@ -198,10 +278,10 @@ def _cycle_peak(orbit: Orbit, quantity: int, coefficients: np.ndarray) -> float:
 
 def _window_peak(window: _Window, quantity: int) -> float:
     """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points."""
-    index = window.index
-    if isinstance(window.source, Orbit) and isinstance(index, slice) and index == slice(None):
+    if window.cycle:
         return _cycle_peak(window.source, quantity, window.coefficients)
-    return _full_peak(window.source.basis(quantity)[:window.coefficients.size, ..., index], window.coefficients)
+    return _full_peak(window.source.basis(quantity)[:window.coefficients.size, ..., window.index],
+                      window.coefficients)
 
 
 class Simulation:
@@ -214,28 +294,33 @@ class Simulation:
         P.check_names(values)
         if not math.isfinite(start_time):
             raise ParameterError("start_time", start_time, "a finite time", "s")
-        self.model, self.design, self.coefficients = _configure(values, model)
-        v = self.model.values
-        self.steady_start = bool(v["start_in_steady_state"])
-        self.omega = self.model.check_omega(omega)
-        if v["solver_step"] > self.model.max_solver_step(self.omega):
-            raise ParameterError(
-                "solver_step", v["solver_step"],
-                f"at most {self.model.max_solver_step(self.omega):.4g} s at omega = {self.omega:g} rad/s "
-                f"({MIN_STEPS_PER_PERIOD} steps per period of the 4th engine order and of the highest "
-                "natural frequency)", "s")
-        # A stopped engine has no cycle: its steady state is the block at rest.
-        on_orbit = self.steady_start and self.omega > 0.0
-        self.step = self.model.grid_step(self.omega, on_orbit)
-        self.start_time = float(start_time)
-        self.settle_time = float(v["settle_time"])
-        self.anchor_time = self.start_time
-        self.anchor_theta = float(v["crank_angle_start"])
+        model = model_for(values) if model is None else model
+        self._set_up(model, DESIGN_TABLE.check(values), omega, start_time)
+
+    @classmethod
+    def of_design(cls, model: EngineMountModel, design, omega: float = P.OMEGA_START,
+                  start_time: float = 0.0) -> Simulation:
+        """A run of ``model`` (validated, the non-design values) with the design values ``design``
+        in DESIGN_PARAMETERS order (checked here): what the FMU holds, without a mapping."""
+        if not math.isfinite(start_time):
+            raise ParameterError("start_time", start_time, "a finite time", "s")
+        simulation = cls.__new__(cls)
+        simulation._set_up(model, DESIGN_TABLE.check_sequence(design), omega, start_time)
+        return simulation
+
+    def _set_up(self, model: EngineMountModel, design: tuple[float, ...], omega: float, start_time: float) -> None:
+        start = _start(model, omega)
+        self.model, self.design = model, design
+        self.coefficients, self._peak_coefficients = _coefficients(design, start.stations)
+        self.steady_start = start.steady
+        self.omega = start.omega
+        self.step = start.step
+        self.start_time = self.anchor_time = self.time = float(start_time)
+        self.settle_time = start.settle_time
+        self.anchor_theta = self._output_theta = start.theta
         self.grid_index = 0
-        # On the periodic orbit the trajectory is known: steps are slices of it until the forcing
-        # changes (a new speed or tunable parameter), after which the RK4 recurrence takes over.
-        self._orbit, self.state = self._steady_start() if on_orbit else (None, self.model.zero_state())
-        self.time = self.start_time
+        self._orbit = start.orbit
+        self.state = self._output_state = start.state
         self._peaks = [0.0] * len(PEAK_OUTPUTS)
         # Points are folded into a peak when it is read, so a peak nobody reads costs nothing.
         self._windows: list[_Window] = []
@@ -243,30 +328,6 @@ class Simulation:
         self._pending_points = 0
         self._window_limit = PENDING_POINTS_LIMIT
         self._counted = False  # has the current grid point entered the peaks yet?
-        self._output_state = self.state
-        self._output_theta = self.anchor_theta
-
-    def _steady_start(self) -> tuple[Orbit | None, np.ndarray]:
-        """The stored orbit and its first state; for a cycle longer than ORBIT_MAX_STEPS steps, no
-        orbit and its start state only (the run then steps from it, in bounded memory)."""
-        steps = self.model.cycle_steps(self.omega, self.step)
-        if steps <= ORBIT_MAX_STEPS:
-            orbit = self.model.orbit(self.anchor_theta, self.omega, self.step)
-            return orbit, orbit.modal[..., 0]
-        if steps > PERIODIC_START_MAX_STEPS:
-            h = self.model.values["solver_step"]
-            limit = PERIODIC_START_MAX_STEPS
-            if h < P.DEFAULTS["solver_step"]:  # the step made the cycle long: say how small it may be
-                name, value, unit = "solver_step", h, "s"
-                bound = f"solver_step >= {4.0 * math.pi / (limit * self.omega):.4g} s at omega = {self.omega:g} rad/s"
-            else:
-                name, value, unit = "omega", self.omega, "rad/s"
-                bound = f"omega >= {4.0 * math.pi / (limit * h):.4g} rad/s at solver_step = {h:g} s"
-            raise ParameterError(name, value, (
-                f"with start_in_steady_state = true, a 720 deg cycle of at most {limit:,} solver steps: {bound} "
-                f"(this cycle has {steps:,}); for lower speeds or smaller steps set start_in_steady_state = false"),
-                unit)
-        return None, self.model.periodic_start(self.anchor_theta, self.omega, self.step)
 
     # -- stepping ------------------------------------------------------------------------------
     @property
@@ -296,9 +357,8 @@ class Simulation:
         if target > self.grid_index:
             first = max(1 if self._counted else 0, self._first_index_in_window(target - self.grid_index + 1))
             if self._orbit is not None:
-                source = self._orbit
                 index, self.state = self._orbit_points(self.grid_index + first, target)
-                self._add_window(source, index, target - self.grid_index + 1 - first)
+                self._add_window(self._orbit, index, target - self.grid_index + 1 - first, index is _WHOLE)
                 self.grid_index = target
             else:
                 self._step_segments(target, first)
@@ -337,7 +397,7 @@ class Simulation:
         if first > last:
             index = slice(0, 0)
         elif last - first + 1 >= n:  # a whole cycle or more: every point of the orbit (the whole,
-            index = slice(None)      # contiguous array: point n repeats point 0)
+            index = _WHOLE           # contiguous array: point n repeats point 0)
         elif offset + (last - first) <= n:  # no wrap (point n of the orbit is point 0 again)
             index = slice(offset, offset + last - first + 1)
         else:
@@ -376,7 +436,7 @@ class Simulation:
         collapsed[:, 0] = self.state @ self.coefficients
         self.state = collapsed
         self._output_state = collapsed
-        self.model, self.design, self.coefficients = configuration
+        self.model, self.design, self.coefficients, self._peak_coefficients = configuration
 
     @property
     def masses(self) -> tuple[float, ...]:
@@ -430,10 +490,10 @@ class Simulation:
         self._folded = [0] * len(PEAK_OUTPUTS)
         self._pending_points = 0
 
-    def _add_window(self, source, index, points: int) -> None:
+    def _add_window(self, source, index, points: int, cycle: bool = False) -> None:
         if points <= 0:
             return
-        self._windows.append(_Window(source, index, _peak_coefficients(self.coefficients), points))
+        self._windows.append(_Window(source, index, self._peak_coefficients, points, cycle))
         self._pending_points += points
         if self._pending_points > self._window_limit:  # a long run nobody reads: bound the memory
             self._fold_all()
@@ -513,7 +573,8 @@ class Simulation:
     @classmethod
     def restore(cls, snapshot: Mapping[str, Any]) -> Simulation:
         simulation = cls.__new__(cls)
-        simulation.model, simulation.design, simulation.coefficients = _configure(snapshot["values"])
+        (simulation.model, simulation.design, simulation.coefficients,
+         simulation._peak_coefficients) = _configure(snapshot["values"])
         v = simulation.model.values
         simulation.steady_start = bool(v["start_in_steady_state"])
         simulation.settle_time = float(v["settle_time"])
