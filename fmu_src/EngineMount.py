@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import json
 import math
+import operator
 import os
 import sys
 import traceback
@@ -74,6 +75,10 @@ _DESIGN_ITEMS = tuple((name, _VR[name]) for name in _parameters.DESIGN_PARAMETER
 _NON_DESIGN_VRS = frozenset(_VR[name] for name in _model.NON_DESIGN_PARAMETERS)
 _TRACE_NAME = "pressure_trace_file"
 _SETTABLE = frozenset(_PARAMETER_VRS) | {_OMEGA_VR}
+# the design values in DESIGN_PARAMETERS order, in one call (they are not contiguous by value reference)
+_DESIGN_VALUES = operator.itemgetter(*(vr for _, vr in _DESIGN_ITEMS))
+# what a master sets before initialisation that no model depends on: the design and the speed
+_FREE_REALS = frozenset(vr for _, vr in _DESIGN_ITEMS if _KIND[vr] is Real) | {_OMEGA_VR}
 
 
 def _registry() -> OrderedDict:
@@ -98,6 +103,7 @@ _N_PARAMETERS = len(_PARAMETER_NAMES)
 _OUTPUT_SET = frozenset(_OUTPUT_VRS)
 # peak output value reference -> its index in Simulation.peaks(): reading only peaks computes only those
 _PEAK_INDEX = {_VR[name]: index for index, name in enumerate(_simulation.PEAK_OUTPUTS)}
+_PEAK_SET = frozenset(_PEAK_INDEX)
 _CYCLE = 4.0 * math.pi / _parameters.OMEGA_START
 
 
@@ -129,16 +135,22 @@ class EngineMount(Fmi2Slave):
         self.log_queue = []
         self.guid = _BUILD_GUID
         self.vars = _REGISTRY
+        self._fmi2_reset()
+
+    def _fmi2_reset(self):
+        """The state of a new instance, kept in place: fmi2Reset under the FMU's own binary calls
+        this instead of making a new object (pythonfmu's stock binary makes one, which comes here
+        too); the log queue the bridge holds stays the same list."""
         self._values = list(_DEFAULTS)
         self._outputs_current = False  # outputs are computed when first read after a change
         self._simulation = None
         self._error = None  # message while the instance cannot step (until reset)
         self._start_time = 0.0
         self._pending = {}  # tunable parameters set since the last step
-        # The model of the non-design parameters is cached by what was set since this object was
-        # made (pythonfmu makes a new one at every fmi2Reset, with the defaults): the setters bump
-        # a version, and the cache key is rebuilt only when it moved, so an initialisation after
-        # the usual reset and design set neither reads nor validates the ~73 other parameters.
+        # The model of the non-design parameters is cached by what was set since the last reset
+        # (which restores the defaults): the setters bump a version, and the cache key is rebuilt
+        # only when it moved, so an initialisation after the usual reset and design set neither
+        # reads nor validates the ~73 other parameters.
         self._overrides = {}
         self._version = 0
         self._key_version, self._key = 0, _model.DEFAULTS_KEY
@@ -202,6 +214,15 @@ class EngineMount(Fmi2Slave):
         return Fmi2Status.error if refused else None
 
     def get_real(self, vrs):
+        simulation = self._simulation
+        if simulation is not None and not self._outputs_current and _PEAK_SET.issuperset(vrs):
+            # the optimiser's read of peaks after a step: only those are computed
+            values = self._values
+            out = []
+            for vr in vrs:
+                values[vr] = value = simulation.peak_value(_PEAK_INDEX[vr])
+                out.append(value)
+            return out
         return self._get(vrs, Real)
 
     def get_boolean(self, vrs):
@@ -211,6 +232,14 @@ class EngineMount(Fmi2Slave):
         return self._get(vrs, String)
 
     def set_real(self, vrs, values):
+        if self._simulation is None and _FREE_REALS.issuperset(vrs):
+            # a design and speed before initialisation (the optimiser's set): nothing else to check
+            stored = self._values
+            for vr, value in zip(vrs, values):
+                stored[vr] = value
+            if _OMEGA_VR in vrs:
+                self._omega_given = True
+            return None
         return self._set(vrs, values, Real)
 
     def set_boolean(self, vrs, values):
@@ -251,9 +280,8 @@ class EngineMount(Fmi2Slave):
             model = _model.cached_model(key)
             if model is None:  # new non-design values: every parameter is validated once
                 model = _model.model_for(dict(zip(_PARAMETER_NAMES, values[:_N_PARAMETERS])), key)
-            design = {name: values[vr] for name, vr in _DESIGN_ITEMS}
-            self._simulation = Simulation(design, omega=values[_OMEGA_VR], start_time=self._start_time,
-                                          model=model)
+            self._simulation = Simulation.of_design(model, _DESIGN_VALUES(values), values[_OMEGA_VR],
+                                                    self._start_time)
         except ParameterError as error:
             self._fail(f"Initialisation failed: {error}")
             return Fmi2Status.error

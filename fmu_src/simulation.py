@@ -468,16 +468,19 @@ class Simulation:
 
     def peak_value(self, quantity: int) -> float:
         """The running peak PEAK_OUTPUTS[quantity], folding in the points it has not seen yet."""
-        self._count_current()
-        windows = self._windows
-        done = self._folded[quantity]
+        if not self._counted:
+            self._count_current()
+        windows, folded = self._windows, self._folded
+        done = folded[quantity]
         if done < len(windows):
             peak = self._peaks[quantity]
-            for window in windows[done:]:
-                peak = max(peak, _window_peak(window, quantity))
+            for window in windows[done:] if done else windows:
+                value = _window_peak(window, quantity)
+                if value > peak:  # max(peak, value): a NaN never replaces the peak
+                    peak = value
             self._peaks[quantity] = peak
-            self._folded[quantity] = len(windows)
-            if min(self._folded) == len(windows):  # every peak has seen every window
+            folded[quantity] = len(windows)
+            if min(folded) == len(windows):  # every peak has seen every window
                 self._drop_windows()
         return self._peaks[quantity]
 

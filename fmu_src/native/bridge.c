@@ -9,17 +9,20 @@
  *   resources/slavemodule.txt    the module to import (resources/ goes on sys.path); its deepest
  *                                subclass of pythonfmu's Fmi2Slave is the model class
  *   Model(instance_name=, resources=, visible=, fmi2_status_codes=True)
- *                                one object per instance, a new one at every fmi2Reset
+ *                                one object per instance, a new one at every fmi2Reset unless the
+ *                                model has _fmi2_reset() (below)
  *   set_real/_integer/_boolean/_string(vrs, values), get_*(vrs) -> list,
  *   setup_experiment(start, stop, tolerance), enter_initialization_mode(),
  *   exit_initialization_mode(), do_step(t, h), terminate(), _get_fmu_state(),
  *   _set_fmu_state(state), _fmu_state_to_bytes(state), _fmu_state_from_bytes(data),
  *   _get_log_queue() -> the list of records (.status, .category, .msg) drained after each call.
+ *   _fmi2_reset()                optional, this bridge's own: fmi2Reset in place, the object and its
+ *                                log queue kept (pythonfmu's binary makes a new object instead)
  *
  * Status codes. A method's result None or True is fmi2OK, False fmi2Discard, an integer
  * (pythonfmu's Fmi2Status) that status. A Python exception is fmi2Error, logged with its text and
- * traceback; the instance survives (fmi2Reset makes a new model object). fmi2_status_codes=True
- * tells the model so: pythonfmu's stock binary honours do_step's truth only and makes exceptions
+ * traceback; the instance survives (fmi2Reset makes a new model object, or resets it in place).
+ * fmi2_status_codes=True tells the model so: pythonfmu's stock binary honours do_step's truth only and makes exceptions
  * fmi2Fatal. After a call that changes the model (set, set-up, initialisation, step) returned
  * fmi2Error, only fmi2Reset, fmi2SetFMUstate, getters, state functions, fmi2Terminate and
  * fmi2FreeInstance are accepted (FMI 2.0, 4.2.4); the rest answer fmi2Error and say why.
@@ -59,14 +62,14 @@
 enum {
     SET_REAL, SET_INTEGER, SET_BOOLEAN, SET_STRING, GET_REAL, GET_INTEGER, GET_BOOLEAN, GET_STRING,
     SETUP_EXPERIMENT, ENTER_INITIALIZATION_MODE, EXIT_INITIALIZATION_MODE, DO_STEP, TERMINATE,
-    GET_FMU_STATE, SET_FMU_STATE, FMU_STATE_TO_BYTES, FMU_STATE_FROM_BYTES, GET_LOG_QUEUE,
+    GET_FMU_STATE, SET_FMU_STATE, FMU_STATE_TO_BYTES, FMU_STATE_FROM_BYTES, GET_LOG_QUEUE, FMI2_RESET,
     RECORD_STATUS, RECORD_CATEGORY, RECORD_MESSAGE, N_NAMES
 };
 static const char *const NAME_TEXT[N_NAMES] = {
     "set_real", "set_integer", "set_boolean", "set_string", "get_real", "get_integer", "get_boolean",
     "get_string", "setup_experiment", "enter_initialization_mode", "exit_initialization_mode", "do_step",
     "terminate", "_get_fmu_state", "_set_fmu_state", "_fmu_state_to_bytes", "_fmu_state_from_bytes",
-    "_get_log_queue", "status", "category", "msg"};
+    "_get_log_queue", "_fmi2_reset", "status", "category", "msg"};
 static PyObject *names[N_NAMES];
 static PyObject *helper_load, *helper_describe, *empty_tuple;
 static PyObject *model_class;
@@ -81,6 +84,7 @@ typedef struct {
     PyObject *kwargs;    /* for the model class: the same at every fmi2Reset */
     PyObject *model;     /* NULL if creating it failed */
     PyObject *log_queue; /* the model's list of log records */
+    int resets_in_place; /* the model has _fmi2_reset(): fmi2Reset keeps the object */
     int logging_on;
     char **debug_categories; /* fmi2SetDebugLogging's list; none: all */
     size_t n_debug_categories;
@@ -428,17 +432,23 @@ static int prepare_process(const FmuBridgeStart *start, Instance *in)
     return model_class != NULL;
 }
 
+/* What FMI's error state and the deferred initialisation error hold, cleared (a new or reset model). */
+static void clear_run_state(Instance *in)
+{
+    in->failed = 0;
+    in->stepped = 0;
+    in->deferred_call[0] = '\0';
+    free(in->deferred_message);
+    in->deferred_message = NULL;
+}
+
 /* A new model object for the instance (fmi2Instantiate, fmi2Reset); the old one is dropped. */
 static int create_model(Instance *in, const char *fmi_call)
 {
     drain_log(in);
     Py_CLEAR(in->log_queue);
     Py_CLEAR(in->model);
-    in->failed = 0;
-    in->stepped = 0;
-    in->deferred_call[0] = '\0';
-    free(in->deferred_message);
-    in->deferred_message = NULL;
+    clear_run_state(in);
     in->model = PyObject_Call(model_class, empty_tuple, in->kwargs);
     if (!in->model) {
         report_exception(in, fmi_call);
@@ -453,8 +463,37 @@ static int create_model(Instance *in, const char *fmi_call)
         Py_CLEAR(in->model);
         return 0;
     }
+    in->resets_in_place = PyObject_HasAttr(in->model, names[FMI2_RESET]);
     drain_log(in);
     return 1;
+}
+
+/* fmi2Reset: a model with _fmi2_reset() returns itself to its state after creation in place (no
+ * new object, no keyword arguments to parse: the optimiser resets once per design); any other
+ * model, or one whose _fmi2_reset raised (logged as a warning), gets a new object. */
+static fmi2Status reset_model(Instance *in)
+{
+    if (in->model && in->resets_in_place) {
+        drain_log(in);
+        PyObject *stack[1] = {in->model};
+        PyObject *result = PyObject_VectorcallMethod(names[FMI2_RESET], stack, 1, NULL);
+        if (result) {
+            Py_DECREF(result);
+            clear_run_state(in);
+            drain_log(in);
+            return fmi2OK;
+        }
+        PyObject *error = take_exception();
+        PyObject *text = error ? PyObject_Str(error) : NULL;
+        const char *utf8 = text ? PyUnicode_AsUTF8(text) : NULL;
+        PyErr_Clear();
+        log_text(in, fmi2Warning, "fmi2Reset: the model's _fmi2_reset() failed (%s); a new model object is made "
+                 "instead", utf8 ? utf8 : "unknown Python error");
+        Py_XDECREF(text);
+        Py_XDECREF(error);
+        return create_model(in, "fmi2Reset") ? fmi2Warning : fmi2Error;
+    }
+    return create_model(in, "fmi2Reset") ? fmi2OK : fmi2Error;
 }
 
 static void free_strings(Instance *in)
@@ -635,7 +674,7 @@ static fmi2Status reset(fmi2Component c)
     if (!python_usable(in, "fmi2Reset")) return fmi2Fatal;
     PyGILState_STATE gil = PyGILState_Ensure();
     free_strings(in);
-    fmi2Status status = create_model(in, "fmi2Reset") ? fmi2OK : fmi2Error;
+    fmi2Status status = reset_model(in);
     in->last_successful_time = 0.0;
     PyGILState_Release(gil);
     return status;

@@ -145,6 +145,7 @@ class FMUDriver:
         # FMI 3.0 twin gives the same calls under the FMI 2.0 names and signatures (fmi3.py)
         self._calls = (self._slave.fmi2_calls() if hasattr(self._slave, "fmi2_calls")
                        else {name: getattr(self._slave.dll, name) for name in CALLS})
+        self._hot_calls = tuple(self._calls[name] for name in HOT_PATH_CALLS)  # in that order, bound once
         self._component = self._slave.component
 
     # -- the one FMI call path -------------------------------------------------------------------
@@ -209,30 +210,48 @@ class FMUDriver:
     def start(self, design: Sequence[float] | None = None, start_time: float = 0.0,
               omega: float | None = None) -> None:
         """Reset (unless just instantiated), set the fixed parameters, the design and the start
-        value of ``omega`` [rad/s] (the Reals in one fmi2SetReal), initialise."""
+        value of ``omega`` [rad/s] (the Reals in one fmi2SetReal), initialise.
+
+        The hot path's entry points are called directly (``_hot_calls``, bound once), each status
+        checked at once and refused through the one message builder, as :meth:`_call` does."""
         if self._slave is None:
             self._instantiate()
         self.messages.clear()  # messages belong to one run: a long study must not accumulate them
+        reset, set_real, setup, enter, exit_, _, _ = self._hot_calls
+        component = self._component
         if not self._fresh:
-            self._call("fmi2Reset")
+            status = reset(component)
+            if status > FMI2_WARNING:
+                raise self._refusal("fmi2Reset", status)
         self._fresh = False
         for call, vrs, count, values in self._fixed_others:  # rare: --set of a non-Real
             self._call(call, vrs, count, values)
         vrs, values, count, _ = self._arrays()
         if design is not None:
-            values[count:count + len(design)] = [float(x) for x in design]
-            count += len(design)
+            end = count + len(design)
+            # ctypes converts each value as float() does; a numpy row goes over as Python floats
+            values[count:end] = design.tolist() if hasattr(design, "tolist") else design
+            count = end
             if omega is not None:
                 values[count] = float(omega)
                 count += 1
         if count:
-            self._call("fmi2SetReal", vrs, count, values)
+            status = set_real(component, vrs, count, values)
+            if status > FMI2_WARNING:
+                raise self._refusal("fmi2SetReal", status)
         if design is None and omega is not None:
             self._set_speed(omega)
-        self._call("fmi2SetupExperiment", 0, 0.0, float(start_time), 0, 0.0)
-        self._call("fmi2EnterInitializationMode")
-        self._call("fmi2ExitInitializationMode")
-        self._stock_binary_refusal()
+        status = setup(component, 0, 0.0, float(start_time), 0, 0.0)
+        if status > FMI2_WARNING:
+            raise self._refusal("fmi2SetupExperiment", status)
+        status = enter(component)
+        if status > FMI2_WARNING:
+            raise self._refusal("fmi2EnterInitializationMode", status)
+        status = exit_(component)
+        if status > FMI2_WARNING:
+            raise self._refusal("fmi2ExitInitializationMode", status)
+        if self.messages:
+            self._stock_binary_refusal()
 
     def _set_speed(self, omega: float) -> None:
         self._call("fmi2SetReal", self._speed_vr, 1, (fmi2Real * 1)(float(omega)))
@@ -255,9 +274,16 @@ class FMUDriver:
         [rad/s] if given. Seven FMI calls on arrays made once; EvaluationError if the FMU refuses
         or any value is not finite."""
         self.start(design, 0.0, omega)
-        self._call("fmi2DoStep", 0.0, horizon, 1)
-        result = self._read(references)
-        if not all(math.isfinite(v) for v in result):
+        _, _, _, _, _, do_step, get_real = self._hot_calls
+        status = do_step(self._component, 0.0, horizon, 1)
+        if status > FMI2_WARNING:
+            raise self._refusal("fmi2DoStep", status)
+        vrs, values = self._reader(references)
+        status = get_real(self._component, vrs, len(vrs), values)
+        if status > FMI2_WARNING:
+            raise self._refusal("fmi2GetReal", status)
+        result = values[:]
+        if not all(map(math.isfinite, result)):
             names = {v.value_reference: n for n, v in self.interface.variables.items() if v.type == "Real"}
             raise EvaluationError("; ".join(f"{names[r]} is {v!r}" for r, v in zip(references, result)
                                             if not math.isfinite(v)))
