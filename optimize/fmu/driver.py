@@ -17,6 +17,7 @@ carries the FMU's own words instead of a bare status code. What pythonfmu's stoc
 """
 from __future__ import annotations
 
+import ctypes
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
@@ -47,6 +48,7 @@ HOT_PATH_CALLS = ("fmi2Reset", "fmi2SetReal", "fmi2SetupExperiment", "fmi2EnterI
 SETTERS = {"Integer": ("fmi2SetInteger", fmi2Integer), "Boolean": ("fmi2SetBoolean", fmi2Boolean),
            "String": ("fmi2SetString", fmi2String)}
 CALLS = HOT_PATH_CALLS + tuple(name for name, _ in SETTERS.values()) + ("fmi2Terminate",)
+_ZERO = ctypes.c_double(0.0)  # an argument of the hot path's calls, never written
 
 
 class EvaluationError(RuntimeError):
@@ -145,8 +147,15 @@ class FMUDriver:
         # FMI 3.0 twin gives the same calls under the FMI 2.0 names and signatures (fmi3.py)
         self._calls = (self._slave.fmi2_calls() if hasattr(self._slave, "fmi2_calls")
                        else {name: getattr(self._slave.dll, name) for name in CALLS})
-        self._hot_calls = tuple(self._calls[name] for name in HOT_PATH_CALLS)  # in that order, bound once
         self._component = self._slave.component
+        # The hot path's seven entry points, in HOT_PATH_CALLS order, called with ctypes objects
+        # (``_component_arg``, c_double, c_size_t). For an FMI 2.0 library they are foreign
+        # functions of their own without ctypes' argument converters (``dll[name]``: fmpy's carry
+        # argtypes, which convert every argument on every call, about a third of each call's
+        # cost); the FMI 3.0 twin's fmi2_calls() take the same objects.
+        self._hot_calls = (tuple(self._calls[name] for name in HOT_PATH_CALLS) if hasattr(self._slave, "fmi2_calls")
+                           else tuple(self._slave.dll[name] for name in HOT_PATH_CALLS))
+        self._component_arg = ctypes.c_void_p(self._component)
 
     # -- the one FMI call path -------------------------------------------------------------------
     def _logged(self, since: int = 0, level: int = 2) -> str:
@@ -193,16 +202,18 @@ class FMUDriver:
         return self._hot_arrays
 
     def _reader(self, references: Sequence[int]):
-        """(value references, values) arrays for one fmi2GetReal of ``references``, made once."""
+        """(value references, values, their number as a c_size_t) for one fmi2GetReal of
+        ``references``, made once."""
         key = tuple(references)
         readers = self._arrays()[3]
         reader = readers.get(key)
         if reader is None:
-            reader = readers[key] = ((fmi2ValueReference * len(key))(*key), (fmi2Real * len(key))())
+            reader = readers[key] = ((fmi2ValueReference * len(key))(*key), (fmi2Real * len(key))(),
+                                     ctypes.c_size_t(len(key)))
         return reader
 
     def _read(self, references: Sequence[int]) -> list[float]:
-        vrs, values = self._reader(references)
+        vrs, values, _ = self._reader(references)
         self._call("fmi2GetReal", vrs, len(vrs), values)
         return list(values)
 
@@ -218,7 +229,7 @@ class FMUDriver:
             self._instantiate()
         self.messages.clear()  # messages belong to one run: a long study must not accumulate them
         reset, set_real, setup, enter, exit_, _, _ = self._hot_calls
-        component = self._component
+        component = self._component_arg
         if not self._fresh:
             status = reset(component)
             if status > FMI2_WARNING:
@@ -236,12 +247,12 @@ class FMUDriver:
                 values[count] = float(omega)
                 count += 1
         if count:
-            status = set_real(component, vrs, count, values)
+            status = set_real(component, vrs, ctypes.c_size_t(count), values)
             if status > FMI2_WARNING:
                 raise self._refusal("fmi2SetReal", status)
         if design is None and omega is not None:
             self._set_speed(omega)
-        status = setup(component, 0, 0.0, float(start_time), 0, 0.0)
+        status = setup(component, 0, _ZERO, ctypes.c_double(start_time), 0, _ZERO)
         if status > FMI2_WARNING:
             raise self._refusal("fmi2SetupExperiment", status)
         status = enter(component)
@@ -275,11 +286,11 @@ class FMUDriver:
         or any value is not finite."""
         self.start(design, 0.0, omega)
         _, _, _, _, _, do_step, get_real = self._hot_calls
-        status = do_step(self._component, 0.0, horizon, 1)
+        status = do_step(self._component_arg, _ZERO, ctypes.c_double(horizon), 1)
         if status > FMI2_WARNING:
             raise self._refusal("fmi2DoStep", status)
-        vrs, values = self._reader(references)
-        status = get_real(self._component, vrs, len(vrs), values)
+        vrs, values, count = self._reader(references)
+        status = get_real(self._component_arg, vrs, count, values)
         if status > FMI2_WARNING:
             raise self._refusal("fmi2GetReal", status)
         result = values[:]
