@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from . import parameters as P
-from .forces import CRANK_COLUMNS, _balancer_terms, lanchester_coefficients
+from .forces import CRANK_COLUMNS, N_COLUMNS, _balancer_terms, lanchester_coefficients
 from .model import (
     CHUNK_STEPS,
     MIN_STEPS_PER_PERIOD,
@@ -156,9 +156,19 @@ def _coefficients(design: tuple[float, ...], stations: list[float]) -> tuple[np.
     balancer stations as floats) and those a peak contracts with: without shafts (the paper's
     designs) their four columns are left out, so those designs cost what they did before the
     shafts existed."""
-    shafts = lanchester_coefficients(design[_UNBALANCES], design[_PHASES])
+    unbalances = design[_UNBALANCES]
+    if not any(unbalances):  # no shafts (the default): their coefficients are zero
+        return _with_crank_view(np.array(_balancer_terms(design[_MASSES], design[_ANGLES], stations) + _NO_SHAFTS))
+    shafts = lanchester_coefficients(unbalances, design[_PHASES])
     coefficients = np.array(_balancer_terms(design[_MASSES], design[_ANGLES], stations) + list(shafts))
-    return coefficients, coefficients if any(shafts) else coefficients[:CRANK_COLUMNS]
+    return (coefficients, coefficients) if any(shafts) else _with_crank_view(coefficients)
+
+
+def _with_crank_view(coefficients: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return coefficients, coefficients[:CRANK_COLUMNS]
+
+
+_NO_SHAFTS = [0.0] * (N_COLUMNS - CRANK_COLUMNS)
 
 
 class _Start:
@@ -355,7 +365,11 @@ class Simulation:
             self.omega = new_omega
         target, remainder = self._grid_target(end_time)
         if target > self.grid_index:
-            first = max(1 if self._counted else 0, self._first_index_in_window(target - self.grid_index + 1))
+            # the first of the grid points from the current one to target that enters the peaks: none
+            # before settle_time, and not the current one if it has already
+            settle_steps = (self.start_time + self.settle_time - self.anchor_time) / self.step - self.grid_index
+            first = max(1 if self._counted else 0,
+                        min(target - self.grid_index + 1, max(0, math.ceil(settle_steps - GRID_TOLERANCE))))
             if self._orbit is not None:
                 index, self.state = self._orbit_points(self.grid_index + first, target)
                 self._add_window(self._orbit, index, target - self.grid_index + 1 - first, index is _WHOLE)
@@ -364,12 +378,13 @@ class Simulation:
                 self._step_segments(target, first)
             self._counted = True
         self.time = float(end_time)
+        theta = self.grid_theta
         if remainder > 0.0:
-            self._output_state = self.model.partial_step(self.state, self.grid_theta, self.omega, remainder)
-            self._output_theta = self.grid_theta + self.omega * remainder
+            self._output_state = self.model.partial_step(self.state, theta, self.omega, remainder)
+            self._output_theta = theta + self.omega * remainder
         else:
             self._output_state = self.state
-            self._output_theta = self.grid_theta
+            self._output_theta = theta
 
     def _step_segments(self, target: int, first: int) -> None:
         """RK4 steps to grid point ``target``, at most CHUNK_STEPS at a time (memory O(1) in the
@@ -475,7 +490,8 @@ class Simulation:
         if done < len(windows):
             peak = self._peaks[quantity]
             for window in windows[done:] if done else windows:
-                value = _window_peak(window, quantity)
+                value = (_cycle_peak(window.source, quantity, window.coefficients) if window.cycle
+                         else _window_peak(window, quantity))
                 if value > peak:  # max(peak, value): a NaN never replaces the peak
                     peak = value
             self._peaks[quantity] = peak
@@ -511,11 +527,6 @@ class Simulation:
                 peak = max(peak, _window_peak(window, quantity))
             self._peaks[quantity] = peak
         self._drop_windows()
-
-    def _first_index_in_window(self, count: int) -> int:
-        """Index of the first of ``count`` grid points from the current one that lies in the peak window."""
-        settle_steps = (self.start_time + self.settle_time - self.anchor_time) / self.step - self.grid_index
-        return min(count, max(0, math.ceil(settle_steps - GRID_TOLERANCE)))
 
     def _count_current(self) -> None:
         if not self._counted:
