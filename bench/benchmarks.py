@@ -6,10 +6,12 @@
     .venv/bin/python bench/benchmarks.py --only b --binary stock   # with pythonfmu's binary instead
 
 Sections:
-  solver  one steady-state cycle in-process against a textbook per-step RK4 loop (target >= 50x)
-  a       one steady-state cycle through the FMU with fmpy (instance reused, reset per
-          candidate) against the textbook loop (target >= 100x)
-  b       the FMU evaluation against the in-process evaluation of the same cycle (target <= 1.3x)
+  solver  one steady-state cycle in-process against a textbook per-step RK4 loop: a new design
+          (cycle cached, target >= 20,000x) and a new speed (target >= 50x)
+  a       one steady-state cycle through the FMU and the project's driver (instance reused,
+          reset per design) against the textbook loop (target >= 10,000x), and in-process
+  b       the FMU evaluation against the in-process evaluation of the same cycle (a new design:
+          target <= 1.5x; a new speed: <= 1.3x)
   c       the steady-state one-cycle objective against a from-rest run long enough for its
           peak to agree within 0.5 %
   d       study throughput with 2 workers against 1 (target >= 1.7x)
@@ -126,12 +128,31 @@ def time_studies(cases, repeats: int, unbalanced: float) -> tuple[dict, dict]:
     return times, evaluations
 
 
+def paired(first, second, repeats: int) -> tuple[float, float, list[float]]:
+    """Median seconds of ``first()`` and of ``second()`` (each returns its own seconds per call),
+    timed one after the other in every repeat, and the per-repeat ratios first / second: a busy
+    spell of the shared machine hits both sides of a ratio alike."""
+    a, b, ratios = [], [], []
+    for _ in range(repeats):
+        a.append(first())
+        b.append(second())
+        ratios.append(a[-1] / b[-1])
+    return statistics.median(a), statistics.median(b), ratios
+
+
+def ratio_text(ratios: list[float], target: str) -> str:
+    return (f"{statistics.median(ratios):,.0f}x faster (median of {len(ratios)} paired ratios, range "
+            f"{min(ratios):,.0f}-{max(ratios):,.0f}; target {target})")
+
+
 def section_solver(args, out):
-    designs = random_designs(40, seed=1)
+    designs = random_designs(400, seed=1)
     values = [design_values(d) for d in designs]
-    textbook = median_seconds(lambda: textbook_cycle(values[0]), repeats=args.repeats_slow)
     check = abs(textbook_cycle(values[0]) / in_process(values[0], objective="peak_mount_displacement") - 1.0)
-    warm = median_seconds(lambda: [in_process(v) for v in values], repeats=args.repeats) / len(values)
+    # every repeat: the textbook loop once, then the 400 designs (so each ratio is of one moment)
+    textbook, warm, ratios = paired(lambda: median_seconds(lambda: textbook_cycle(values[0]), 1),
+                                    lambda: median_seconds(lambda: [in_process(v) for v in values], 1) / len(values),
+                                    args.repeats_slow)
     omegas = iter(OMEGA + 1e-6 * np.arange(1, 10_000))  # a new speed each time: nothing cached
 
     def cold_once():
@@ -139,8 +160,8 @@ def section_solver(args, out):
 
     cold = median_seconds(cold_once, repeats=args.repeats, number=5)
     out.append(("solver", "textbook per-step RK4 loop, one cycle", fmt(textbook), ""))
-    out.append(("solver", "in-process, new design (cycle basis cached)", fmt(warm),
-                f"{textbook / warm:.0f}x faster (target >= 20,000x)"))
+    out.append(("solver", "in-process, new design (cycle basis cached; 400 designs)", fmt(warm),
+                ratio_text(ratios, ">= 20,000x")))
     out.append(("solver", "in-process, new speed (cycle computed from scratch)", fmt(cold),
                 f"{textbook / cold:.0f}x faster (target >= 50x)"))
     out.append(("solver", "relative difference of the two peaks", f"{check:.1e}", ""))
@@ -167,31 +188,40 @@ class FMUEvaluations:
 
 def section_a_b(args, out, fmu: Path, solver_times):
     evaluations = FMUEvaluations(fmu)
-    designs = random_designs(200, seed=2)
+    designs = random_designs(400, seed=2)
     values = [design_values(d) for d in designs]
-    assert abs(evaluations.evaluate(designs[0]) / in_process(values[0]) - 1.0) < 1e-12
-    fmu_warm, process_warm = [], []
-    for _ in range(args.repeats):  # interleaved, so that both see the same machine load
+    assert [evaluations.evaluate(d) for d in designs] == [in_process(v) for v in values]  # the same doubles
+    # every repeat: the textbook loop once, the designs through the FMU, the same in-process
+    textbook, fmu_warm, process_warm, to_fmu, to_process, fmu_over = [], [], [], [], [], []
+    for _ in range(args.repeats):
+        textbook.append(median_seconds(lambda: textbook_cycle(values[0]), 1))
         fmu_warm.append(median_seconds(lambda: [evaluations.evaluate(d) for d in designs], 1) / len(designs))
         process_warm.append(median_seconds(lambda: [in_process(v) for v in values], 1) / len(designs))
-    fmu_warm, process_warm = statistics.median(fmu_warm), statistics.median(process_warm)
-    textbook = median_seconds(lambda: textbook_cycle(values[0]), repeats=args.repeats_slow)
+        to_fmu.append(textbook[-1] / fmu_warm[-1])
+        to_process.append(textbook[-1] / process_warm[-1])
+        fmu_over.append(fmu_warm[-1] / process_warm[-1])
+    textbook, fmu_warm, process_warm = map(statistics.median, (textbook, fmu_warm, process_warm))
     speeds = iter(OMEGA + 1e-6 * np.arange(1, 100_000))
     fmu_cold, process_cold = [], []
     for _ in range(args.repeats):
         fmu_cold.append(median_seconds(lambda: evaluations.evaluate_at_speed(designs[0], next(speeds)), 1, 10))
         process_cold.append(median_seconds(lambda: in_process(values[0], omega=next(speeds)), 1, 10))
+    cold_over = [f / p for f, p in zip(fmu_cold, process_cold)]
     fmu_cold, process_cold = statistics.median(fmu_cold), statistics.median(process_cold)
     out.append(("a", "textbook per-step RK4 loop, one cycle", fmt(textbook), ""))
-    out.append(("a", "FMU through the driver, new design (reset, set, init, one do_step, get)", fmt(fmu_warm),
-                f"{textbook / fmu_warm:.0f}x faster (target >= 10,000x)"))
-    out.append(("a", "FMU through fmpy, new speed (cycle computed from scratch)", fmt(fmu_cold),
+    out.append(("a", "FMU through the driver, new design (reset, set, init, one do_step, get; 400 designs)",
+                fmt(fmu_warm), ratio_text(to_fmu, ">= 10,000x")))
+    out.append(("a", "in-process, new design (the same designs)", fmt(process_warm),
+                ratio_text(to_process, ">= 20,000x")))
+    out.append(("a", "FMU through the driver, new speed (cycle computed from scratch)", fmt(fmu_cold),
                 f"{textbook / fmu_cold:.0f}x faster"))
     out.append(("b", "in-process, new design", fmt(process_warm), ""))
-    out.append(("b", "FMU / in-process, new design", f"{fmu_warm / process_warm:.2f}x",
-                f"FMI layer +{fmt(fmu_warm - process_warm)} per evaluation (target <= 1.5x)"))
+    out.append(("b", "FMU / in-process, new design", f"{statistics.median(fmu_over):.2f}x",
+                f"median of {len(fmu_over)} paired ratios, range {min(fmu_over):.2f}-{max(fmu_over):.2f}; FMI layer "
+                f"+{fmt(fmu_warm - process_warm)} per evaluation (target <= 1.5x)"))
     out.append(("b", "in-process, new speed", fmt(process_cold), ""))
-    out.append(("b", "FMU / in-process, new speed", f"{fmu_cold / process_cold:.2f}x", "(target <= 1.3x)"))
+    out.append(("b", "FMU / in-process, new speed", f"{statistics.median(cold_over):.2f}x",
+                f"median of {len(cold_over)} paired ratios (target <= 1.3x)"))
     return {"fmu_warm": fmu_warm, "process_warm": process_warm, "fmu_cold": fmu_cold, "process_cold": process_cold}
 
 

@@ -145,3 +145,124 @@ def test_the_scan_is_the_recurrence():
         got = first_order_recurrence(z0, increments, rho)
         assert np.abs(got - expected).max() <= 1e-13 * max(1.0, np.abs(expected).max()), n
     assert math.isfinite(rho.real.sum())
+
+
+def test_the_balancer_coefficients_are_the_phasor_sums_bit_for_bit():
+    """Real arithmetic on cos and sin against the sums of the phasors m e^{i Δ} (and their moments)."""
+    import cmath
+
+    from fmu_src.forces import balancer_coefficients
+
+    rng = np.random.default_rng(11)
+    stations = np.array([-0.3, -0.1, 0.1, 0.3])
+    for k in range(2000):
+        masses, angles = rng.uniform(0, 1, 4), rng.uniform(-720, 720, 4)
+        if k % 5 == 0:
+            masses[rng.integers(4)] = 0.0
+        if k % 7 == 0:
+            angles = rng.choice([0.0, 90.0, 180.0, 270.0, -90.0, 360.0], 4)
+        z = stations if k % 3 else rng.normal(size=4)
+        resultant = moment = 0j
+        for mass, angle, station in zip(masses, angles, z):
+            phasor = mass * cmath.exp(1j * math.radians(angle))
+            resultant += phasor
+            moment += phasor * station
+        expected = np.array([1.0, resultant.real, resultant.imag, moment.real, moment.imag])
+        assert balancer_coefficients(masses, angles, z).tobytes() == expected.tobytes()
+
+
+def _run(simulation):
+    simulation.advance(cycle_duration(simulation.omega))
+    return [*simulation.peaks(), *simulation.output_values()]
+
+
+def test_a_design_given_in_order_runs_as_the_design_given_by_name():
+    """Simulation.of_design (what the FMU hands over: values in DESIGN_PARAMETERS order) against
+    Simulation of a name -> value mapping: the same doubles, and the same refusal."""
+    rng = np.random.default_rng(12)
+    model = model_for({})
+    for k in range(60):
+        design = [*rng.uniform(0, 1, 4), *rng.uniform(0, 360, 4),
+                  *((0.02 * rng.uniform(), 0.0) if k % 3 == 0 else (0.0, 0.0)), *rng.uniform(0, 360, 2)]
+        by_name = Simulation(dict(zip(P.DESIGN_PARAMETERS, design)))
+        in_order = Simulation.of_design(model, design)
+        assert _run(in_order) == _run(by_name)
+    bad = [0.5] * 4 + [0.0] * 4 + [0.0] * 4
+    bad[2] = 1.5
+    with pytest.raises(ParameterError) as by_name:
+        Simulation(dict(zip(P.DESIGN_PARAMETERS, bad)))
+    with pytest.raises(ParameterError) as in_order:
+        Simulation.of_design(model, bad)
+    assert str(in_order.value) == str(by_name.value) and in_order.value.name == "balancer_mass_3"
+    with pytest.raises(ParameterError, match="balancer_lead_angle_1"):
+        Simulation.of_design(model, [0.5] * 4 + [math.inf] + [0.0] * 7)
+
+
+def test_the_start_kept_between_designs_is_only_this_models_at_this_speed():
+    """Designs at alternating speeds and models give what each gives in a run of its own (the start
+    kept for the last model and speed is never another's), and a speed that is no float is still
+    checked."""
+    design = {"balancer_mass_1": 0.4, "balancer_lead_angle_1": 30.0}
+    cases = [({}, 159.0), ({}, 100.0), ({"crank_mass": 3.0}, 159.0), (INLINE_FOUR, 159.0), ({}, 159)]
+    alone = []
+    for fixed, omega in cases:
+        S._LAST_START = None
+        alone.append(_run(Simulation({**fixed, **design}, omega=omega)))
+    for _ in range(2):
+        for (fixed, omega), expected in zip(cases, alone):
+            assert _run(Simulation({**fixed, **design}, omega=omega)) == expected
+    for omega in (True, math.nan, -1.0, "159"):
+        with pytest.raises(ParameterError) as refused:
+            Simulation(design, omega=omega)
+        assert refused.value.name == "omega"
+
+
+def test_a_slave_reset_in_place_is_a_new_slave():
+    """EngineMount._fmi2_reset (the FMU's own binary calls it at fmi2Reset instead of making a new
+    object) after a run that set non-design, tunable and design values, stepped, read the outputs
+    and failed: every attribute as in a new object, the log queue the same list."""
+    from pythonfmu.enums import Fmi2Status
+
+    from fmu_src.EngineMount import _VR, EngineMount
+
+    def new():
+        return EngineMount(instance_name="x", resources=None, fmi2_status_codes=True)
+
+    slave = new()
+    queue = slave.log_queue
+    slave.set_real([_VR["crank_mass"], _VR["balancer_mass_1"], _VR["omega"]], [3.0, 0.5, 120.0])
+    slave.setup_experiment(0.25)
+    slave.exit_initialization_mode()
+    slave.do_step(0.25, 0.01)
+    slave.set_real([_VR["gas_pressure_scale"]], [0.5])
+    slave.get_real([_VR["mount_1_force_x"]])
+    assert slave.set_real([_VR["crank_mass"]], [4.0]) == Fmi2Status.error  # fixed after initialisation
+    slave.exit_initialization_mode()
+    slave._fmi2_reset()
+    fresh = vars(new())
+    state = vars(slave)
+    assert state.keys() == fresh.keys() and state["log_queue"] is queue
+    assert {k: v for k, v in state.items() if k != "log_queue"} == {k: v for k, v in fresh.items() if k != "log_queue"}
+
+
+def test_the_optimisers_set_and_read_are_the_checked_ones():
+    """The slave's fast set (design and speed before initialisation) and fast read (peaks after a
+    step) leave the same state and give the same values as the general, per-value checked ones."""
+    from pythonfmu import Real
+
+    from fmu_src.EngineMount import _VR, EngineMount
+
+    vrs = [_VR[name] for name in P.DESIGN_PARAMETERS] + [_VR["omega"]]
+    peaks = [_VR[name] for name in PEAK_OUTPUTS]
+    values = [0.3, 0.6, 0.1, 0.9, 10.0, 200.0, 300.0, 45.0, 0.01, 0.0, 30.0, 60.0, 140.0]
+    fast, checked = (EngineMount(instance_name="x", resources=None, fmi2_status_codes=True) for _ in range(2))
+    assert fast.set_real(vrs, values) is None and checked._set(vrs, values, Real) is None
+    assert vars(fast).keys() == vars(checked).keys()
+    assert {k: v for k, v in vars(fast).items() if k != "log_queue"} == {
+        k: v for k, v in vars(checked).items() if k != "log_queue"}
+    for slave in (fast, checked):
+        slave.setup_experiment(0.0)
+        slave.exit_initialization_mode()
+        slave.do_step(0.0, cycle_duration(140.0))
+    assert fast.get_real(peaks[::-1]) == checked._get(peaks[::-1], Real)
+    assert fast._values == checked._values
