@@ -22,10 +22,11 @@
  * Status codes. A method's result None or True is fmi2OK, False fmi2Discard, an integer
  * (pythonfmu's Fmi2Status) that status. A Python exception is fmi2Error, logged with its text and
  * traceback; the instance survives (fmi2Reset makes a new model object, or resets it in place).
- * fmi2_status_codes=True tells the model so: pythonfmu's stock binary honours do_step's truth only and makes exceptions
- * fmi2Fatal. After a call that changes the model (set, set-up, initialisation, step) returned
- * fmi2Error, only fmi2Reset, fmi2SetFMUstate, getters, state functions, fmi2Terminate and
- * fmi2FreeInstance are accepted (FMI 2.0, 4.2.4); the rest answer fmi2Error and say why.
+ * fmi2_status_codes=True tells the model so: pythonfmu's stock binary honours do_step's truth only
+ * and makes exceptions fmi2Fatal. After a call that changes the model (set, set-up,
+ * initialisation, step) returned fmi2Error, only fmi2Reset, fmi2SetFMUstate, getters, state
+ * functions, fmi2Terminate and fmi2FreeInstance are accepted (FMI 2.0, 4.2.4); the rest answer
+ * fmi2Error and say why.
  *
  * In a host that cannot take fmi2Error during initialisation (libcosim; the loader decides, see
  * loader.c) an error before the first fmi2DoStep is logged when it happens and returned by that
