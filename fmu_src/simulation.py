@@ -177,7 +177,7 @@ class _Start:
     kept (``_LAST_START``): the optimiser evaluates design after design at one speed, and each
     needs nothing of this again."""
 
-    __slots__ = ("model", "omega", "steady", "step", "orbit", "state", "settle_time", "theta", "stations")
+    __slots__ = ("model", "omega", "steady", "step", "orbit", "state", "settle_time", "theta", "stations", "plans")
 
     def __init__(self, model: EngineMountModel, omega: float):
         v = model.values
@@ -199,6 +199,7 @@ class _Start:
         # On the periodic orbit the trajectory is known: steps are slices of it until the forcing
         # changes (a new speed or tunable parameter), after which the RK4 recurrence takes over.
         self.orbit, self.state = self._steady_start() if on_orbit else (None, model.zero_state())
+        self.plans: dict = {}  # (start time, end time) -> the first step's plan (Simulation._step_plan)
 
     def _steady_start(self) -> tuple[Orbit | None, np.ndarray]:
         """The stored orbit and its first state; for a cycle longer than ORBIT_MAX_STEPS steps, no
@@ -225,6 +226,7 @@ class _Start:
 
 
 _LAST_START: _Start | None = None
+_PLANS_KEPT = 16  # first-step plans a start keeps (one per horizon the master uses)
 
 
 def _start(model: EngineMountModel, omega: float) -> _Start:
@@ -330,6 +332,7 @@ class Simulation:
         self.anchor_theta = self._output_theta = start.theta
         self.grid_index = 0
         self._orbit = start.orbit
+        self._start = start if start.orbit is not None else None  # until the run leaves the orbit
         self.state = self._output_state = start.state
         self._peaks = [0.0] * len(PEAK_OUTPUTS)
         # Points are folded into a peak when it is read, so a peak nobody reads costs nothing.
@@ -363,16 +366,22 @@ class Simulation:
             new_omega = self.model.check_omega(omega, step=self.step)
             self._reanchor()
             self.omega = new_omega
-        target, remainder = self._grid_target(end_time)
+        start = self._start
+        if start is not None and not self._counted:
+            # the first step of a run on its start's orbit: the same grid arithmetic for every design
+            plans, key = start.plans, (self.start_time, end_time)
+            plan = plans.get(key)
+            if plan is None:
+                if len(plans) >= _PLANS_KEPT:
+                    plans.clear()
+                plan = plans[key] = self._step_plan(end_time)
+        else:
+            plan = self._step_plan(end_time)
+        target, remainder, first, points = plan
         if target > self.grid_index:
-            # the first of the grid points from the current one to target that enters the peaks: none
-            # before settle_time, and not the current one if it has already
-            settle_steps = (self.start_time + self.settle_time - self.anchor_time) / self.step - self.grid_index
-            first = max(1 if self._counted else 0,
-                        min(target - self.grid_index + 1, max(0, math.ceil(settle_steps - GRID_TOLERANCE))))
-            if self._orbit is not None:
-                index, self.state = self._orbit_points(self.grid_index + first, target)
-                self._add_window(self._orbit, index, target - self.grid_index + 1 - first, index is _WHOLE)
+            if points is not None:
+                index, self.state, count = points
+                self._add_window(self._orbit, index, count, index is _WHOLE)
                 self.grid_index = target
             else:
                 self._step_segments(target, first)
@@ -385,6 +394,22 @@ class Simulation:
         else:
             self._output_state = self.state
             self._output_theta = theta
+
+    def _step_plan(self, end_time: float) -> tuple:
+        """``(target, remainder, first, points)`` of a step to ``end_time`` from here: the grid
+        point at or before it and the time left (_grid_target), the first of the grid points from
+        the current one that enters the peaks (none before settle_time, not the current one if it
+        has already), and on the orbit ``(index, state at target, count)`` of the points it covers
+        (None off the orbit)."""
+        target, remainder = self._grid_target(end_time)
+        settle_steps = (self.start_time + self.settle_time - self.anchor_time) / self.step - self.grid_index
+        first = max(1 if self._counted else 0,
+                    min(target - self.grid_index + 1, max(0, math.ceil(settle_steps - GRID_TOLERANCE))))
+        points = None
+        if self._orbit is not None and target > self.grid_index:
+            index, state = self._orbit_points(self.grid_index + first, target)
+            points = (index, state, target - self.grid_index + 1 - first)
+        return target, remainder, first, points
 
     def _step_segments(self, target: int, first: int) -> None:
         """RK4 steps to grid point ``target``, at most CHUNK_STEPS at a time (memory O(1) in the
@@ -421,7 +446,7 @@ class Simulation:
 
     def _reanchor(self) -> None:
         """Commit the shortened step to the current time and restart the grid there."""
-        self._orbit = None
+        self._orbit = self._start = None
         self._count_current()
         if self._output_state is not self.state:
             self.state = self._output_state
@@ -602,6 +627,7 @@ class Simulation:
         simulation._counted = bool(snapshot["counted"])
         simulation._orbit = (simulation.model.orbit(simulation.anchor_theta, simulation.omega, simulation.step)
                              if snapshot["on_orbit"] else None)
+        simulation._start = None
         simulation.state = _decode(snapshot["state"])
         output_state = _decode(snapshot["output_state"])
         simulation._output_state = simulation.state if np.array_equal(output_state, simulation.state) else output_state
