@@ -135,6 +135,7 @@ class EngineMount(Fmi2Slave):
         self.log_queue = []
         self.guid = _BUILD_GUID
         self.vars = _REGISTRY
+        self._last_model = (None, None)  # (key, model) of the last initialisation: a cache, not state
         self._fmi2_reset()
 
     def _fmi2_reset(self):
@@ -277,9 +278,12 @@ class EngineMount(Fmi2Slave):
         values = self._values
         try:
             key = self._model_key()
-            model = _model.cached_model(key)
-            if model is None:  # new non-design values: every parameter is validated once
-                model = _model.model_for(dict(zip(_PARAMETER_NAMES, values[:_N_PARAMETERS])), key)
+            last_key, model = self._last_model
+            if key is not last_key:  # (the same key object: the defaults, or nothing set since)
+                model = _model.cached_model(key)
+                if model is None:  # new non-design values: every parameter is validated once
+                    model = _model.model_for(dict(zip(_PARAMETER_NAMES, values[:_N_PARAMETERS])), key)
+                self._last_model = (key, model)
             self._simulation = Simulation.of_design(model, _DESIGN_VALUES(values), values[_OMEGA_VR],
                                                     self._start_time)
         except ParameterError as error:

@@ -242,7 +242,16 @@ def test_a_slave_reset_in_place_is_a_new_slave():
     fresh = vars(new())
     state = vars(slave)
     assert state.keys() == fresh.keys() and state["log_queue"] is queue
-    assert {k: v for k, v in state.items() if k != "log_queue"} == {k: v for k, v in fresh.items() if k != "log_queue"}
+    kept = {"log_queue", "_last_model"}  # the queue the bridge holds; the model cache, which is no state
+    assert {k: v for k, v in state.items() if k not in kept} == {k: v for k, v in fresh.items() if k not in kept}
+    # and the run after the reset is a new slave's
+    runs = []
+    for slave in (slave, new()):
+        slave.set_real([_VR["balancer_mass_2"]], [0.7])
+        slave.exit_initialization_mode()
+        slave.do_step(0.0, 0.05)
+        runs.append(slave.get_real([_VR[name] for name in S.REAL_OUTPUT_NAMES]))
+    assert runs[0] == runs[1]
 
 
 def test_the_optimisers_set_and_read_are_the_checked_ones():

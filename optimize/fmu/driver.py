@@ -193,19 +193,20 @@ class FMUDriver:
 
     def _arrays(self):
         """(value references, values) for one fmi2SetReal of the fixed Reals, the design and the
-        start speed, the fixed values filled in; the number of fixed Reals; the output readers."""
+        start speed, the fixed values filled in; the number of fixed Reals; the output readers;
+        the value counts as c_size_t by count."""
         if self._hot_arrays is None:
             vrs, values = self._fixed_reals
             references = [*vrs, *self._design_and_speed_vrs]
             array = (fmi2Real * len(references))(*values)
-            self._hot_arrays = ((fmi2ValueReference * len(references))(*references), array, len(vrs), {})
+            self._hot_arrays = ((fmi2ValueReference * len(references))(*references), array, len(vrs), {}, {})
         return self._hot_arrays
 
     def _reader(self, references: Sequence[int]):
         """(value references, values, their number as a c_size_t) for one fmi2GetReal of
         ``references``, made once."""
         key = tuple(references)
-        readers = self._arrays()[3]
+        readers = (self._hot_arrays or self._arrays())[3]
         reader = readers.get(key)
         if reader is None:
             reader = readers[key] = ((fmi2ValueReference * len(key))(*key), (fmi2Real * len(key))(),
@@ -237,17 +238,21 @@ class FMUDriver:
         self._fresh = False
         for call, vrs, count, values in self._fixed_others:  # rare: --set of a non-Real
             self._call(call, vrs, count, values)
-        vrs, values, count, _ = self._arrays()
+        vrs, values, count, _, sizes = self._hot_arrays or self._arrays()
         if design is not None:
             end = count + len(design)
             # ctypes converts each value as float() does; a numpy row goes over as Python floats
-            values[count:end] = design.tolist() if hasattr(design, "tolist") else design
+            tolist = getattr(design, "tolist", None)
+            values[count:end] = design if tolist is None else tolist()
             count = end
             if omega is not None:
                 values[count] = float(omega)
                 count += 1
         if count:
-            status = set_real(component, vrs, ctypes.c_size_t(count), values)
+            size = sizes.get(count)
+            if size is None:
+                size = sizes[count] = ctypes.c_size_t(count)
+            status = set_real(component, vrs, size, values)
             if status > FMI2_WARNING:
                 raise self._refusal("fmi2SetReal", status)
         if design is None and omega is not None:
