@@ -1,12 +1,19 @@
-"""The cost of the driver's one FMI call path: FMUDriver.peak against the same seven FMI calls
-written out inline on ctypes arrays made once (the least a Python host can do per candidate),
-measured side by side in one run.
+"""Where one design evaluation's time goes, layer by layer, measured side by side in one process:
 
-    .venv/bin/python bench/driver_path.py [--fmu EngineMount.fmu] [--repeats 7] [--number 400]
+1. in-process: ``Simulation(values)``, ``advance`` one cycle, ``peak_value`` (the physics alone);
+2. the slave called from Python: ``EngineMount`` (the class the FMU runs) reset in place, set,
+   initialised, stepped and read by its Python methods (the slave's own work on top of 1);
+3. the seven FMI calls inline: the FMU's library, called with ctypes objects made once and no
+   argument converters (what the C bridge and ctypes add on top of the slave);
+4. ``FMUDriver.peak``: the project's driver (its own Python on top of 3).
 
-Prints the median time per candidate of each and the median of their paired ratios. Run it on two checkouts to
-compare them (the ratio, not the absolute time, is what carries from one run to the next on a
-shared machine).
+    .venv/bin/python bench/driver_path.py [--fmu EngineMount.fmu] [--repeats 11] [--number 400] [--wall]
+
+Every repeat times the four one after the other over the same designs (all four give the same
+doubles, checked). Prints the median time per design of each, what each layer adds, and the
+median of the paired ratios of the driver to the inline calls and to in-process. By default the
+times are the thread's CPU time, which a shared machine disturbs much less than the wall clock
+(``--wall`` for the wall clock). Run it on two checkouts to compare them.
 """
 from __future__ import annotations
 
@@ -17,7 +24,9 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 os.environ.setdefault("ENGINE_MOUNT_FMU_QUIET", "1")
 
 import argparse  # noqa: E402
+import ctypes  # noqa: E402
 import statistics  # noqa: E402
+import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -25,44 +34,35 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from fmpy.fmi2 import fmi2Real, fmi2ValueReference  # noqa: E402
 
-from optimize.fmu.description import DEFAULT_OBJECTIVE, SPEED_INPUT, cycle_duration  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # the checkout
+
+from fmu_src import parameters as P  # noqa: E402
+from fmu_src.EngineMount import _VR, EngineMount  # noqa: E402
+from fmu_src.simulation import PEAK_OUTPUTS, Simulation  # noqa: E402
+from optimize.fmu.description import DEFAULT_OBJECTIVE, cycle_duration  # noqa: E402
 from optimize.fmu.driver import FMUDriver  # noqa: E402
 
 OMEGA = 159.0
+NAMES = P.DESIGN_PARAMETERS[:8]  # the paper's design: four masses, four lead angles
 
 
-def paired_medians(first, second, repeats: int, number: int) -> tuple[float, float, float]:
-    """Median seconds per call of each, and the median of their per-repeat ratio (second /
-    first): the two are timed one after the other in every repeat, so that a noisy machine
-    disturbs both alike."""
-    times, ratios = ([], []), []
-    for _ in range(repeats):
-        pair = []
-        for function, bucket in ((first, times[0]), (second, times[1])):
-            started = time.perf_counter()
-            for _ in range(number):
-                function()
-            pair.append((time.perf_counter() - started) / number)
-            bucket.append(pair[-1])
-        ratios.append(pair[1] / pair[0])
-    return statistics.median(times[0]), statistics.median(times[1]), statistics.median(ratios)
+def inline_calls(driver: FMUDriver, horizon: float, reference: int):
+    """The seven FMI calls of one design on the driver's instance, each status checked, nothing else."""
+    dll = driver._slave.dll  # noqa: SLF001 - the bench's baseline
+    reset, set_real, setup, enter, exit_, do_step, get_real = (dll[name] for name in (
+        "fmi2Reset", "fmi2SetReal", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
+        "fmi2ExitInitializationMode", "fmi2DoStep", "fmi2GetReal"))
+    component = ctypes.c_void_p(driver._slave.component)  # noqa: SLF001
+    vr_array = (fmi2ValueReference * len(NAMES))(*(driver.interface.variables[n].value_reference for n in NAMES))
+    values, count = (fmi2Real * len(NAMES))(), ctypes.c_size_t(len(NAMES))
+    out_vr, out, one = (fmi2ValueReference * 1)(reference), (fmi2Real * 1)(), ctypes.c_size_t(1)
+    zero, step = ctypes.c_double(0.0), ctypes.c_double(horizon)
 
-
-def inline_calls(driver: FMUDriver, design, horizon: float, reference: int):
-    """The seven FMI calls of one candidate, each status checked, nothing else."""
-    dll, component = driver._slave.dll, driver._slave.component  # noqa: SLF001 - the bench's baseline
-    names = driver.interface.design.names
-    vrs = [driver.interface.variables[n].value_reference for n in names]
-    vrs.append(driver.interface.variables[SPEED_INPUT].value_reference)
-    vr_array = (fmi2ValueReference * len(vrs))(*vrs)
-    values = (fmi2Real * len(vrs))(*design, OMEGA)
-    out_vr, out = (fmi2ValueReference * 1)(reference), (fmi2Real * 1)()
-
-    def once() -> float:
-        for status in (dll.fmi2Reset(component), dll.fmi2SetReal(component, vr_array, len(vrs), values),
-                       dll.fmi2SetupExperiment(component, 0, 0.0, 0.0, 0, 0.0),
-                       dll.fmi2EnterInitializationMode(component), dll.fmi2ExitInitializationMode(component),
-                       dll.fmi2DoStep(component, 0.0, horizon, 1), dll.fmi2GetReal(component, out_vr, 1, out)):
+    def once(design) -> float:
+        values[:] = design
+        for status in (reset(component), set_real(component, vr_array, count, values),
+                       setup(component, 0, zero, zero, 0, zero), enter(component), exit_(component),
+                       do_step(component, zero, step, 1), get_real(component, out_vr, one, out)):
             if status > 1:
                 raise RuntimeError(status)
         return out[0]
@@ -70,29 +70,79 @@ def inline_calls(driver: FMUDriver, design, horizon: float, reference: int):
     return once
 
 
+def slave_calls(horizon: float):
+    """The same seven steps on an EngineMount object of this process, by its Python methods."""
+    slave = EngineMount(instance_name="bench", resources=None, fmi2_status_codes=True)
+    vrs, out = [_VR[n] for n in NAMES], [_VR[DEFAULT_OBJECTIVE]]
+
+    def once(design) -> float:
+        slave._fmi2_reset()  # noqa: SLF001 - what the FMU's binary calls at fmi2Reset
+        slave.set_real(vrs, design)
+        slave.setup_experiment(0.0, None, None)
+        slave.enter_initialization_mode()
+        slave.exit_initialization_mode()
+        slave.do_step(0.0, horizon)
+        return slave.get_real(out)[0]
+
+    return once
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmu", type=Path, default=None)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--number", type=int, default=400)
+    parser.add_argument("--repeats", type=int, default=11)
+    parser.add_argument("--number", type=int, default=400, help="designs per repeat")
+    parser.add_argument("--wall", action="store_true", help="the wall clock instead of the thread's CPU time")
     args = parser.parse_args()
     fmu = args.fmu
     if fmu is None:
         from optimize.fmu.build import build
 
         fmu = build(Path(tempfile.mkdtemp()) / "EngineMount.fmu", binary="native")
+    clock = time.perf_counter if args.wall else time.thread_time
     horizon = cycle_duration(OMEGA)
-    design = np.random.default_rng(0).uniform(0.0, 1.0, 8) * np.array([1, 1, 1, 1, 360, 360, 360, 360])
+    rng = np.random.default_rng(0)
+    designs = np.column_stack([rng.uniform(0, 1, (args.number, 4)), rng.uniform(0, 360, (args.number, 4))])
+    lists = [d.tolist() for d in designs]
+    values = [dict(zip(NAMES, d)) for d in lists]
+    quantity = PEAK_OUTPUTS.index(DEFAULT_OBJECTIVE)
+
+    def in_process(v) -> float:
+        simulation = Simulation(v, omega=OMEGA)
+        simulation.advance(horizon)
+        return simulation.peak_value(quantity)
+
     with FMUDriver(fmu) as driver:
-        reference = driver.references([DEFAULT_OBJECTIVE])
-        peak_value = driver.peak(design, horizon, OMEGA, reference)[0]
-        once = inline_calls(driver, design, horizon, reference[0])
-        assert once() == peak_value  # the same calls, the same value
-        inline, peak, ratio = paired_medians(once, lambda: driver.peak(design, horizon, OMEGA, reference),
-                                             args.repeats, args.number)
-    print("| measurement | median per candidate | ratio (median of paired repeats) |\n|---|---|---|")
-    print(f"| seven FMI calls inline (baseline) | {inline * 1e6:.1f} us | 1.00x |")
-    print(f"| FMUDriver.peak | {peak * 1e6:.1f} us | {ratio:.3f}x |")
+        references = driver.references([DEFAULT_OBJECTIVE])
+        driver.peak(designs[0], horizon, None, references)  # the instance is no longer fresh: every path resets
+        cases = {"in-process (Simulation, advance, peak_value)": (in_process, values),
+                 "the slave called from Python": (slave_calls(horizon), lists),
+                 "the seven FMI calls inline": (inline_calls(driver, horizon, references[0]), lists),
+                 "FMUDriver.peak": (lambda d: driver.peak(d, horizon, None, references)[0], designs)}
+        expected = [in_process(v) for v in values]
+        for label, (function, items) in cases.items():
+            assert [function(x) for x in items] == expected, label  # the same doubles on every path
+        times: dict[str, list[float]] = {label: [] for label in cases}
+        for _ in range(args.repeats):
+            for label, (function, items) in cases.items():
+                started = clock()
+                for item in items:
+                    function(item)
+                times[label].append((clock() - started) / len(items))
+    medians = {label: statistics.median(t) for label, t in times.items()}
+    kind = "wall clock" if args.wall else "CPU time"
+    print(f"| layer ({args.number} designs, median of {args.repeats}, {kind}) | per design | added by the layer |")
+    print("|---|---:|---:|")
+    previous = None
+    for label, value in medians.items():
+        added = "" if previous is None else f"+{(value - medians[previous]) * 1e6:.1f} us"
+        print(f"| {label} | {value * 1e6:.1f} us | {added} |")
+        previous = label
+    driver_t, inline_t, process_t = (times[k] for k in ("FMUDriver.peak", "the seven FMI calls inline",
+                                                         "in-process (Simulation, advance, peak_value)"))
+    print(f"\nFMUDriver.peak / inline calls: {statistics.median(d / i for d, i in zip(driver_t, inline_t)):.3f}x; "
+          f"FMUDriver.peak / in-process: {statistics.median(d / p for d, p in zip(driver_t, process_t)):.3f}x "
+          "(medians of paired repeats)")
     return 0
 
 
