@@ -246,11 +246,11 @@ def test_a_slave_reset_in_place_is_a_new_slave():
     assert {k: v for k, v in state.items() if k not in kept} == {k: v for k, v in fresh.items() if k not in kept}
     # and the run after the reset is a new slave's
     runs = []
-    for slave in (slave, new()):
-        slave.set_real([_VR["balancer_mass_2"]], [0.7])
-        slave.exit_initialization_mode()
-        slave.do_step(0.0, 0.05)
-        runs.append(slave.get_real([_VR[name] for name in S.REAL_OUTPUT_NAMES]))
+    for each in (slave, new()):
+        each.set_real([_VR["balancer_mass_2"]], [0.7])
+        each.exit_initialization_mode()
+        each.do_step(0.0, 0.05)
+        runs.append(each.get_real([_VR[name] for name in S.REAL_OUTPUT_NAMES]))
     assert runs[0] == runs[1]
 
 

@@ -209,6 +209,50 @@ def test_fmpy_gets_fmi2Error_for_a_bad_tunable_parameter_and_the_instance_recove
     assert_close(got, reference.outputs())
 
 
+def test_fmi2Reset_resets_the_slave_in_place_and_makes_a_new_one_if_that_fails(fmu_path):
+    """fmi2Reset keeps the slave object (its _fmi2_reset) and gives a new instance's numbers; if
+    _fmi2_reset raises, the binary logs a warning, answers fmi2Warning and makes a new object,
+    which gives them too."""
+    import gc
+
+    name = "reset-in-place"
+
+    def slaves():  # the FMU's slave objects of this instance (the FMU's copy of the class)
+        return [o for o in gc.get_objects() if type(o).__name__ == "EngineMount" and hasattr(o, "_fmi2_reset")
+                and getattr(o, "instance_name", None) == name and type(o).__module__ != "fmu_src.EngineMount"]
+
+    instance = Instance(fmu_path, name=name)
+    instance.initialise(crank_mass=3.0, balancer_mass_1=0.3)
+    instance.run([0.01])
+    (slave,) = slaves()
+    instance.slave.reset()
+    assert slaves() == [slave]  # the same object, reset in place
+    reference = Simulation({"balancer_mass_2": 0.5})
+    reference.advance(0.02)
+    instance.initialise(balancer_mass_2=0.5)
+    assert_close(instance.run([0.01, 0.01])[-1], reference.outputs())
+    model = type(slave)
+    original = model._fmi2_reset
+
+    def broken(self):  # this object's reset fails; a new object (whose __init__ calls it too) is made
+        if self is slave:
+            raise RuntimeError("no reset in place today")
+        original(self)
+
+    model._fmi2_reset = broken
+    try:
+        status = instance.slave.dll.fmi2Reset(instance.slave.component)
+    finally:
+        model._fmi2_reset = original
+    assert status == 1  # fmi2Warning
+    assert instance.messages[-1] == (1, "logStatusWarning", "fmi2Reset: the model's _fmi2_reset() failed (no reset "
+                                     "in place today); a new model object is made instead")
+    assert [o for o in slaves() if o is not slave]  # a new object
+    instance.initialise(balancer_mass_2=0.5)
+    assert_close(instance.run([0.01, 0.01])[-1], reference.outputs())
+    instance.slave.freeInstance()
+
+
 # --- 3. and 5. the Python of a host without Python ------------------------------------------------------
 def _copy(extracted: native_host.ExtractedFMU, directory: Path) -> native_host.ExtractedFMU:
     shutil.copytree(extracted.directory, directory, symlinks=True,
