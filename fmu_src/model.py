@@ -137,10 +137,16 @@ class Trajectory:
 
     keeps_bases = False  # whether the derived bases are kept once computed
 
-    def __init__(self, model: EngineMountModel, omega: float, modal: np.ndarray, mount_displacement: np.ndarray):
+    def __init__(self, model: EngineMountModel, omega: float, modal: np.ndarray, mount_displacement: np.ndarray,
+                 groups: tuple[slice, ...] = (slice(None),)):
         self.model, self.omega = model, omega
-        self.modal = modal                            # (modes, 9, n + 1)
-        self.mount_displacement = mount_displacement  # (9, 3, 3, n + 1): column, mount, axis, point
+        self.modal = modal                            # (modes, columns, n + 1)
+        self.mount_displacement = mount_displacement  # (columns, 3, 3, n + 1): column, mount, axis, point
+        self.columns = modal.shape[1]                 # 9, or 1 (the engine column alone, Orbit)
+        # the column groups the modal trajectory was computed in: every product over columns is
+        # made group by group, so that a column's numbers do not depend on which others were
+        # computed beside it (the engine column of a full orbit equals the engine-only orbit's)
+        self.groups = groups
         for array in (modal, mount_displacement):
             array.setflags(write=False)
         self._bases: dict[int, np.ndarray] = {0: mount_displacement}
@@ -157,7 +163,7 @@ class Trajectory:
         basis = self.mount_displacement.copy()
         basis[0] -= self.model.static_deflection(self.omega)[:, :, None]
         if quantity == 2:
-            rate = self.model.mount_basis(self.modal, velocity=True)
+            rate = _stack([self.model.mount_basis(self.modal[:, group], velocity=True) for group in self.groups])
             basis = (self.model.mount_stiffness[None, :, :, None] * basis
                      + self.model.mount_damping[None, :, :, None] * rate)
         if self.keeps_bases:
@@ -172,9 +178,22 @@ class Trajectory:
 
 class Orbit(Trajectory):
     """The periodic solution over one cycle: point ``steps`` is point 0 again. Every design
-    evaluation at this speed reuses it, so the bases of the peak quantities are kept."""
+    evaluation at this speed reuses it, so the bases of the peak quantities are kept.
+
+    An orbit of the engine column alone (``columns == 1``, :meth:`EngineMountModel.orbit`) serves
+    the designs without balancer or shaft forces; its numbers are those of column 0 of the full
+    orbit, bit for bit."""
 
     keeps_bases = True
+
+    def state(self, point: int) -> np.ndarray:
+        """(modes, 9) modal basis state at a grid point: an engine-only orbit's with the other
+        columns zero (their coefficients are zero for every design it serves)."""
+        if self.columns == N_COLUMNS:
+            return self.modal[..., point]
+        state = np.zeros((self.modal.shape[0], N_COLUMNS), dtype=self.modal.dtype)
+        state[:, :self.columns] = self.modal[..., point]
+        return state
 
     def __init__(self, *args):
         super().__init__(*args)
@@ -330,16 +349,17 @@ class EngineMountModel:
         return forcing
 
     def mount_basis(self, z: np.ndarray, velocity: bool = False) -> np.ndarray:
-        """Mount deflections (9, 3, 3, n + 1) of the nine columns from a modal trajectory (modes, 9, n + 1),
-        or their rates with ``velocity``."""
+        """Mount deflections (columns, 3, 3, n + 1) of the columns of a modal trajectory
+        (modes, columns, n + 1), or their rates with ``velocity``."""
         parts = self._rate_parts if velocity else self._mount_parts
+        columns = z.shape[1]
         flat = z.reshape(z.shape[0], -1)
         if np.iscomplexobj(z):  # Re(T V z) as two real products
             deflection = parts[0] @ flat.real - parts[1] @ flat.imag
         else:
             deflection = parts[0] @ flat
-        return np.ascontiguousarray(deflection.reshape(9, N_COLUMNS, -1).transpose(1, 0, 2)).reshape(
-            N_COLUMNS, 3, 3, -1)
+        return np.ascontiguousarray(deflection.reshape(9, columns, -1).transpose(1, 0, 2)).reshape(
+            columns, 3, 3, -1)
 
     def segment(self, z0: np.ndarray, theta0: float, omega: float, h: float, n: int, cache: bool = True) -> Segment:
         """n grid steps from the modal basis state z0 (cached: a design evaluation reuses it; not
@@ -391,19 +411,46 @@ class EngineMountModel:
         while len(self._periodic) > SEGMENT_CACHE_SIZE:
             self._periodic.popitem(last=False)
 
-    def orbit(self, theta0: float, omega: float, h: float) -> Orbit:
-        """The periodic orbit of the RK4 map over one 720 deg cycle at constant speed (cached)."""
+    def orbit(self, theta0: float, omega: float, h: float, engine_only: bool = False) -> Orbit:
+        """The periodic orbit of the RK4 map over one 720 deg cycle at constant speed (cached).
+
+        With ``engine_only`` (a design whose balancer and shaft coefficients are all zero, as every
+        design of the mount rates has by default) the orbit of the engine column alone, one ninth
+        of the work, unless the full orbit is cached already. The full orbit computes its engine
+        column the same way, on its own, so the two give a design the same numbers bit for bit:
+        what a design evaluates to does not depend on which designs this process saw before it."""
         key = (theta0, omega, h)
         found = self._periodic.get(key)
-        if found is None:
-            n = self.cycle_steps(omega, h)
-            forced = self.solver.propagate(self.zero_state(), self.half_step_forcing(theta0, omega, h, n, keep=True), h)
-            modal = self.solver.periodic_orbit(forced, h)
-            found = Orbit(self, omega, modal, self.mount_basis(modal))
-            check_finite(found.mount_displacement, self.values, "the mount deflections")
-            self._periodic[key] = found
+        if found is not None:
+            return found
+        engine_key = ("engine", theta0, omega, h)
+        engine = self._periodic.get(engine_key)
+        if engine is not None and engine_only:
+            return engine
+        n = self.cycle_steps(omega, h)
+        forcing = self.half_step_forcing(theta0, omega, h, n, keep=True)
+        if engine is None:
+            modal = self._periodic_modal(forcing[:, :1], h)
+            engine = Orbit(self, omega, modal, self.mount_basis(modal))
+            check_finite(engine.mount_displacement, self.values, "the mount deflections")
+        if engine_only:
+            self._periodic[engine_key] = engine
             self._trim_periodic()
+            return engine
+        self._periodic.pop(engine_key, None)  # the full orbit serves its designs from now on
+        rest = self._periodic_modal(forcing[:, 1:], h)
+        modal = np.concatenate([engine.modal, rest], axis=1)
+        displacement = np.concatenate([engine.mount_displacement, self.mount_basis(rest)], axis=0)
+        found = Orbit(self, omega, modal, displacement, (slice(0, 1), slice(1, None)))
+        check_finite(found.mount_displacement, self.values, "the mount deflections")
+        self._periodic[key] = found
+        self._trim_periodic()
         return found
+
+    def _periodic_modal(self, forcing: np.ndarray, h: float) -> np.ndarray:
+        """The periodic modal orbit (modes, columns, n + 1) of some forcing columns (6, columns, 2n + 1)."""
+        zero = np.zeros((self.solver.modes, forcing.shape[1]), dtype=self.zero_state().dtype)
+        return self.solver.periodic_orbit(self.solver.propagate(zero, forcing, h), h)
 
     def static_deflection(self, omega: float) -> np.ndarray:
         """(3, 3) mount deflections u_static = T(p_i) K^-1 F_mean at constant speed ``omega``:
@@ -420,6 +467,10 @@ class EngineMountModel:
     def zero_state(self) -> np.ndarray:
         dtype = complex if self.solver.to_state.dtype == complex else float
         return np.zeros((self.solver.modes, N_COLUMNS), dtype=dtype)
+
+
+def _stack(parts: list[np.ndarray]) -> np.ndarray:
+    return parts[0] if len(parts) == 1 else np.concatenate(parts, axis=0)
 
 
 _MODELS: OrderedDict = OrderedDict()

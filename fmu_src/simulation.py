@@ -164,6 +164,11 @@ def _coefficients(design: tuple[float, ...], stations: list[float]) -> tuple[np.
     return (coefficients, coefficients) if any(shafts) else _with_crank_view(coefficients)
 
 
+def _engine_only(design: tuple[float, ...]) -> bool:
+    """No balancer disc and no shaft: every forcing coefficient but the engine's is zero."""
+    return not (any(design[_MASSES]) or any(design[_UNBALANCES]))
+
+
 def _with_crank_view(coefficients: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return coefficients, coefficients[:CRANK_COLUMNS]
 
@@ -177,11 +182,15 @@ class _Start:
     kept (``_LAST_START``): the optimiser evaluates design after design at one speed, and each
     needs nothing of this again."""
 
-    __slots__ = ("model", "omega", "steady", "step", "orbit", "state", "settle_time", "theta", "stations", "plans")
+    __slots__ = ("model", "omega", "steady", "step", "orbit", "state", "settle_time", "theta", "stations", "plans",
+                 "engine_only")
 
-    def __init__(self, model: EngineMountModel, omega: float):
+    def __init__(self, model: EngineMountModel, omega: float, engine_only: bool = False):
+        """``engine_only``: for designs without balancer or shaft forces, whose orbit may be the
+        engine column's alone (EngineMountModel.orbit)."""
         v = model.values
         self.model = model
+        self.engine_only = engine_only
         self.steady = bool(v["start_in_steady_state"])
         self.omega = omega = model.check_omega(omega)
         if v["solver_step"] > model.max_solver_step(omega):
@@ -207,8 +216,8 @@ class _Start:
         model, omega = self.model, self.omega
         steps = model.cycle_steps(omega, self.step)
         if steps <= ORBIT_MAX_STEPS:
-            orbit = model.orbit(self.theta, omega, self.step)
-            return orbit, orbit.modal[..., 0]
+            orbit = model.orbit(self.theta, omega, self.step, engine_only=self.engine_only)
+            return orbit, orbit.state(0)
         if steps > PERIODIC_START_MAX_STEPS:
             h = model.values["solver_step"]
             limit = PERIODIC_START_MAX_STEPS
@@ -229,15 +238,16 @@ _LAST_START: _Start | None = None
 _PLANS_KEPT = 16  # first-step plans a start keeps (one per horizon the master uses)
 
 
-def _start(model: EngineMountModel, omega: float) -> _Start:
-    """The start at this speed: the kept one if it is this model's at this speed (a float: a bool
-    or another type goes through the checks), else a new one, kept if it is on an orbit (the
-    start state off an orbit is the run's own, to step from)."""
+def _start(model: EngineMountModel, omega: float, engine_only: bool = False) -> _Start:
+    """The start at this speed: the kept one if it is this model's at this speed for the same kind
+    of design (a float: a bool or another type goes through the checks), else a new one, kept if
+    it is on an orbit (the start state off an orbit is the run's own, to step from)."""
     global _LAST_START
     start = _LAST_START
-    if start is not None and start.model is model and start.omega == omega and type(omega) is float:
+    if (start is not None and start.model is model and start.omega == omega and type(omega) is float
+            and start.engine_only is engine_only):
         return start
-    start = _Start(model, omega)
+    start = _Start(model, omega, engine_only)
     if start.orbit is not None:
         _LAST_START = start
     return start
@@ -300,14 +310,15 @@ class Simulation:
     """A running simulation: create it (initialisation), then :meth:`advance` it step by step."""
 
     def __init__(self, values: Mapping[str, Any], omega: float = P.OMEGA_START, start_time: float = 0.0,
-                 model: EngineMountModel | None = None):
+                 model: EngineMountModel | None = None, full_basis: bool = False):
         """``model``, if given, is the (validated) model of the non-design values: ``values`` then
-        needs to hold only the design parameters."""
+        needs to hold only the design parameters. ``full_basis``: keep all nine columns on the
+        periodic orbit even for a design without balancer or shaft forces (response_basis)."""
         P.check_names(values)
         if not math.isfinite(start_time):
             raise ParameterError("start_time", start_time, "a finite time", "s")
         model = model_for(values) if model is None else model
-        self._set_up(model, DESIGN_TABLE.check(values), omega, start_time)
+        self._set_up(model, DESIGN_TABLE.check(values), omega, start_time, full_basis)
 
     @classmethod
     def of_design(cls, model: EngineMountModel, design, omega: float = P.OMEGA_START,
@@ -320,10 +331,14 @@ class Simulation:
         simulation._set_up(model, DESIGN_TABLE.check_sequence(design), omega, start_time)
         return simulation
 
-    def _set_up(self, model: EngineMountModel, design: tuple[float, ...], omega: float, start_time: float) -> None:
-        start = _start(model, omega)
+    def _set_up(self, model: EngineMountModel, design: tuple[float, ...], omega: float, start_time: float,
+                full_basis: bool = False) -> None:
+        start = _start(model, omega, not full_basis and _engine_only(design))
         self.model, self.design = model, design
         self.coefficients, self._peak_coefficients = _coefficients(design, start.stations)
+        if start.orbit is not None and start.orbit.columns == 1:
+            # the engine column alone: the design's first coefficient (1), every other one is zero
+            self._peak_coefficients = self._peak_coefficients[:1]
         self.steady_start = start.steady
         self.omega = start.omega
         self.step = start.step
@@ -432,7 +447,7 @@ class Simulation:
         """Index of grid points first..last into the periodic orbit, and the state at last."""
         orbit = self._orbit
         n = orbit.steps
-        end_state = orbit.modal[..., last % n]
+        end_state = orbit.state(last % n)
         offset = first % n
         if first > last:
             index = slice(0, 0)
@@ -625,8 +640,11 @@ class Simulation:
         simulation._output_theta = float(snapshot["output_theta"])
         simulation.grid_index = int(snapshot["grid_index"])
         simulation._counted = bool(snapshot["counted"])
-        simulation._orbit = (simulation.model.orbit(simulation.anchor_theta, simulation.omega, simulation.step)
+        simulation._orbit = (simulation.model.orbit(simulation.anchor_theta, simulation.omega, simulation.step,
+                                                    engine_only=_engine_only(simulation.design))
                              if snapshot["on_orbit"] else None)
+        if simulation._orbit is not None and simulation._orbit.columns == 1:
+            simulation._peak_coefficients = simulation._peak_coefficients[:1]
         simulation._start = None
         simulation.state = _decode(snapshot["state"])
         output_state = _decode(snapshot["output_state"])
@@ -693,7 +711,7 @@ def response_basis(values: Mapping[str, Any], objective: str, omega: float = P.O
     largest norm over p and i: the linear structure :mod:`optimize.reduced` certifies optima with.
     """
     quantity = PEAK_OUTPUTS.index(objective)
-    simulation = Simulation(values, omega=omega, start_time=0.0)
+    simulation = Simulation(values, omega=omega, start_time=0.0, full_basis=True)
     simulation._window_limit = math.inf  # keep every window: they are the result
     simulation.advance(cycle_duration(omega) if horizon is None else horizon)
     simulation._count_current()
