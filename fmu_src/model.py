@@ -19,7 +19,7 @@ import numpy as np
 
 from . import parameters as P
 from .forces import N_COLUMNS, EngineExcitation
-from .mounts import MountSystem, loss_factor_damping
+from .mounts import Modes, MountSystem, loss_factor_damping
 from .parameters import ParameterError
 from .pressure import BuiltinPressureCycle, load_pressure_trace
 from .rk4 import make_solver
@@ -131,6 +131,34 @@ def validate(values: Mapping[str, Any]) -> dict[str, Any]:
     return checked
 
 
+# Parameters that enter no cross rule (check_cross_rules): a change of these alone needs only
+# their own checks. A mount-rate design changes nothing else.
+_INDEPENDENT_PARAMETERS = frozenset(
+    f"mount_{i}_{kind}{axis}" for i in range(1, 4) for kind in ("k", "c") for axis in "xyz")
+_last_validated: list = []  # [(the given non-design values, their validated completion)] of the last model
+
+
+def _validated(given: dict[str, Any]) -> dict[str, Any]:
+    """validate(P.complete(given)), checking only the values that differ from the last model's
+    when those are all mount rates or dampings (a mount-rate design: nine checks, not 96)."""
+    if _last_validated:
+        previous, checked = _last_validated[0]
+        if previous.keys() == given.keys():
+            # same object, or same type and value (a bool for a number is checked, not taken as equal)
+            changed = [name for name, value in given.items()
+                       if not (value is previous[name] or (type(value) is type(previous[name])
+                                                           and value == previous[name]))]
+            if _INDEPENDENT_PARAMETERS.issuperset(changed):
+                checked = dict(checked)
+                for name in changed:
+                    checked[name] = P.SPECS[name].check(given[name])
+                _last_validated[0] = (given, checked)
+                return checked
+    checked = validate(P.complete(given))
+    _last_validated[:] = [(given, checked)]
+    return checked
+
+
 class Trajectory:
     """Grid points of the nine forcing columns' response at one speed: the modal states, the
     mount deflections, and the bases of the other peak quantities (:meth:`basis`)."""
@@ -224,15 +252,14 @@ class EngineMountModel:
     """Mount system, excitation and solver for one set of non-design parameter values."""
 
     def __init__(self, values: Mapping[str, Any]):
-        v = validate(P.complete({k: values[k] for k in values if k in NON_DESIGN_PARAMETERS}))
+        v = _validated({k: values[k] for k in values if k in NON_DESIGN_PARAMETERS})
         self.values = v
         stiffness = np.array([[v[f"mount_{i}_k{axis}"] for axis in "xyz"] for i in range(1, 4)])
+        extra_damping = np.array([[v[f"mount_{i}_c{axis}"] for axis in "xyz"] for i in range(1, 4)])
         self.system = MountSystem.build(
             v["engine_mass"], (v["engine_Jxx"], v["engine_Jyy"], v["engine_Jzz"]),
             [[v[f"mount_{i}_{axis}"] for axis in "xyz"] for i in range(1, 4)],
-            stiffness,
-            np.array([[v[f"mount_{i}_c{axis}"] for axis in "xyz"] for i in range(1, 4)])
-            + loss_factor_damping(stiffness, v["mount_loss_factor"], v["mount_loss_frequency"]))
+            stiffness, extra_damping + loss_factor_damping(stiffness, v["mount_loss_factor"], v["mount_loss_frequency"]))
         condition = self.system.stiffness_condition()
         if not condition <= MAX_STIFFNESS_CONDITION and _well_conditioned(self.system.stiffness_matrix):
             # the mounts are fine (their stiffness matrix alone is well conditioned): the mass
@@ -248,8 +275,8 @@ class EngineMountModel:
                 "mount_{1..3}_x/_y/_z", condition,
                 "mount positions and stiffnesses giving a non-singular 6-DOF stiffness matrix "
                 "(the three mounts must not lie on one line); condition number found", "")
-        natural, _ = self.system.undamped_modes()
-        self.modes = self.system.modes()
+        natural, shapes = self.system.undamped_modes()
+        self.modes = Modes.of(self.system.mass_matrix, natural, shapes)
         # the modal outputs (frequencies, energy fractions, dominant coordinates), fixed for the run
         self.modal_outputs = (*self.modes.frequency.tolist(), *self.modes.energy_fraction.tolist(),
                               *(int(d) for d in self.modes.dominant), *self.modes.energy.max(axis=1).tolist())
@@ -279,7 +306,13 @@ class EngineMountModel:
         a, b = self.system.state_matrices()
         mass = self.system.mass_diagonal
         frequency_scale = math.sqrt(max(natural[-1] * natural[0], 1e-30))
-        self.solver = make_solver(a, b, np.concatenate([np.sqrt(mass), np.sqrt(mass) / frequency_scale]))
+        # the loss-factor damping alone is proportional to the stiffness (C = alpha K): the undamped
+        # modes decouple it, so the solver's modes are written down instead of computed from A
+        proportional = None if extra_damping.any() else dict(
+            natural=natural, shapes=shapes, mass_diagonal=mass, frequency_scale=frequency_scale,
+            alpha=v["mount_loss_factor"] / (2.0 * math.pi * v["mount_loss_frequency"]))
+        self.solver = make_solver(a, b, np.concatenate([np.sqrt(mass), np.sqrt(mass) / frequency_scale]),
+                                  proportional)
         self.mount_output = self.system.mount_output_matrix()       # (9, 6)
         self.mount_stiffness = self.system.mount_stiffness             # (3 mounts, 3 axes)
         self.mount_damping = self.system.mount_damping

@@ -7,6 +7,7 @@ and small rotations about the engine-fixed axes. A point ``p`` of the block move
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -92,8 +93,14 @@ class MountSystem:
 
     def undamped_modes(self) -> tuple[np.ndarray, np.ndarray]:
         """Natural frequencies [rad/s], ascending, and mass-normalised mode shapes (columns)."""
-        eigenvalues, vectors = np.linalg.eigh(self._mass_weighted_stiffness())
+        eigenvalues, vectors = self._eigen
         return np.sqrt(np.clip(eigenvalues, 0.0, None)), vectors / np.sqrt(self.mass_diagonal)[:, None]
+
+    @cached_property
+    def _eigen(self) -> tuple[np.ndarray, np.ndarray]:
+        """The one eigen-decomposition of M^-1/2 K M^-1/2 that the modes, the condition check and
+        (for proportional damping) the solver share."""
+        return np.linalg.eigh(self._mass_weighted_stiffness())
 
     def _mass_weighted_stiffness(self) -> np.ndarray:
         """M^-1/2 K M^-1/2: the mass matrix is diagonal, so K v = w^2 M v is this ordinary symmetric
@@ -126,8 +133,8 @@ class MountSystem:
         Mass-weighted, so that translations [m] and rotations [rad] are compared fairly: it is the
         squared ratio of the highest to the lowest natural frequency.
         """
-        eigenvalues = np.linalg.eigvalsh(self._mass_weighted_stiffness())
-        if eigenvalues[0] <= 0.0:
+        eigenvalues = self._eigen[0]
+        if not eigenvalues[0] > 0.0:
             return float("inf")
         return float(eigenvalues[-1] / eigenvalues[0])
 

@@ -29,6 +29,9 @@ SCAN_BLOCK = 32  # points per block of the prefix scan: log2 of it passes over t
 # Above this condition number of the (scaled) eigenvector matrix, rounding in the modal
 # transform could exceed ~1e-10 relative, so the dense recurrence is used instead.
 MAX_MODAL_CONDITION = 1.0e6
+# Proportional damping's modes are written down from the undamped ones only up to this damping
+# ratio; a more heavily damped mode (its pair of eigenvectors near parallel) takes the general path.
+MAX_PROPORTIONAL_DAMPING_RATIO = 0.5
 
 
 def _inclusive_scan(y: np.ndarray, rho: np.ndarray) -> None:
@@ -96,19 +99,55 @@ class ModalRK4:
         # eigenvector matrix is well conditioned; it does not change the eigenvalues.
         scaled = (a * state_scale[:, None]) / state_scale[None, :]
         eigenvalues, vectors = np.linalg.eig(scaled)
-        self.condition = float(np.linalg.cond(vectors))
         keep = eigenvalues.imag >= 0.0
         weights = np.where(eigenvalues.imag > 0.0, 2.0, 1.0)[keep]
         inverse = np.linalg.inv(vectors)
-        self.eigenvalues = eigenvalues[keep]
+        from_state = inverse[keep, :] * state_scale[None, :]
         # Physical state from modal coordinates: y = Re(V_eff z); modal forcing: z' = λ z + B_modal F.
-        self.to_state = (vectors[:, keep] * weights[None, :]) / state_scale[:, None]
-        self.from_state = inverse[keep, :] * state_scale[None, :]
-        self.input_matrix = self.from_state @ b
+        self._set(eigenvalues[keep], (vectors[:, keep] * weights[None, :]) / state_scale[:, None], from_state,
+                  from_state @ b, float(np.linalg.cond(vectors)))
+
+    def _set(self, eigenvalues, to_state, from_state, input_matrix, condition: float) -> None:
+        self.eigenvalues, self.to_state, self.from_state = eigenvalues, to_state, from_state
+        self.input_matrix, self.condition = input_matrix, condition
         # real and imaginary parts apart: real matmuls on the real forcing, no complex upcast
-        self._input_parts = (np.ascontiguousarray(self.input_matrix.real), np.ascontiguousarray(self.input_matrix.imag))
-        self.modes = int(keep.sum())
+        self._input_parts = (np.ascontiguousarray(input_matrix.real), np.ascontiguousarray(input_matrix.imag))
+        self.modes = eigenvalues.size
         self._coefficients: dict[float, tuple] = {}
+
+    @classmethod
+    def proportional(cls, natural: np.ndarray, shapes: np.ndarray, mass_diagonal: np.ndarray, alpha: float,
+                     frequency_scale: float) -> ModalRK4 | None:
+        """The solver of ``M q'' + alpha K q' + K q = F`` (damping proportional to the stiffness)
+        from its undamped modes, without an eigen-decomposition of A; None when a mode is damped
+        above MAX_PROPORTIONAL_DAMPING_RATIO (the general path then).
+
+        ``natural`` (6,) [rad/s] and mass-normalised ``shapes`` Φ (columns) solve K Φ = M Φ W^2, so
+        the damped system decouples: η_i'' + alpha w_i^2 η_i' + w_i^2 η_i = φ_i^T F, whose pair of
+        eigenvalues is λ± = -ζ w ± i w sqrt(1 - ζ^2), ζ = alpha w / 2, with eigenvectors
+        (φ, λ± φ) of A. Kept: λ+, weight 2 (the conjugate carries the rest); its modal coordinate
+        is z = (λ- η - η') / (λ- - λ+) with η = Φ^T M q, and its forcing φ^T F / (λ+ - λ-)."""
+        zeta = 0.5 * alpha * natural
+        if not (natural.min() > 0.0 and zeta.max() <= MAX_PROPORTIONAL_DAMPING_RATIO):
+            return None
+        damped = natural * np.sqrt(1.0 - zeta * zeta)
+        upper = -zeta * natural + 1j * damped
+        lower = upper.conjugate()
+        to_state = np.concatenate([2.0 * shapes, 2.0 * shapes * upper[None, :]]).astype(complex)
+        left = (shapes * mass_diagonal[:, None]).T  # Φ^T M: η from q
+        gap = (lower - upper)[:, None]
+        from_state = np.concatenate([lower[:, None] * left, -left.astype(complex)], axis=1) / gap
+        input_matrix = shapes.T / (upper - lower)[:, None]
+        # the condition the general path measures, of its scaled eigenvectors (sqrt(M) φ, λ sqrt(M) φ
+        # / scale) of unit length: orthogonal across modes, so its singular values are those of
+        # the modes' 2 x 2 blocks [(1, 1), (λ+, λ-) / scale] / sqrt(1 + |λ / scale|^2)
+        pairs = np.ones((natural.size, 2, 2), dtype=complex)
+        pairs[:, 1, 0], pairs[:, 1, 1] = upper / frequency_scale, lower / frequency_scale
+        pairs /= np.sqrt(1.0 + (natural / frequency_scale) ** 2)[:, None, None]
+        singular = np.linalg.svd(pairs, compute_uv=False)
+        solver = cls.__new__(cls)
+        solver._set(upper, to_state, from_state, input_matrix, float(singular.max() / singular.min()))
+        return solver
 
     def coefficients(self, h: float):
         """(rho, g0, gh, g1) per mode for step h (cached: a run uses one or two step sizes)."""
@@ -229,8 +268,13 @@ class DenseRK4:
         return np.asarray(z).real
 
 
-def make_solver(a: np.ndarray, b: np.ndarray, state_scale: np.ndarray):
-    modal = ModalRK4(a, b, state_scale)
+def make_solver(a: np.ndarray, b: np.ndarray, state_scale: np.ndarray, proportional: dict | None = None):
+    """The modal solver, or the dense one when the modal basis is ill-conditioned. ``proportional``
+    (the keywords of :meth:`ModalRK4.proportional`) writes the modes down from the undamped ones
+    when the damping is proportional to the stiffness."""
+    modal = ModalRK4.proportional(**proportional) if proportional is not None else None
+    if modal is None:
+        modal = ModalRK4(a, b, state_scale)
     if modal.condition <= MAX_MODAL_CONDITION:
         return modal
     return DenseRK4(a, b)
