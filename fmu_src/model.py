@@ -43,6 +43,7 @@ PERIODIC_START_MAX_STEPS = 1 << 22
 MODEL_CACHE_SIZE = 16
 
 NON_DESIGN_PARAMETERS: tuple[str, ...] = tuple(s.name for s in P.PARAMETERS if not s.design)
+_NON_DESIGN_SET = frozenset(NON_DESIGN_PARAMETERS)
 
 
 def steady_grid_step(omega: float, solver_step: float) -> float:
@@ -135,28 +136,37 @@ def validate(values: Mapping[str, Any]) -> dict[str, Any]:
 # their own checks. A mount-rate design changes nothing else.
 _INDEPENDENT_PARAMETERS = frozenset(
     f"mount_{i}_{kind}{axis}" for i in range(1, 4) for kind in ("k", "c") for axis in "xyz")
-_last_validated: list = []  # [(the given non-design values, their validated completion)] of the last model
+# the last model's (given non-design values, their validated completion, getter of the given
+# values that are not _INDEPENDENT_PARAMETERS)
+_last_validated: list = []
 
 
 def _validated(given: dict[str, Any]) -> dict[str, Any]:
     """validate(P.complete(given)), checking only the values that differ from the last model's
     when those are all mount rates or dampings (a mount-rate design: nine checks, not 96)."""
     if _last_validated:
-        previous, checked = _last_validated[0]
+        previous, checked, others = _last_validated[0]
         if previous.keys() == given.keys():
-            # same object, or same type and value (a bool for a number is checked, not taken as equal)
-            changed = [name for name, value in given.items()
-                       if not (value is previous[name] or (type(value) is type(previous[name])
-                                                           and value == previous[name]))]
-            if _INDEPENDENT_PARAMETERS.issuperset(changed):
+            rest, before = others(given), others(previous)
+            # everything else the same: one C-level comparison, and the same types (True == 1,
+            # but a bool is not a valid number, so it is checked, not taken as equal)
+            if rest == before and list(map(type, rest)) == list(map(type, before)):
                 checked = dict(checked)
-                for name in changed:
-                    checked[name] = P.SPECS[name].check(given[name])
-                _last_validated[0] = (given, checked)
+                for name in _INDEPENDENT_PARAMETERS.intersection(given):
+                    if not _same(given[name], previous[name]):
+                        checked[name] = P.SPECS[name].check(given[name])
+                _last_validated[0] = (given, checked, others)
                 return checked
     checked = validate(P.complete(given))
-    _last_validated[:] = [(given, checked)]
+    dependent = tuple(name for name in given if name not in _INDEPENDENT_PARAMETERS)
+    others = operator.itemgetter(*dependent) if len(dependent) > 1 else (
+        lambda values: tuple(values[name] for name in dependent))
+    _last_validated[:] = [(given, checked, others)]
     return checked
+
+
+def _same(a, b) -> bool:
+    return a is b or (type(a) is type(b) and a == b)
 
 
 class Trajectory:
@@ -252,14 +262,14 @@ class EngineMountModel:
     """Mount system, excitation and solver for one set of non-design parameter values."""
 
     def __init__(self, values: Mapping[str, Any]):
-        v = _validated({k: values[k] for k in values if k in NON_DESIGN_PARAMETERS})
+        v = _validated({k: values[k] for k in values if k in _NON_DESIGN_SET})
         self.values = v
-        stiffness = np.array([[v[f"mount_{i}_k{axis}"] for axis in "xyz"] for i in range(1, 4)])
-        extra_damping = np.array([[v[f"mount_{i}_c{axis}"] for axis in "xyz"] for i in range(1, 4)])
+        stiffness = np.array(_MOUNT_RATES(v)).reshape(3, 3)
+        extra_damping = np.array(_MOUNT_DAMPINGS(v)).reshape(3, 3)
         self.system = MountSystem.build(
-            v["engine_mass"], (v["engine_Jxx"], v["engine_Jyy"], v["engine_Jzz"]),
-            [[v[f"mount_{i}_{axis}"] for axis in "xyz"] for i in range(1, 4)],
-            stiffness, extra_damping + loss_factor_damping(stiffness, v["mount_loss_factor"], v["mount_loss_frequency"]))
+            v["engine_mass"], (v["engine_Jxx"], v["engine_Jyy"], v["engine_Jzz"]), _MOUNT_POSITIONS(v),
+            stiffness,
+            extra_damping + loss_factor_damping(stiffness, v["mount_loss_factor"], v["mount_loss_frequency"]))
         condition = self.system.stiffness_condition()
         if not condition <= MAX_STIFFNESS_CONDITION and _well_conditioned(self.system.stiffness_matrix):
             # the mounts are fine (their stiffness matrix alone is well conditioned): the mass
@@ -303,7 +313,6 @@ class EngineMountModel:
             cylinder_pressure_scale=np.array(_group(v, "cylinder_pressure_scale_{}", 4)),
             lanchester_position=np.array([[v[f"lanchester_{j}_{axis}"] for axis in "xyz"] for j in (1, 2)])))
         self.balancer_z = np.array(_group(v, "balancer_{}_z", 4))
-        a, b = self.system.state_matrices()
         mass = self.system.mass_diagonal
         frequency_scale = math.sqrt(max(natural[-1] * natural[0], 1e-30))
         # the loss-factor damping alone is proportional to the stiffness (C = alpha K): the undamped
@@ -311,8 +320,8 @@ class EngineMountModel:
         proportional = None if extra_damping.any() else dict(
             natural=natural, shapes=shapes, mass_diagonal=mass, frequency_scale=frequency_scale,
             alpha=v["mount_loss_factor"] / (2.0 * math.pi * v["mount_loss_frequency"]))
-        self.solver = make_solver(a, b, np.concatenate([np.sqrt(mass), np.sqrt(mass) / frequency_scale]),
-                                  proportional)
+        self.solver = make_solver(self.system.state_matrices,
+                                  np.concatenate([np.sqrt(mass), np.sqrt(mass) / frequency_scale]), proportional)
         self.mount_output = self.system.mount_output_matrix()       # (9, 6)
         self.mount_stiffness = self.system.mount_stiffness             # (3 mounts, 3 axes)
         self.mount_damping = self.system.mount_damping
@@ -482,8 +491,7 @@ class EngineMountModel:
 
     def _periodic_modal(self, forcing: np.ndarray, h: float) -> np.ndarray:
         """The periodic modal orbit (modes, columns, n + 1) of some forcing columns (6, columns, 2n + 1)."""
-        zero = np.zeros((self.solver.modes, forcing.shape[1]), dtype=self.zero_state().dtype)
-        return self.solver.periodic_orbit(self.solver.propagate(zero, forcing, h), h)
+        return self.solver.periodic(forcing, h)
 
     def static_deflection(self, omega: float) -> np.ndarray:
         """(3, 3) mount deflections u_static = T(p_i) K^-1 F_mean at constant speed ``omega``:
@@ -507,18 +515,22 @@ def _stack(parts: list[np.ndarray]) -> np.ndarray:
 
 
 _MODELS: OrderedDict = OrderedDict()
+_MOUNT_RATES = operator.itemgetter(*(f"mount_{i}_k{axis}" for i in range(1, 4) for axis in "xyz"))
+_MOUNT_DAMPINGS = operator.itemgetter(*(f"mount_{i}_c{axis}" for i in range(1, 4) for axis in "xyz"))
+_MOUNT_POSITIONS = operator.itemgetter(*(f"mount_{i}_{axis}" for i in range(1, 4) for axis in "xyz"))
 _EXCITATIONS: OrderedDict = OrderedDict()
 # What the block on its mounts is made of; the excitation (and its forcing) depends on none of it,
 # so a design that varies the mounts shares one excitation (pressure cycle, cycle-mean force).
 MOUNT_SYSTEM_PARAMETERS = frozenset(
     name for name in NON_DESIGN_PARAMETERS if name.startswith("mount_") or name.startswith("engine_"))
 _EXCITATION_PARAMETERS = tuple(n for n in NON_DESIGN_PARAMETERS if n not in MOUNT_SYSTEM_PARAMETERS)
+_EXCITATION_GETTER = operator.itemgetter(*_EXCITATION_PARAMETERS)
 
 
 def _shared_excitation(values: Mapping[str, Any], make) -> tuple[EngineExcitation, OrderedDict]:
     """The excitation for these validated values and its cache of forcing arrays, shared by every
     model with the same excitation parameters (``make()`` builds it the first time)."""
-    key = model_key({name: values[name] for name in _EXCITATION_PARAMETERS})
+    key = _EXCITATION_GETTER(values) + trace_stamp(values["pressure_trace_file"])
     try:
         found = _EXCITATIONS.get(key)
     except TypeError:  # unhashable: not shared
@@ -533,9 +545,6 @@ def _shared_excitation(values: Mapping[str, Any], make) -> tuple[EngineExcitatio
 
 
 _NON_DESIGN_GETTER = operator.itemgetter(*NON_DESIGN_PARAMETERS)
-
-
-_NON_DESIGN_SET = frozenset(NON_DESIGN_PARAMETERS)
 
 
 def model_key(values: Mapping[str, Any]) -> tuple:

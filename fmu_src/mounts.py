@@ -54,6 +54,22 @@ class Modes:
         return cls(frequency, shapes, energy, energy[dominant, np.arange(6)], dominant + 1)
 
 
+_TRANSFORMS: dict[tuple, np.ndarray] = {}
+
+
+def _mount_transforms(positions: tuple) -> np.ndarray:
+    """(3 mounts, 3 axes, 6) T(p_i) of the nine position coordinates, read-only and kept: designs
+    that vary the mount rates share the layout."""
+    found = _TRANSFORMS.get(positions)
+    if found is None:
+        found = np.stack([point_transform(positions[3 * i:3 * i + 3]) for i in range(len(positions) // 3)])
+        found.setflags(write=False)
+        if len(_TRANSFORMS) >= 16:
+            _TRANSFORMS.clear()
+        _TRANSFORMS[positions] = found
+    return found
+
+
 @dataclass(frozen=True)
 class MountSystem:
     """Mass, stiffness and damping of the block on its mounts, and the mount kinematics."""
@@ -67,18 +83,19 @@ class MountSystem:
 
     @classmethod
     def build(cls, engine_mass, inertia, positions, stiffness, damping) -> MountSystem:
-        positions = np.asarray(positions, dtype=float)
         stiffness = np.asarray(stiffness, dtype=float)
         damping = np.asarray(damping, dtype=float)
-        transforms = np.stack([point_transform(p) for p in positions])
+        transforms = _mount_transforms(tuple(np.asarray(positions, dtype=float).ravel().tolist()))
         k_matrix = np.einsum("iap,ia,iaq->pq", transforms, stiffness, transforms)
         c_matrix = np.einsum("iap,ia,iaq->pq", transforms, damping, transforms)
         mass = np.diag([engine_mass] * 3 + list(inertia)).astype(float)
         return cls(mass, k_matrix, c_matrix, transforms, stiffness, damping)
 
-    @property
+    @cached_property
     def mass_diagonal(self) -> np.ndarray:
-        return np.diag(self.mass_matrix).copy()
+        diagonal = np.diag(self.mass_matrix).copy()
+        diagonal.setflags(write=False)
+        return diagonal
 
     def state_matrices(self) -> tuple[np.ndarray, np.ndarray]:
         """First-order form ``y' = A y + B F`` with ``y = (q, q')`` and ``F`` the generalised force."""

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-SCAN_BLOCK = 32  # points per block of the prefix scan: log2 of it passes over the data, plus two
+SCAN_BLOCK = 64  # points per block of the recurrence (at most; see _block_length)
 
 # Above this condition number of the (scaled) eigenvector matrix, rounding in the modal
 # transform could exceed ~1e-10 relative, so the dense recurrence is used instead.
@@ -47,25 +47,55 @@ def _inclusive_scan(y: np.ndarray, rho: np.ndarray) -> None:
 def first_order_recurrence(z0: np.ndarray, increments: np.ndarray, rho: np.ndarray) -> np.ndarray:
     """x_0 = z0, x_{k+1} = rho x_k + increments_k along the last axis; returns (..., n + 1).
 
-    ``z0`` (modes, cols), ``increments`` (modes, cols, n), ``rho`` (modes,). The trajectory is cut
-    into blocks of SCAN_BLOCK points: a prefix scan within every block, a scan of the blocks' last
-    values (the carries), and one fix-up adding each carry's decay into the next block. This is
-    what scipy.signal.lfilter computed here, without importing scipy.signal (0.7 s at start-up)."""
+    ``z0`` (modes, cols), ``increments`` (modes, cols, n), ``rho`` (modes,). With a_0 = z0 and
+    a_k = increments_{k-1}, x_k = sum_{i <= k} rho^(k - i) a_i. The trajectory is cut into blocks
+    of L points (k = L b + j); within a block this is rho^j times a cumulative sum of rho^-i a_i,
+    four passes over the data in all (scale, sum, carry, scale back). The blocks' last values are
+    then carried from block to block by a prefix scan of only the blocks (:func:`_inclusive_scan`).
+    L is chosen so that |rho|^-L <= 2 (:func:`_block_length`): the rescaled terms grow by at most
+    a factor 2 within a block, so the sum loses at most one bit to the recurrence run step by step.
+    This is what scipy.signal.lfilter computed here, without importing scipy.signal (0.7 s at
+    start-up), and about three times faster than a prefix scan over every point."""
     modes, cols, n = increments.shape
-    length = SCAN_BLOCK
+    length = _block_length(rho)
     blocks = -(-(n + 1) // length)
+    powers = np.empty((modes, length), dtype=complex)  # rho^j, j < L
+    powers[:, 0] = 1.0
+    powers[:, 1:] = rho[:, None]
+    np.cumprod(powers, axis=1, out=powers)
     y = np.zeros((modes, cols, blocks * length), dtype=complex)
     y[..., 0] = z0
     y[..., 1:n + 1] = increments
     y = y.reshape(modes, cols, blocks, length)
-    _inclusive_scan(y, rho[:, None, None, None])
+    y *= (1.0 / powers)[:, None, None, :]
+    np.cumsum(y, axis=-1, out=y)
     if blocks > 1:
-        carries = np.ascontiguousarray(y[..., -1])  # (modes, cols, blocks)
-        _inclusive_scan(carries, (rho ** length)[:, None, None])
-        decay = rho[:, None] ** np.arange(1, length + 1)[None, :]  # rho^(i + 1)
-        y[:, :, 1:, :] += carries[:, :, :-1, None] * decay[:, None, None, :]
+        ends = y[..., -1] * powers[:, None, None, -1]  # each block's last value from its own points
+        _inclusive_scan(ends, (powers[:, -1] * rho)[:, None, None])  # ... and from all before it
+        y[:, :, 1:, :] += (rho[:, None, None] * ends[:, :, :-1])[..., None]
+    y *= powers[:, None, None, :]
     y = y.reshape(modes, cols, blocks * length)
     return y[..., :n + 1] if blocks * length == n + 1 else np.ascontiguousarray(y[..., :n + 1])
+
+
+def _block_length(rho: np.ndarray) -> int:
+    """The largest L <= SCAN_BLOCK (a power of 2) with |rho|^-L <= 2 for every mode (1 if none)."""
+    smallest = float(np.abs(rho).min())
+    length = SCAN_BLOCK
+    while length > 1 and not smallest ** length >= 0.5:
+        length //= 2
+    return length
+
+
+def _powers(rho: np.ndarray, n: int) -> np.ndarray:
+    """rho^k for k = 0..n (modes, n + 1), as rho^(L b) rho^j (k = L b + j): two short tables of
+    exp(k log rho) (complex ** is 20x slower, and a full-length exp 10x) and one product."""
+    length = SCAN_BLOCK
+    blocks = n // length + 1
+    log = np.log(rho)[:, None]
+    within = np.exp(log * np.arange(length)[None, :])              # rho^j
+    across = np.exp(log * (length * np.arange(blocks))[None, :])   # rho^(L b)
+    return (across[:, :, None] * within[:, None, :]).reshape(rho.size, -1)[:, :n + 1]
 
 
 def rk4_step_polynomials(x):
@@ -91,6 +121,20 @@ def rk4_step_matrices(a: np.ndarray, h: float):
     return p, g0, gh, g1
 
 
+def _pair_condition(upper: np.ndarray, lower: np.ndarray) -> float:
+    """The condition number the general path measures for proportional damping, of its scaled
+    eigenvectors (sqrt(M) φ, λ sqrt(M) φ / scale) of unit length. They are orthogonal across modes,
+    so the singular values are those of each mode's 2 x 2 block [(1, 1), (λ+, λ-)] / sqrt(1 + |λ|^2)
+    (λ scaled): with F its squared Frobenius norm and D its |determinant|, s^2 = (F ± sqrt(F^2 - 4 D^2)) / 2."""
+    norm = 1.0 + np.abs(upper) ** 2  # both columns' squared length
+    frobenius = 2.0  # two unit columns
+    determinant = np.abs(lower - upper) / norm
+    root = np.sqrt(np.maximum(frobenius * frobenius - 4.0 * determinant * determinant, 0.0))
+    largest = (frobenius + root) / 2.0
+    smallest = determinant * determinant / largest  # the product is D^2: no cancellation
+    return float(np.sqrt(largest.max() / smallest.min()))
+
+
 class ModalRK4:
     """RK4 recurrence in the eigenbasis of A (one first-order recurrence per retained mode)."""
 
@@ -114,6 +158,7 @@ class ModalRK4:
         self._input_parts = (np.ascontiguousarray(input_matrix.real), np.ascontiguousarray(input_matrix.imag))
         self.modes = eigenvalues.size
         self._coefficients: dict[float, tuple] = {}
+        self._inputs: dict[float, tuple] = {}
 
     @classmethod
     def proportional(cls, natural: np.ndarray, shapes: np.ndarray, mass_diagonal: np.ndarray, alpha: float,
@@ -138,15 +183,9 @@ class ModalRK4:
         gap = (lower - upper)[:, None]
         from_state = np.concatenate([lower[:, None] * left, -left.astype(complex)], axis=1) / gap
         input_matrix = shapes.T / (upper - lower)[:, None]
-        # the condition the general path measures, of its scaled eigenvectors (sqrt(M) φ, λ sqrt(M) φ
-        # / scale) of unit length: orthogonal across modes, so its singular values are those of
-        # the modes' 2 x 2 blocks [(1, 1), (λ+, λ-) / scale] / sqrt(1 + |λ / scale|^2)
-        pairs = np.ones((natural.size, 2, 2), dtype=complex)
-        pairs[:, 1, 0], pairs[:, 1, 1] = upper / frequency_scale, lower / frequency_scale
-        pairs /= np.sqrt(1.0 + (natural / frequency_scale) ** 2)[:, None, None]
-        singular = np.linalg.svd(pairs, compute_uv=False)
         solver = cls.__new__(cls)
-        solver._set(upper, to_state, from_state, input_matrix, float(singular.max() / singular.min()))
+        solver._set(upper, to_state, from_state, input_matrix,
+                    _pair_condition(upper / frequency_scale, lower / frequency_scale))
         return solver
 
     def coefficients(self, h: float):
@@ -177,12 +216,45 @@ class ModalRK4:
         ``half_step_force`` is the generalised force (6, cols, 2n + 1) at t0, t0 + h/2, ..., t0 + n h.
         Returns the modal trajectory (modes, cols, n + 1), including ``z0``.
         """
-        rho, g0, gh, g1 = self.coefficients(h)
-        w = self.project(half_step_force)
-        n = (w.shape[-1] - 1) // 2
-        increments = (g0[:, None, None] * w[..., 0:2 * n:2] + gh[:, None, None] * w[..., 1:2 * n:2]
-                      + g1[:, None, None] * w[..., 2:2 * n + 1:2])
-        return first_order_recurrence(z0, increments, rho)
+        return first_order_recurrence(z0, self._increments(half_step_force, h), self.coefficients(h)[0])
+
+    def _increments(self, half_step_force: np.ndarray, h: float) -> np.ndarray:
+        """s_k of z_{k+1} = rho z_k + s_k (modes, cols, n) from the forcing at the half steps:
+        s_k = (g0 B F(t_k) + gh B F(t_k + h/2) + g1 B F(t_k + h)), the three products as one real
+        product of the stacked forcing (18, cols n) with [g0 B, gh B, g1 B] (modes, 18)."""
+        real, imaginary = self._step_inputs(h)
+        n = (half_step_force.shape[-1] - 1) // 2
+        stacked = np.concatenate([half_step_force[..., 0:2 * n:2], half_step_force[..., 1:2 * n:2],
+                                  half_step_force[..., 2:2 * n + 1:2]]).reshape(real.shape[1], -1)
+        out = np.empty((self.modes, stacked.shape[1]), dtype=complex)
+        out.real = real @ stacked
+        out.imag = imaginary @ stacked
+        return out.reshape((self.modes,) + half_step_force.shape[1:-1] + (n,))
+
+    def _step_inputs(self, h: float) -> tuple[np.ndarray, np.ndarray]:
+        """Real and imaginary parts of [g0 B, gh B, g1 B] (modes, 18) for step h (cached)."""
+        found = self._inputs.get(h)
+        if found is None:
+            _, g0, gh, g1 = self.coefficients(h)
+            matrix = np.concatenate([g[:, None] * self.input_matrix for g in (g0, gh, g1)], axis=1)
+            found = (np.ascontiguousarray(matrix.real), np.ascontiguousarray(matrix.imag))
+            if len(self._inputs) > 64:
+                self._inputs.clear()
+            self._inputs[h] = found
+        return found
+
+    def periodic(self, half_step_force: np.ndarray, h: float) -> np.ndarray:
+        """The periodic orbit (modes, cols, n + 1) of n RK4 steps under this forcing (6, cols, 2n + 1).
+
+        Its start is known before the recurrence runs: z0 = sum_j rho^(n-1-j) s_j / (1 - rho^n), the
+        forced response from rest after n steps (one weighted sum) closed on itself; the recurrence
+        from z0 is then the orbit, with no second pass adding rho^k z0."""
+        rho = self.coefficients(h)[0]
+        increments = self._increments(half_step_force, h)
+        n = increments.shape[-1]
+        powers = _powers(rho, n)
+        forced_end = np.einsum("mcj,mj->mc", increments, powers[:, n - 1::-1])
+        return first_order_recurrence(forced_end / (1.0 - powers[:, n])[:, None], increments, rho)
 
     def single_step(self, z0: np.ndarray, force3: np.ndarray, h: float) -> np.ndarray:
         """One RK4 step of any size h from z0 (modes, cols); force3 (6, cols, 3) at t0, t0+h/2, t0+h."""
@@ -199,8 +271,7 @@ class ModalRK4:
         rho = self.coefficients(h)[0]
         n = forced.shape[-1] - 1
         start = self.periodic_start(forced[..., -1], h, n)
-        powers = np.exp(np.log(rho)[:, None] * np.arange(n + 1)[None, :])  # rho^k; complex ** is 20x slower
-        return forced + powers[:, None, :] * start[:, :, None]
+        return forced + _powers(rho, n)[:, None, :] * start[:, :, None]
 
     def periodic_start(self, forced_end: np.ndarray, h: float, n: int) -> np.ndarray:
         """The start z0 of the periodic orbit of the n-step map, from the forced response from rest
@@ -250,6 +321,10 @@ class DenseRK4:
         p, g0, gh, g1 = rk4_step_matrices(self.a, h)
         return p @ z0.real + g0 @ self.b @ force3[..., 0] + gh @ self.b @ force3[..., 1] + g1 @ self.b @ force3[..., 2]
 
+    def periodic(self, half_step_force: np.ndarray, h: float) -> np.ndarray:
+        zero = np.zeros((self.modes,) + half_step_force.shape[1:-1])
+        return self.periodic_orbit(self.propagate(zero, half_step_force, h), h)
+
     def periodic_orbit(self, forced: np.ndarray, h: float) -> np.ndarray:
         p = self.matrices(h)[0]
         n = forced.shape[-1] - 1
@@ -268,13 +343,16 @@ class DenseRK4:
         return np.asarray(z).real
 
 
-def make_solver(a: np.ndarray, b: np.ndarray, state_scale: np.ndarray, proportional: dict | None = None):
-    """The modal solver, or the dense one when the modal basis is ill-conditioned. ``proportional``
-    (the keywords of :meth:`ModalRK4.proportional`) writes the modes down from the undamped ones
-    when the damping is proportional to the stiffness."""
+def make_solver(matrices, state_scale: np.ndarray, proportional: dict | None = None):
+    """The modal solver, or the dense one when the modal basis is ill-conditioned. ``matrices()``
+    gives (A, B); ``proportional`` (the keywords of :meth:`ModalRK4.proportional`) writes the modes
+    down from the undamped ones when the damping is proportional to the stiffness, and A is not
+    needed then."""
     modal = ModalRK4.proportional(**proportional) if proportional is not None else None
-    if modal is None:
-        modal = ModalRK4(a, b, state_scale)
+    if modal is not None and modal.condition <= MAX_MODAL_CONDITION:
+        return modal
+    a, b = matrices()
+    modal = ModalRK4(a, b, state_scale)
     if modal.condition <= MAX_MODAL_CONDITION:
         return modal
     return DenseRK4(a, b)
