@@ -13,6 +13,7 @@ import operator
 import os
 from collections import OrderedDict
 from collections.abc import Mapping
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -175,19 +176,31 @@ class Trajectory:
 
     keeps_bases = False  # whether the derived bases are kept once computed
 
-    def __init__(self, model: EngineMountModel, omega: float, modal: np.ndarray, mount_displacement: np.ndarray,
-                 groups: tuple[slice, ...] = (slice(None),)):
+    def __init__(self, model: EngineMountModel, omega: float, modal: np.ndarray,
+                 mount_displacement: np.ndarray | None = None, groups: tuple[slice, ...] = (slice(None),)):
         self.model, self.omega = model, omega
         self.modal = modal                            # (modes, columns, n + 1)
-        self.mount_displacement = mount_displacement  # (columns, 3, 3, n + 1): column, mount, axis, point
         self.columns = modal.shape[1]                 # 9, or 1 (the engine column alone, Orbit)
         # the column groups the modal trajectory was computed in: every product over columns is
         # made group by group, so that a column's numbers do not depend on which others were
         # computed beside it (the engine column of a full orbit equals the engine-only orbit's)
         self.groups = groups
-        for array in (modal, mount_displacement):
-            array.setflags(write=False)
-        self._bases: dict[int, np.ndarray] = {0: mount_displacement}
+        modal.setflags(write=False)
+        self._bases: dict[int, np.ndarray] = {}
+        if mount_displacement is not None:
+            mount_displacement.setflags(write=False)
+            self._bases[0] = mount_displacement
+
+    @property
+    def mount_displacement(self) -> np.ndarray:
+        """(columns, 3, 3, n + 1): column, mount, axis, point (computed when first asked, and kept:
+        an objective of the dynamic force never needs it)."""
+        found = self._bases.get(0)
+        if found is None:
+            found = _stack([self.model.mount_basis(self.modal[:, group]) for group in self.groups])
+            found.setflags(write=False)
+            self._bases[0] = found
+        return found
 
     def basis(self, quantity: int) -> np.ndarray:
         """(9, 3, 3, n + 1) basis of quantity 0 (mount deflection u), 1 (u - u_static) or 2
@@ -198,12 +211,15 @@ class Trajectory:
         found = self._bases.get(quantity)
         if found is not None:
             return found
-        basis = self.mount_displacement.copy()
-        basis[0] -= self.model.static_deflection(self.omega)[:, :, None]
-        if quantity == 2:
-            rate = _stack([self.model.mount_basis(self.modal[:, group], velocity=True) for group in self.groups])
-            basis = (self.model.mount_stiffness[None, :, :, None] * basis
-                     + self.model.mount_damping[None, :, :, None] * rate)
+        if quantity == 0:
+            return self.mount_displacement
+        static = self.model.static_deflection(self.omega)[:, :, None]
+        if quantity == 2:  # k u + c u' in one product of the modal states, less k u_static
+            basis = _stack([self.model.mount_basis(self.modal[:, group], force=True) for group in self.groups])
+            basis[0] -= self.model.mount_stiffness[:, :, None] * static
+        else:
+            basis = self.mount_displacement.copy()
+            basis[0] -= static
         if self.keeps_bases:
             basis.setflags(write=False)
             self._bases[quantity] = basis
@@ -286,10 +302,6 @@ class EngineMountModel:
                 "mount positions and stiffnesses giving a non-singular 6-DOF stiffness matrix "
                 "(the three mounts must not lie on one line); condition number found", "")
         natural, shapes = self.system.undamped_modes()
-        self.modes = Modes.of(self.system.mass_matrix, natural, shapes)
-        # the modal outputs (frequencies, energy fractions, dominant coordinates), fixed for the run
-        self.modal_outputs = (*self.modes.frequency.tolist(), *self.modes.energy_fraction.tolist(),
-                              *(int(d) for d in self.modes.dominant), *self.modes.energy.max(axis=1).tolist())
         self.highest_natural_frequency = float(natural[-1])
         max_step = self.max_solver_step(0.0)
         if v["solver_step"] > max_step:
@@ -312,7 +324,7 @@ class EngineMountModel:
             side_force_model=v["side_force_model"],
             cylinder_pressure_scale=np.array(_group(v, "cylinder_pressure_scale_{}", 4)),
             lanchester_position=np.array([[v[f"lanchester_{j}_{axis}"] for axis in "xyz"] for j in (1, 2)])))
-        self.balancer_z = np.array(_group(v, "balancer_{}_z", 4))
+        self.balancer_z = np.array(_BALANCER_STATIONS(v))
         mass = self.system.mass_diagonal
         frequency_scale = math.sqrt(max(natural[-1] * natural[0], 1e-30))
         # the loss-factor damping alone is proportional to the stiffness (C = alpha K): the undamped
@@ -331,9 +343,24 @@ class EngineMountModel:
         self._mount_parts = (np.ascontiguousarray(mount_modal.real), np.ascontiguousarray(mount_modal.imag))
         rate_modal = self.mount_output @ self.solver.to_state[6:]
         self._rate_parts = (np.ascontiguousarray(rate_modal.real), np.ascontiguousarray(rate_modal.imag))
+        force_modal = self.mount_stiffness_flat[:, None] * mount_modal + self.mount_damping_flat[:, None] * rate_modal
+        self._force_parts = (np.ascontiguousarray(force_modal.real), np.ascontiguousarray(force_modal.imag))
         self._static_parts = None
         self._segments: OrderedDict = OrderedDict()
         self._periodic: OrderedDict = OrderedDict()
+
+    @cached_property
+    def modes(self) -> Modes:
+        """The undamped rigid-body modes (frequencies, energy distribution, dominant coordinates)."""
+        return Modes.of(self.system.mass_matrix, *self.system.undamped_modes())
+
+    @cached_property
+    def modal_outputs(self) -> tuple:
+        """The modal outputs (frequencies, energy fractions, dominant coordinates, each coordinate's
+        largest share), fixed for the run: computed when an output is first read."""
+        modes = self.modes
+        return (*modes.frequency.tolist(), *modes.energy_fraction.tolist(), *(int(d) for d in modes.dominant),
+                *modes.energy.max(axis=1).tolist())
 
     @staticmethod
     def _pressure_source(v):
@@ -390,10 +417,11 @@ class EngineMountModel:
                 self._forcing.popitem(last=False)
         return forcing
 
-    def mount_basis(self, z: np.ndarray, velocity: bool = False) -> np.ndarray:
+    def mount_basis(self, z: np.ndarray, velocity: bool = False, force: bool = False) -> np.ndarray:
         """Mount deflections (columns, 3, 3, n + 1) of the columns of a modal trajectory
-        (modes, columns, n + 1), or their rates with ``velocity``."""
-        parts = self._rate_parts if velocity else self._mount_parts
+        (modes, columns, n + 1), their rates with ``velocity``, or the mount forces k u + c u'
+        with ``force``."""
+        parts = self._force_parts if force else self._rate_parts if velocity else self._mount_parts
         columns = z.shape[1]
         flat = z.reshape(z.shape[0], -1)
         if np.iscomplexobj(z):  # Re(T V z) as two real products
@@ -456,11 +484,12 @@ class EngineMountModel:
     def orbit(self, theta0: float, omega: float, h: float, engine_only: bool = False) -> Orbit:
         """The periodic orbit of the RK4 map over one 720 deg cycle at constant speed (cached).
 
-        With ``engine_only`` (a design whose balancer and shaft coefficients are all zero, as every
-        design of the mount rates has by default) the orbit of the engine column alone, one ninth
-        of the work, unless the full orbit is cached already. The full orbit computes its engine
-        column the same way, on its own, so the two give a design the same numbers bit for bit:
-        what a design evaluates to does not depend on which designs this process saw before it."""
+        With ``engine_only`` (for a design whose balancer and shaft coefficients are all zero, as
+        every design of the mount rates has by default) the orbit of the engine column alone, one
+        ninth of the work, unless the full orbit is cached.
+        The full orbit computes its engine column the same way, on its own, so the two give a
+        design the same numbers bit for bit: what a design evaluates to does not depend on which
+        designs this process saw before it."""
         key = (theta0, omega, h)
         found = self._periodic.get(key)
         if found is not None:
@@ -473,18 +502,16 @@ class EngineMountModel:
         forcing = self.half_step_forcing(theta0, omega, h, n, keep=True)
         if engine is None:
             modal = self._periodic_modal(forcing[:, :1], h)
-            engine = Orbit(self, omega, modal, self.mount_basis(modal))
-            check_finite(engine.mount_displacement, self.values, "the mount deflections")
+            check_finite(modal, self.values, "the mount deflections")
+            engine = Orbit(self, omega, modal)
         if engine_only:
             self._periodic[engine_key] = engine
             self._trim_periodic()
             return engine
         self._periodic.pop(engine_key, None)  # the full orbit serves its designs from now on
         rest = self._periodic_modal(forcing[:, 1:], h)
-        modal = np.concatenate([engine.modal, rest], axis=1)
-        displacement = np.concatenate([engine.mount_displacement, self.mount_basis(rest)], axis=0)
-        found = Orbit(self, omega, modal, displacement, (slice(0, 1), slice(1, None)))
-        check_finite(found.mount_displacement, self.values, "the mount deflections")
+        check_finite(rest, self.values, "the mount deflections")
+        found = Orbit(self, omega, np.concatenate([engine.modal, rest], axis=1), None, (slice(0, 1), slice(1, None)))
         self._periodic[key] = found
         self._trim_periodic()
         return found
@@ -498,7 +525,9 @@ class EngineMountModel:
         the equilibrium about which the block vibrates (the cycle mean of a periodic response)."""
         if self._static_parts is None:
             gas, inertia = self.excitation.mean_force_parts
-            solve = np.linalg.solve(self.system.stiffness_matrix, np.stack([gas, inertia], axis=1))
+            # K^-1 = Φ W^-2 Φ^T from the undamped modes (K Φ = M Φ W^2, Φ^T M Φ = I): no solve
+            eigenvalues, shapes = self.system.squared_frequencies_and_shapes
+            solve = shapes @ ((shapes.T @ np.stack([gas, inertia], axis=1)) / eigenvalues[:, None])
             self._static_parts = tuple((self.mount_output @ solve[:, k]).reshape(3, 3) for k in (0, 1))
             for part in self._static_parts:
                 check_finite(part, self.values, "the static mount deflections")
@@ -515,6 +544,7 @@ def _stack(parts: list[np.ndarray]) -> np.ndarray:
 
 
 _MODELS: OrderedDict = OrderedDict()
+_BALANCER_STATIONS = operator.itemgetter(*(f"balancer_{j}_z" for j in range(1, 5)))
 _MOUNT_RATES = operator.itemgetter(*(f"mount_{i}_k{axis}" for i in range(1, 4) for axis in "xyz"))
 _MOUNT_DAMPINGS = operator.itemgetter(*(f"mount_{i}_c{axis}" for i in range(1, 4) for axis in "xyz"))
 _MOUNT_POSITIONS = operator.itemgetter(*(f"mount_{i}_{axis}" for i in range(1, 4) for axis in "xyz"))

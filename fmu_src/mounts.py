@@ -110,8 +110,17 @@ class MountSystem:
 
     def undamped_modes(self) -> tuple[np.ndarray, np.ndarray]:
         """Natural frequencies [rad/s], ascending, and mass-normalised mode shapes (columns)."""
+        eigenvalues, shapes = self.squared_frequencies_and_shapes
+        return np.sqrt(np.clip(eigenvalues, 0.0, None)), shapes
+
+    @cached_property
+    def squared_frequencies_and_shapes(self) -> tuple[np.ndarray, np.ndarray]:
+        """Squared natural frequencies [rad^2/s^2] and mass-normalised mode shapes (columns), read-only."""
         eigenvalues, vectors = self._eigen
-        return np.sqrt(np.clip(eigenvalues, 0.0, None)), vectors / np.sqrt(self.mass_diagonal)[:, None]
+        shapes = vectors / np.sqrt(self.mass_diagonal)[:, None]
+        for array in (eigenvalues, shapes):
+            array.setflags(write=False)
+        return eigenvalues, shapes
 
     @cached_property
     def _eigen(self) -> tuple[np.ndarray, np.ndarray]:

@@ -44,7 +44,7 @@ def _inclusive_scan(y: np.ndarray, rho: np.ndarray) -> None:
         power, d = power * power, 2 * d
 
 
-def first_order_recurrence(z0: np.ndarray, increments: np.ndarray, rho: np.ndarray) -> np.ndarray:
+def first_order_recurrence(z0: np.ndarray | None, increments: np.ndarray, rho: np.ndarray) -> np.ndarray:
     """x_0 = z0, x_{k+1} = rho x_k + increments_k along the last axis; returns (..., n + 1).
 
     ``z0`` (modes, cols), ``increments`` (modes, cols, n), ``rho`` (modes,). With a_0 = z0 and
@@ -55,7 +55,11 @@ def first_order_recurrence(z0: np.ndarray, increments: np.ndarray, rho: np.ndarr
     L is chosen so that |rho|^-L <= 2 (:func:`_block_length`): the rescaled terms grow by at most
     a factor 2 within a block, so the sum loses at most one bit to the recurrence run step by step.
     This is what scipy.signal.lfilter computed here, without importing scipy.signal (0.7 s at
-    start-up), and about three times faster than a prefix scan over every point."""
+    start-up), and about three times faster than a prefix scan over every point.
+
+    ``z0`` None: the periodic orbit, x_n = x_0. Its start z0 = x_n(rest) / (1 - rho^n), with
+    x_n(rest) the response from rest after n steps, enters the blocks' carries as rho^(L b) z0
+    (x_k = rho^k z0 + x_k(rest)), so the closure costs no pass over the data."""
     modes, cols, n = increments.shape
     length = _block_length(rho)
     blocks = -(-(n + 1) // length)
@@ -64,15 +68,27 @@ def first_order_recurrence(z0: np.ndarray, increments: np.ndarray, rho: np.ndarr
     powers[:, 1:] = rho[:, None]
     np.cumprod(powers, axis=1, out=powers)
     y = np.zeros((modes, cols, blocks * length), dtype=complex)
-    y[..., 0] = z0
+    if z0 is not None:
+        y[..., 0] = z0
     y[..., 1:n + 1] = increments
     y = y.reshape(modes, cols, blocks, length)
     y *= (1.0 / powers)[:, None, None, :]
     np.cumsum(y, axis=-1, out=y)
+    carries = np.zeros((modes, cols, blocks), dtype=complex)  # into each block, scaled by rho^-j
     if blocks > 1:
         ends = y[..., -1] * powers[:, None, None, -1]  # each block's last value from its own points
         _inclusive_scan(ends, (powers[:, -1] * rho)[:, None, None])  # ... and from all before it
-        y[:, :, 1:, :] += (rho[:, None, None] * ends[:, :, :-1])[..., None]
+        carries[..., 1:] = rho[:, None, None] * ends[..., :-1]
+    if z0 is None:
+        block, point = divmod(n, length)
+        across = np.empty((modes, blocks), dtype=complex)  # rho^(L b)
+        across[:, 0] = 1.0
+        across[:, 1:] = (powers[:, -1] * rho)[:, None]
+        np.cumprod(across, axis=1, out=across)
+        at_rest = powers[:, None, point] * (y[:, :, block, point] + carries[:, :, block])
+        start = at_rest / (1.0 - across[:, block] * powers[:, point])[:, None]
+        carries += across[:, None, :] * start[:, :, None]
+    y += carries[..., None]
     y *= powers[:, None, None, :]
     y = y.reshape(modes, cols, blocks * length)
     return y[..., :n + 1] if blocks * length == n + 1 else np.ascontiguousarray(y[..., :n + 1])
@@ -98,14 +114,22 @@ def _powers(rho: np.ndarray, n: int) -> np.ndarray:
     return (across[:, :, None] * within[:, None, :]).reshape(rho.size, -1)[:, :n + 1]
 
 
+# rows: the polynomials rho, g0/h, gh/h, g1/h of one RK4 step in x = h λ, by powers x^0..x^4
+_STEP_POLYNOMIALS = np.array([[1.0, 1.0, 1.0 / 2.0, 1.0 / 6.0, 1.0 / 24.0],
+                              [1.0 / 6.0, 1.0 / 6.0, 1.0 / 12.0, 1.0 / 24.0, 0.0],
+                              [4.0 / 6.0, 2.0 / 6.0, 1.0 / 12.0, 0.0, 0.0],
+                              [1.0 / 6.0, 0.0, 0.0, 0.0, 0.0]])
+
+
 def rk4_step_polynomials(x):
-    """Scalar factors of one RK4 step for an eigenvalue, ``x = h λ``: (rho, g0/h, gh/h, g1/h)."""
+    """Scalar factors of one RK4 step for an eigenvalue, ``x = h λ``: (rho, g0/h, gh/h, g1/h),
+    each the same shape as x (the four polynomials as one product with the powers of x)."""
     x = np.asarray(x)
-    rho = 1.0 + x * (1.0 + x * (0.5 + x * (1.0 / 6.0 + x / 24.0)))
-    g0 = (1.0 + x * (1.0 + x * (0.5 + x * 0.25))) / 6.0
-    gh = (4.0 + x * (2.0 + x * 0.5)) / 6.0
-    g1 = np.full_like(x, 1.0 / 6.0)
-    return rho, g0, gh, g1
+    powers = np.empty((5,) + x.shape, dtype=np.result_type(x, float))
+    powers[0] = 1.0
+    powers[1:] = x
+    np.cumprod(powers, axis=0, out=powers)
+    return tuple((_STEP_POLYNOMIALS @ powers.reshape(5, -1)).reshape((4,) + x.shape))
 
 
 def rk4_step_matrices(a: np.ndarray, h: float):
@@ -235,8 +259,8 @@ class ModalRK4:
         """Real and imaginary parts of [g0 B, gh B, g1 B] (modes, 18) for step h (cached)."""
         found = self._inputs.get(h)
         if found is None:
-            _, g0, gh, g1 = self.coefficients(h)
-            matrix = np.concatenate([g[:, None] * self.input_matrix for g in (g0, gh, g1)], axis=1)
+            factors = np.stack(self.coefficients(h)[1:], axis=1)  # (modes, 3): g0, gh, g1
+            matrix = (factors[:, :, None] * self.input_matrix[:, None, :]).reshape(self.modes, -1)
             found = (np.ascontiguousarray(matrix.real), np.ascontiguousarray(matrix.imag))
             if len(self._inputs) > 64:
                 self._inputs.clear()
@@ -246,15 +270,9 @@ class ModalRK4:
     def periodic(self, half_step_force: np.ndarray, h: float) -> np.ndarray:
         """The periodic orbit (modes, cols, n + 1) of n RK4 steps under this forcing (6, cols, 2n + 1).
 
-        Its start is known before the recurrence runs: z0 = sum_j rho^(n-1-j) s_j / (1 - rho^n), the
-        forced response from rest after n steps (one weighted sum) closed on itself; the recurrence
-        from z0 is then the orbit, with no second pass adding rho^k z0."""
-        rho = self.coefficients(h)[0]
-        increments = self._increments(half_step_force, h)
-        n = increments.shape[-1]
-        powers = _powers(rho, n)
-        forced_end = np.einsum("mcj,mj->mc", increments, powers[:, n - 1::-1])
-        return first_order_recurrence(forced_end / (1.0 - powers[:, n])[:, None], increments, rho)
+        The recurrence closes itself (:func:`first_order_recurrence` with no start): no forced
+        response from rest is stored and no second pass adds rho^k z0 to it."""
+        return first_order_recurrence(None, self._increments(half_step_force, h), self.coefficients(h)[0])
 
     def single_step(self, z0: np.ndarray, force3: np.ndarray, h: float) -> np.ndarray:
         """One RK4 step of any size h from z0 (modes, cols); force3 (6, cols, 3) at t0, t0+h/2, t0+h."""
