@@ -138,7 +138,7 @@ def validate(values: Mapping[str, Any]) -> dict[str, Any]:
 _INDEPENDENT_PARAMETERS = frozenset(
     f"mount_{i}_{kind}{axis}" for i in range(1, 4) for kind in ("k", "c") for axis in "xyz")
 # the last model's (given non-design values, their validated completion, getter of the given
-# values that are not _INDEPENDENT_PARAMETERS)
+# values that are not _INDEPENDENT_PARAMETERS, those values, their types)
 _last_validated: list = []
 
 
@@ -146,23 +146,24 @@ def _validated(given: dict[str, Any]) -> dict[str, Any]:
     """validate(P.complete(given)), checking only the values that differ from the last model's
     when those are all mount rates or dampings (a mount-rate design: nine checks, not 96)."""
     if _last_validated:
-        previous, checked, others = _last_validated[0]
+        previous, checked, others, before, types = _last_validated[0]
         if previous.keys() == given.keys():
-            rest, before = others(given), others(previous)
+            rest = others(given)
             # everything else the same: one C-level comparison, and the same types (True == 1,
             # but a bool is not a valid number, so it is checked, not taken as equal)
-            if rest == before and list(map(type, rest)) == list(map(type, before)):
+            if rest == before and list(map(type, rest)) == types:
                 checked = dict(checked)
                 for name in _INDEPENDENT_PARAMETERS.intersection(given):
                     if not _same(given[name], previous[name]):
                         checked[name] = P.SPECS[name].check(given[name])
-                _last_validated[0] = (given, checked, others)
+                _last_validated[0] = (given, checked, others, before, types)
                 return checked
     checked = validate(P.complete(given))
     dependent = tuple(name for name in given if name not in _INDEPENDENT_PARAMETERS)
     others = operator.itemgetter(*dependent) if len(dependent) > 1 else (
         lambda values: tuple(values[name] for name in dependent))
-    _last_validated[:] = [(given, checked, others)]
+    rest = others(given)
+    _last_validated[:] = [(given, checked, others, rest, list(map(type, rest)))]
     return checked
 
 

@@ -145,14 +145,15 @@ def rk4_step_matrices(a: np.ndarray, h: float):
     return p, g0, gh, g1
 
 
-def _pair_condition(upper: np.ndarray, lower: np.ndarray) -> float:
+def _pair_condition(natural: np.ndarray, damped: np.ndarray) -> float:
     """The condition number the general path measures for proportional damping, of its scaled
     eigenvectors (sqrt(M) φ, λ sqrt(M) φ / scale) of unit length. They are orthogonal across modes,
     so the singular values are those of each mode's 2 x 2 block [(1, 1), (λ+, λ-)] / sqrt(1 + |λ|^2)
-    (λ scaled): with F its squared Frobenius norm and D its |determinant|, s^2 = (F ± sqrt(F^2 - 4 D^2)) / 2."""
-    norm = 1.0 + np.abs(upper) ** 2  # both columns' squared length
+    (λ scaled: |λ| = w, λ+ - λ- = 2 i w_d; ``natural`` w and ``damped`` w_d scaled): with F its
+    squared Frobenius norm and D its |determinant|, s^2 = (F ± sqrt(F^2 - 4 D^2)) / 2."""
+    norm = 1.0 + natural * natural  # both columns' squared length
     frobenius = 2.0  # two unit columns
-    determinant = np.abs(lower - upper) / norm
+    determinant = 2.0 * damped / norm
     root = np.sqrt(np.maximum(frobenius * frobenius - 4.0 * determinant * determinant, 0.0))
     largest = (frobenius + root) / 2.0
     smallest = determinant * determinant / largest  # the product is D^2: no cancellation
@@ -196,20 +197,25 @@ class ModalRK4:
         eigenvalues is λ± = -ζ w ± i w sqrt(1 - ζ^2), ζ = alpha w / 2, with eigenvectors
         (φ, λ± φ) of A. Kept: λ+, weight 2 (the conjugate carries the rest); its modal coordinate
         is z = (λ- η - η') / (λ- - λ+) with η = Φ^T M q, and its forcing φ^T F / (λ+ - λ-)."""
-        zeta = 0.5 * alpha * natural
+        zeta = (0.5 * alpha) * natural
         if not (natural.min() > 0.0 and zeta.max() <= MAX_PROPORTIONAL_DAMPING_RATIO):
             return None
         damped = natural * np.sqrt(1.0 - zeta * zeta)
-        upper = -zeta * natural + 1j * damped
-        lower = upper.conjugate()
-        to_state = np.concatenate([2.0 * shapes, 2.0 * shapes * upper[None, :]]).astype(complex)
-        left = (shapes * mass_diagonal[:, None]).T  # Φ^T M: η from q
-        gap = (lower - upper)[:, None]
-        from_state = np.concatenate([lower[:, None] * left, -left.astype(complex)], axis=1) / gap
-        input_matrix = shapes.T / (upper - lower)[:, None]
+        upper = np.empty(natural.shape, dtype=complex)
+        upper.real, upper.imag = -zeta * natural, damped
+        twice = 2.0 * shapes
+        to_state = np.empty((2 * shapes.shape[0], natural.size), dtype=complex)
+        to_state[:shapes.shape[0]] = twice
+        to_state[shapes.shape[0]:] = twice * upper
+        left = shapes.T * mass_diagonal  # Φ^T M: η from q
+        gap = 0.5j / damped  # 1 / (λ- - λ+) = 1 / (-2 i w_d)
+        from_state = np.empty((natural.size, 2 * shapes.shape[0]), dtype=complex)
+        from_state[:, :shapes.shape[0]] = (upper.conjugate() * gap)[:, None] * left
+        from_state[:, shapes.shape[0]:] = (-gap)[:, None] * left
+        input_matrix = (-gap)[:, None] * shapes.T  # 1 / (λ+ - λ-)
         solver = cls.__new__(cls)
         solver._set(upper, to_state, from_state, input_matrix,
-                    _pair_condition(upper / frequency_scale, lower / frequency_scale))
+                    _pair_condition(natural / frequency_scale, damped / frequency_scale))
         return solver
 
     def coefficients(self, h: float):
