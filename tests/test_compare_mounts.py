@@ -1,7 +1,7 @@
 """``compare --design-space mounts``: the optimisers over the mount rates, at equal budgets, against
 the best value found (no certificate exists for this design space).
 
-References: the design space is checked against the FMU's own start values (Table 1 x [0.5, 2]);
+References: the design space is checked against the FMU's own start values (Table 1 x [0.5, 8]);
 each run's best value against a fresh FMU instance given the same mount rates as fixed parameters
 (``--set``'s path, not the design-variable path the optimisers used).
 """
@@ -36,7 +36,7 @@ def test_the_optimisers_see_the_mount_rates_at_equal_budgets(fmu_path, mounts_co
     table1 = np.array([float(interface.variables[n].start) for n in MOUNT_RATES])
     space = results["settings"]["design_space"]
     assert space["names"] == list(MOUNT_RATES)
-    assert np.array_equal(space["lower"], 0.5 * table1) and np.array_equal(space["upper"], 2.0 * table1)
+    assert np.array_equal(space["lower"], 0.5 * table1) and np.array_equal(space["upper"], 8.0 * table1)
     assert space["unbalanced"] == table1.tolist() and not any(space["periodic"])
     runs = results["runs"]
     assert sorted(r["optimizer"] for r in runs) == sorted(OPTIMIZERS)
@@ -45,7 +45,7 @@ def test_the_optimisers_see_the_mount_rates_at_equal_budgets(fmu_path, mounts_co
         if r["optimizer"] != "aca":
             assert r["evaluations"] == BUDGET   # baselines spend exactly the budget
         rates = np.array([v for n in ("mount_1", "mount_2", "mount_3") for v in r["best_design"][n]])
-        assert rates.size == 9 and np.all(rates >= 0.5 * table1) and np.all(rates <= 2.0 * table1)
+        assert rates.size == 9 and np.all(rates >= 0.5 * table1) and np.all(rates <= 8.0 * table1)
         # a fresh instance with these rates as fixed parameters gives the run's best value
         fixed = dict(zip(MOUNT_RATES, rates.tolist()))
         omega = interface.start_speed()

@@ -128,7 +128,9 @@ def test_a_mount_rate_design_through_the_fmu_ranks_by_its_modes(fmu_path):
     interface = ModelInterface.read(fmu_path)
     space = design_space(interface, ["mounts"])
     assert space.names == MOUNT_RATES
-    np.testing.assert_allclose(space.lower, 0.5 * np.array([P.DEFAULTS[n] for n in MOUNT_RATES]))
+    table1 = np.array([P.DEFAULTS[n] for n in MOUNT_RATES])
+    np.testing.assert_allclose(space.lower, 0.5 * table1)
+    np.testing.assert_allclose(space.upper, 8.0 * table1)
     constraint = Constraint.parse("mode_1_frequency>=3")
     settings = EvaluationSettings(str(fmu_path), cycle_duration(159.0), objective="peak_dynamic_mount_force",
                                   constraints=(constraint,), design=space)

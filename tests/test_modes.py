@@ -174,3 +174,41 @@ def test_modes_command_names_a_bad_parameter(tmp_path, capsys):
 
     assert main(["modes", "--set", "mount_1_kx=-3", "--out", str(tmp_path / "bad")]) == 2
     assert "mount_1_kx" in capsys.readouterr().err
+
+
+def test_modes_command_takes_a_preset_under_set(tmp_path, monkeypatch):
+    """--preset as run takes it: its values reach the model, --set wins over them. A preset that sets
+    mount rates (the shipped ones change no mount), against eigh(K, M) of the values it should give."""
+    from optimize import presets
+    from optimize.cli import main
+
+    stiff = presets.Preset("stiff-rear", "a rear mount twice as stiff", {
+        "mount_3_kx": 7.0e4, "mount_3_kz": 7.4e4, "side_force_model": 1})
+    shipped = presets.load
+    monkeypatch.setattr(presets, "load", lambda name: stiff if name == "stiff-rear" else shipped(name))
+    out = tmp_path / "stiff"
+    assert main(["modes", "--preset", "stiff-rear", "--set", "mount_3_kz=5e4", "--out", str(out)]) == 0
+    record = json.loads((out / "modes.json").read_text())
+    expected = {"mount_3_kx": 7.0e4, "mount_3_kz": 5.0e4, "side_force_model": 1}
+    assert record["preset"] == "stiff-rear" and record["parameters"] == expected
+    frequency, fraction, dominant = reference_modes(expected)
+    table = record["tables"]["modes"]["modes"]
+    np.testing.assert_allclose([m["frequency"] for m in table], frequency, rtol=1e-9, atol=0)
+    np.testing.assert_allclose([m["energy_fraction"] for m in table], fraction, rtol=1e-9, atol=0)
+    assert [m["dominant_dof"] for m in table] == dominant
+    assert not np.allclose(frequency, reference_modes({})[0], rtol=1e-3)  # the preset's rates did change them
+
+    out = tmp_path / "inline-four"
+    assert main(["modes", "--preset", "inline-four", "--out", str(out)]) == 0
+    record = json.loads((out / "modes.json").read_text())
+    assert record["parameters"] == shipped("inline-four").parameters
+    np.testing.assert_allclose([m["frequency"] for m in record["tables"]["modes"]["modes"]],
+                               reference_modes(record["parameters"])[0], rtol=1e-9, atol=0)
+
+
+def test_modes_command_names_an_unknown_preset(tmp_path, capsys):
+    from optimize.cli import main
+
+    assert main(["modes", "--preset", "v12", "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "--preset v12" in err and "inline-four" in err

@@ -198,7 +198,7 @@ def add_design_space_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--design-space", default=None, metavar="NAME[,NAME]",
                         help="the design variables, groups side by side: crank (default: the paper's four "
                              "balancer masses and lead angles), lanchester (the two second-order balancer shafts' "
-                             "unbalances and phases), mounts (the nine mount rates over 0.5-2 x Table 1; in "
+                             "unbalances and phases), mounts (the nine mount rates over 0.5-8 x Table 1; in "
                              "compare against the best found, no certificate), e.g. crank,lanchester")
 
 

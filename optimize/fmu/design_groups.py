@@ -2,7 +2,7 @@
 with ``--vary NAME=LOW:HIGH``, and several groups side by side (``--design-space crank,mounts``).
 
 Everything comes from the model description: the mount rates' defaults (the Table 1 rates the
-``mounts`` group scales by [0.5, 2]), whether a parameter may vary, and the declared design space
+``mounts`` group scales by [0.5, 8]), whether a parameter may vary, and the declared design space
 (the ``crank`` and ``lanchester`` groups the FMU declares). A group of this tool's is a function
 of the ModelInterface that returns a DesignSpace; :data:`GROUPS` maps the ``--design-space`` names
 to them, so another group is one more entry.
@@ -22,7 +22,11 @@ import numpy as np
 from .description import DesignSpace, FMUError, ModelInterface, read_design_space
 
 MOUNT_RATES = tuple(f"mount_{i}_k{axis}" for i in (1, 2, 3) for axis in "xyz")
-MOUNT_RATE_SCALE = (0.5, 2.0)  # the mounts group: each rate over [0.5, 2] x its default (Table 1)
+# The mounts group: each rate over [0.5, 8] x its default (Table 1). Not the [0.5, 2] first asked
+# for: the frequencies go as sqrt(k), so 2x caps Table 1's lowest mode (2.34 Hz) at 3.3 Hz, and no
+# design could reach the 6-15 Hz band of real powertrain mounts; 8x puts the uniformly scaled
+# modes at 6.6-18.3 Hz (docs/optimization.md, "Mount-system design").
+MOUNT_RATE_SCALE = (0.5, 8.0)
 
 
 class DesignSpaceError(ValueError):
