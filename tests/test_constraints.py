@@ -149,30 +149,39 @@ def test_a_mount_rate_design_through_the_fmu_ranks_by_its_modes(fmu_path):
 
 @pytest.mark.slow
 def test_a_constrained_mount_run_is_reproduced_by_a_fresh_fmpy_instance(fmu_path, tmp_path, capsys):
-    """run --design-space mounts --constraint ...: a feasible design, whose objective and
-    constraint value a fresh fmpy simulate_fmu of the recorded mount rates gives exactly."""
+    """The acceptance command, shortened: run --preset inline-four --design-space mounts --constraint
+    mode_1_frequency>=6 --objective peak_dynamic_mount_force: a feasible design, whose every peak
+    output and constraint value a fresh fmpy simulate_fmu of the recorded mount rates (on the
+    study's fixed parameters) gives exactly."""
     import json
 
     import fmpy
 
     from optimize.cli import main
     from optimize.fmu.description import cycle_duration
+    from optimize.presets import load
 
     out = tmp_path / "R"
-    assert main(["run", "--fmu", str(fmu_path), "--design-space", "mounts", "--constraint", "mode_1_frequency>=3",
-                 "--objective", "peak_dynamic_mount_force", "--iterations", "3", "--polish", "40", "--no-progress",
-                 "--out", str(out)]) == 0
+    assert main(["run", "--fmu", str(fmu_path), "--preset", "inline-four", "--design-space", "mounts",
+                 "--constraint", "mode_1_frequency>=6", "--objective", "peak_dynamic_mount_force",
+                 "--iterations", "3", "--polish", "40", "--no-progress", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     results = json.loads((out / "results.json").read_text())
     assert results["constraints"]["feasible"] and "NO FEASIBLE DESIGN" not in printed
     record = results["constraints"]["at_best"][0]
-    assert record["satisfied"] and record["value"] >= 3.0
-    assert f"Constraint mode_1_frequency>=3: {record['value']:.6g} at the best design, holds" in printed
+    assert record["satisfied"] and record["value"] >= 6.0
+    assert f"Constraint mode_1_frequency>=6: {record['value']:.6g} at the best design, holds" in printed
+    fixed = results["settings"]["fixed_parameters"]
+    assert fixed == load("inline-four").parameters
     best = results["runs"][0]["best"]
     rates = {f"mount_{i}_k{a}": best[f"mount_{i}"][k] for i in (1, 2, 3) for k, a in enumerate("xyz")}
     horizon = cycle_duration(159.0)
-    result = fmpy.simulate_fmu(str(fmu_path), stop_time=horizon, output_interval=horizon, start_values=rates,
-                               output=["peak_dynamic_mount_force", "mode_1_frequency"])
+    peaks = list(best["peak_outputs"])
+    result = fmpy.simulate_fmu(str(fmu_path), stop_time=horizon, output_interval=horizon,
+                               start_values={**fixed, **rates}, output=[*peaks, "mode_1_frequency"])
+    assert len(peaks) == 3
+    for name in peaks:
+        assert result[name][-1] == best["peak_outputs"][name]["per_speed"][0], name
     assert result["peak_dynamic_mount_force"][-1] == best["peak_dynamic_mount_force"]
     assert result["mode_1_frequency"][-1] == record["value"]
     # and engine-mount modes --design tabulates that design's modes (the study's own design space)
