@@ -7,7 +7,8 @@ A balancer design reuses the cached model and periodic orbit of its mount system
 design changes the mount system, so each evaluation builds a new model (modes, solver) and a new
 periodic orbit. Both go through the optimiser's hot path (FMUDriver.peak: reset, one SetReal,
 initialise, one step over one cycle, the objective read), each design a fresh random point, and
-the figure is the median over repeats of the mean time per evaluation, measured side by side.
+the figure is the median over repeats of the mean time per evaluation, measured side by side:
+wall time, and this process's CPU time (which other processes on a shared machine inflate less).
 """
 from __future__ import annotations
 
@@ -37,19 +38,20 @@ from optimize.fmu.driver import FMUDriver
 OMEGA = 159.0
 
 
-def per_evaluation(driver: FMUDriver, designs: np.ndarray, reference: list[int]) -> float:
+def per_evaluation(driver: FMUDriver, designs: np.ndarray, reference: list[int]) -> tuple[float, float]:
+    """(wall, CPU) seconds per evaluation."""
     horizon = cycle_duration(OMEGA)
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for design in designs:
         driver.peak(design, horizon, OMEGA, reference)
-    return (time.perf_counter() - start) / len(designs)
+    return (time.perf_counter() - start) / len(designs), (time.process_time() - cpu) / len(designs)
 
 
-def timings(fmu: Path, repeats: int, count: int) -> dict[str, float]:
+def timings(fmu: Path, repeats: int, count: int) -> dict[str, tuple[float, float]]:
     interface = ModelInterface.read(fmu)
     mounts = dataclasses.replace(interface, design=mounts_group(interface))
     rng = np.random.default_rng(0)
-    results: dict[str, list[float]] = {"crank": [], "mounts": []}
+    results: dict[str, list[tuple[float, float]]] = {"crank": [], "mounts": []}
     with FMUDriver(fmu, interface=interface) as crank, FMUDriver(fmu, interface=mounts) as mount:
         reference = crank.references(["peak_dynamic_mount_force"])
         for _ in range(repeats):
@@ -57,7 +59,7 @@ def timings(fmu: Path, repeats: int, count: int) -> dict[str, float]:
                 designs = space.lower + rng.random((count, len(space.names))) * (space.upper - space.lower)
                 driver.peak(designs[0], cycle_duration(OMEGA), OMEGA, reference)  # warm
                 results[label].append(per_evaluation(driver, designs, reference))
-    return {label: statistics.median(values) for label, values in results.items()}
+    return {label: tuple(statistics.median(v[k] for v in values) for k in (0, 1)) for label, values in results.items()}
 
 
 def damping_table() -> None:
@@ -92,9 +94,11 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as directory:
         fmu = build(Path(directory) / "EngineMount.fmu", binary="native")
         times = timings(fmu, args.repeats, args.count)
-    print(f"crank-balancer design: {times['crank'] * 1e3:.3f} ms per FMU evaluation")
-    print(f"mount-rate design:     {times['mounts'] * 1e3:.3f} ms per FMU evaluation "
-          f"({times['mounts'] / times['crank']:.2f}x the crank-balancer design; target <= 1 ms)")
+    for k, clock in enumerate(("wall", "CPU")):
+        crank, mounts = times["crank"][k], times["mounts"][k]
+        print(f"{clock:4s} crank-balancer design: {crank * 1e3:.3f} ms per FMU evaluation")
+        print(f"{clock:4s} mount-rate design:     {mounts * 1e3:.3f} ms per FMU evaluation "
+              f"({mounts / crank:.2f}x the crank-balancer design; target <= 1 ms)")
 
 
 if __name__ == "__main__":
