@@ -252,22 +252,24 @@ class ModalRK4:
         """s_k of z_{k+1} = rho z_k + s_k (modes, cols, n) from the forcing at the half steps:
         s_k = (g0 B F(t_k) + gh B F(t_k + h/2) + g1 B F(t_k + h)), the three products as one real
         product of the stacked forcing (18, cols n) with [g0 B, gh B, g1 B] (modes, 18)."""
-        real, imaginary = self._step_inputs(h)
+        parts = self._step_inputs(h)
         n = (half_step_force.shape[-1] - 1) // 2
         stacked = np.concatenate([half_step_force[..., 0:2 * n:2], half_step_force[..., 1:2 * n:2],
-                                  half_step_force[..., 2:2 * n + 1:2]]).reshape(real.shape[1], -1)
+                                  half_step_force[..., 2:2 * n + 1:2]]).reshape(parts.shape[1], -1)
+        both = parts @ stacked  # real parts, then imaginary parts: one product
         out = np.empty((self.modes, stacked.shape[1]), dtype=complex)
-        out.real = real @ stacked
-        out.imag = imaginary @ stacked
+        out.real = both[:self.modes]
+        out.imag = both[self.modes:]
         return out.reshape((self.modes,) + half_step_force.shape[1:-1] + (n,))
 
-    def _step_inputs(self, h: float) -> tuple[np.ndarray, np.ndarray]:
-        """Real and imaginary parts of [g0 B, gh B, g1 B] (modes, 18) for step h (cached)."""
+    def _step_inputs(self, h: float) -> np.ndarray:
+        """[g0 B, gh B, g1 B] (modes, 18) for step h, its real parts above its imaginary ones
+        (2 modes, 18; cached)."""
         found = self._inputs.get(h)
         if found is None:
             factors = np.stack(self.coefficients(h)[1:], axis=1)  # (modes, 3): g0, gh, g1
             matrix = (factors[:, :, None] * self.input_matrix[:, None, :]).reshape(self.modes, -1)
-            found = (np.ascontiguousarray(matrix.real), np.ascontiguousarray(matrix.imag))
+            found = np.concatenate([matrix.real, matrix.imag])
             if len(self._inputs) > 64:
                 self._inputs.clear()
             self._inputs[h] = found
