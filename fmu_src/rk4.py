@@ -124,12 +124,16 @@ _STEP_POLYNOMIALS = np.array([[1.0, 1.0, 1.0 / 2.0, 1.0 / 6.0, 1.0 / 24.0],
 def rk4_step_polynomials(x):
     """Scalar factors of one RK4 step for an eigenvalue, ``x = h λ``: (rho, g0/h, gh/h, g1/h),
     each the same shape as x (the four polynomials as one product with the powers of x)."""
-    x = np.asarray(x)
+    return tuple(_step_table(np.asarray(x)))
+
+
+def _step_table(x: np.ndarray) -> np.ndarray:
+    """(4,) + x.shape: the rows of rk4_step_polynomials."""
     powers = np.empty((5,) + x.shape, dtype=np.result_type(x, float))
     powers[0] = 1.0
     powers[1:] = x
     np.cumprod(powers, axis=0, out=powers)
-    return tuple((_STEP_POLYNOMIALS @ powers.reshape(5, -1)).reshape((4,) + x.shape))
+    return (_STEP_POLYNOMIALS @ powers.reshape(5, -1)).reshape((4,) + x.shape)
 
 
 def rk4_step_matrices(a: np.ndarray, h: float):
@@ -222,8 +226,9 @@ class ModalRK4:
         """(rho, g0, gh, g1) per mode for step h (cached: a run uses one or two step sizes)."""
         found = self._coefficients.get(h)
         if found is None:
-            rho, g0, gh, g1 = rk4_step_polynomials(h * self.eigenvalues)
-            found = (rho, h * g0, h * gh, h * g1)
+            table = _step_table(h * self.eigenvalues)  # (4, modes): rho, g0/h, gh/h, g1/h
+            table[1:] *= h
+            found = tuple(table)
             if len(self._coefficients) > 64:
                 self._coefficients.clear()
             self._coefficients[h] = found
@@ -267,7 +272,7 @@ class ModalRK4:
         (2 modes, 18; cached)."""
         found = self._inputs.get(h)
         if found is None:
-            factors = np.stack(self.coefficients(h)[1:], axis=1)  # (modes, 3): g0, gh, g1
+            factors = np.array(self.coefficients(h)[1:]).T  # (modes, 3): g0, gh, g1 (times h)
             matrix = (factors[:, :, None] * self.input_matrix[:, None, :]).reshape(self.modes, -1)
             found = np.concatenate([matrix.real, matrix.imag])
             if len(self._inputs) > 64:
