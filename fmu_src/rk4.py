@@ -22,6 +22,8 @@ matrices instead: slower, same answer.
 """
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 
 SCAN_BLOCK = 64  # points per block of the recurrence (at most; see _block_length)
@@ -32,6 +34,11 @@ MAX_MODAL_CONDITION = 1.0e6
 # Proportional damping's modes are written down from the undamped ones only up to this damping
 # ratio; a more heavily damped mode (its pair of eigenvectors near parallel) takes the general path.
 MAX_PROPORTIONAL_DAMPING_RATIO = 0.5
+# ... and up to this ratio of the highest to the lowest natural frequency (the model's stiffness
+# check allows at most 1e6): within both, the condition number the general path would measure is
+# at most about 1.2e3 (scaled |λ| in [1e-3, 1e3], each pair's determinant >= 1.7e-3), far below
+# MAX_MODAL_CONDITION, so make_solver need not compute it.
+MAX_PROPORTIONAL_SPREAD = 1.0e6
 
 
 def _inclusive_scan(y: np.ndarray, rho: np.ndarray) -> None:
@@ -180,14 +187,39 @@ class ModalRK4:
         self._set(eigenvalues[keep], (vectors[:, keep] * weights[None, :]) / state_scale[:, None], from_state,
                   from_state @ b, float(np.linalg.cond(vectors)))
 
-    def _set(self, eigenvalues, to_state, from_state, input_matrix, condition: float) -> None:
-        self.eigenvalues, self.to_state, self.from_state = eigenvalues, to_state, from_state
-        self.input_matrix, self.condition = input_matrix, condition
-        # real and imaginary parts apart: real matmuls on the real forcing, no complex upcast
-        self._input_parts = (np.ascontiguousarray(input_matrix.real), np.ascontiguousarray(input_matrix.imag))
+    def _set(self, eigenvalues, to_state, from_state, input_matrix, condition: float | None) -> None:
+        """``from_state`` or ``condition`` None: computed when first asked (:meth:`proportional`)."""
+        self.eigenvalues, self.to_state, self.input_matrix = eigenvalues, to_state, input_matrix
+        if from_state is not None:
+            self.from_state = from_state
+        if condition is not None:
+            self.condition = condition
         self.modes = eigenvalues.size
         self._coefficients: dict[float, tuple] = {}
         self._inputs: dict[float, tuple] = {}
+
+    @cached_property
+    def _input_parts(self) -> tuple[np.ndarray, np.ndarray]:
+        # real and imaginary parts apart: real matmuls on the real forcing, no complex upcast
+        return np.ascontiguousarray(self.input_matrix.real), np.ascontiguousarray(self.input_matrix.imag)
+
+    @cached_property
+    def from_state(self) -> np.ndarray:
+        """(modes, 12) modal coordinates of a physical state, for proportional damping: row i is
+        (λ-_i (Φ^T M)_i, -(Φ^T M)_i) / (λ-_i - λ+_i) (the eigenvector pair's inverse)."""
+        natural, shapes, mass_diagonal, damped, _ = self._proportional
+        left = shapes.T * mass_diagonal  # Φ^T M: η from q
+        gap = 0.5j / damped  # 1 / (λ- - λ+) = 1 / (-2 i w_d)
+        from_state = np.empty((natural.size, 2 * shapes.shape[0]), dtype=complex)
+        from_state[:, :shapes.shape[0]] = (self.eigenvalues.conjugate() * gap)[:, None] * left
+        from_state[:, shapes.shape[0]:] = (-gap)[:, None] * left
+        return from_state
+
+    @cached_property
+    def condition(self) -> float:
+        """The condition number of the scaled eigenvector matrix (proportional damping's, in closed form)."""
+        natural, _, _, damped, frequency_scale = self._proportional
+        return _pair_condition(natural / frequency_scale, damped / frequency_scale)
 
     @classmethod
     def proportional(cls, natural: np.ndarray, shapes: np.ndarray, mass_diagonal: np.ndarray, alpha: float,
@@ -202,7 +234,9 @@ class ModalRK4:
         (φ, λ± φ) of A. Kept: λ+, weight 2 (the conjugate carries the rest); its modal coordinate
         is z = (λ- η - η') / (λ- - λ+) with η = Φ^T M q, and its forcing φ^T F / (λ+ - λ-)."""
         zeta = (0.5 * alpha) * natural
-        if not (natural.min() > 0.0 and zeta.max() <= MAX_PROPORTIONAL_DAMPING_RATIO):
+        lowest, highest = natural.min(), natural.max()
+        if not (lowest > 0.0 and highest <= MAX_PROPORTIONAL_SPREAD * lowest
+                and zeta.max() <= MAX_PROPORTIONAL_DAMPING_RATIO):
             return None
         damped = natural * np.sqrt(1.0 - zeta * zeta)
         upper = np.empty(natural.shape, dtype=complex)
@@ -211,15 +245,10 @@ class ModalRK4:
         to_state = np.empty((2 * shapes.shape[0], natural.size), dtype=complex)
         to_state[:shapes.shape[0]] = twice
         to_state[shapes.shape[0]:] = twice * upper
-        left = shapes.T * mass_diagonal  # Φ^T M: η from q
-        gap = 0.5j / damped  # 1 / (λ- - λ+) = 1 / (-2 i w_d)
-        from_state = np.empty((natural.size, 2 * shapes.shape[0]), dtype=complex)
-        from_state[:, :shapes.shape[0]] = (upper.conjugate() * gap)[:, None] * left
-        from_state[:, shapes.shape[0]:] = (-gap)[:, None] * left
-        input_matrix = (-gap)[:, None] * shapes.T  # 1 / (λ+ - λ-)
         solver = cls.__new__(cls)
-        solver._set(upper, to_state, from_state, input_matrix,
-                    _pair_condition(natural / frequency_scale, damped / frequency_scale))
+        # 1 / (λ+ - λ-) = 1 / (2 i w_d); the inverse transform and the condition when first asked
+        solver._set(upper, to_state, None, (-0.5j / damped)[:, None] * shapes.T, None)
+        solver._proportional = (natural, shapes, mass_diagonal, damped, frequency_scale)
         return solver
 
     def coefficients(self, h: float):
@@ -380,7 +409,7 @@ def make_solver(matrices, state_scale: np.ndarray, proportional: dict | None = N
     down from the undamped ones when the damping is proportional to the stiffness, and A is not
     needed then."""
     modal = ModalRK4.proportional(**proportional) if proportional is not None else None
-    if modal is not None and modal.condition <= MAX_MODAL_CONDITION:
+    if modal is not None:  # well conditioned by construction (MAX_PROPORTIONAL_SPREAD)
         return modal
     a, b = matrices()
     modal = ModalRK4(a, b, state_scale)

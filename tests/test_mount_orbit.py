@@ -129,6 +129,10 @@ def test_extra_dashpots_and_heavy_damping_take_the_general_path():
     natural, shapes = model.system.undamped_modes()
     alpha = 2.0 * MAX_PROPORTIONAL_DAMPING_RATIO / natural[-1] * 1.01  # the highest mode just above the limit
     assert ModalRK4.proportional(natural, shapes, model.system.mass_diagonal, alpha, 1.0) is None
+    # beyond the frequency spread its condition bound covers (the model's own check stops at 1e6)
+    spread = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 2.0e6])
+    assert ModalRK4.proportional(spread, np.eye(6), np.ones(6), 0.0, math.sqrt(2.0e6)) is None
+    assert ModalRK4.proportional(spread / 2.0 ** np.arange(6), np.eye(6), np.ones(6), 0.0, 1.0) is not None
 
 
 def extended_recurrence(z0, increments, rho):
