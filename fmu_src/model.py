@@ -255,15 +255,27 @@ class Orbit(Trajectory):
         self._axis_major: dict[int, np.ndarray] = {}
 
     def axis_major_basis(self, quantity: int) -> np.ndarray:
-        """(5, 9 (n + 1)) basis of a peak quantity ordered (column, axis, mount, point), kept: a
-        design's squared norms over the whole cycle are then three contiguous rows added."""
+        """(columns, 9 (n + 1)) basis of a peak quantity ordered (column, axis, mount, point), kept:
+        a design's squared norms over the whole cycle are then three contiguous rows added."""
         found = self._axis_major.get(quantity)
         if found is None:
-            basis = self.basis(quantity)
-            found = np.ascontiguousarray(basis.transpose(0, 2, 1, 3)).reshape(basis.shape[0], -1)
+            if quantity == 2:  # the dynamic force straight in this order (basis(2) is a view of it)
+                found = _stack([self.model.mount_basis(self.modal[:, group], force=True, axis_major=True)
+                                for group in self.groups])
+                static = self.model.mount_stiffness * self.model.static_deflection(self.omega)
+                found[0] -= static.T[:, :, None]
+                found = found.reshape(found.shape[0], -1)
+            else:
+                basis = self.basis(quantity)
+                found = np.ascontiguousarray(basis.transpose(0, 2, 1, 3)).reshape(basis.shape[0], -1)
             found.setflags(write=False)
             self._axis_major[quantity] = found
         return found
+
+    def basis(self, quantity: int) -> np.ndarray:
+        if quantity == 2:  # one array for the whole cycle's peak and for any window of it
+            return self.axis_major_basis(2).reshape(self.columns, 3, 3, -1).transpose(0, 2, 1, 3)
+        return super().basis(quantity)
 
 
 class Segment(Trajectory):
@@ -346,6 +358,7 @@ class EngineMountModel:
         self._rate_parts = (np.ascontiguousarray(rate_modal.real), np.ascontiguousarray(rate_modal.imag))
         force_modal = self.mount_stiffness_flat[:, None] * mount_modal + self.mount_damping_flat[:, None] * rate_modal
         self._force_parts = (np.ascontiguousarray(force_modal.real), np.ascontiguousarray(force_modal.imag))
+        self._force_parts_axis_major = tuple(part[_AXIS_MAJOR] for part in self._force_parts)
         self._static_parts = None
         self._segments: OrderedDict = OrderedDict()
         self._periodic: OrderedDict = OrderedDict()
@@ -418,11 +431,13 @@ class EngineMountModel:
                 self._forcing.popitem(last=False)
         return forcing
 
-    def mount_basis(self, z: np.ndarray, velocity: bool = False, force: bool = False) -> np.ndarray:
+    def mount_basis(self, z: np.ndarray, velocity: bool = False, force: bool = False,
+                    axis_major: bool = False) -> np.ndarray:
         """Mount deflections (columns, 3, 3, n + 1) of the columns of a modal trajectory
         (modes, columns, n + 1), their rates with ``velocity``, or the mount forces k u + c u'
-        with ``force``."""
-        parts = self._force_parts if force else self._rate_parts if velocity else self._mount_parts
+        with ``force``; with ``axis_major`` (forces only) ordered (column, axis, mount, point)."""
+        parts = (self._force_parts_axis_major if axis_major else self._force_parts) if force else (
+            self._rate_parts if velocity else self._mount_parts)
         columns = z.shape[1]
         flat = z.reshape(z.shape[0], -1)
         if np.iscomplexobj(z):  # Re(T V z) as two real products
@@ -545,6 +560,7 @@ def _stack(parts: list[np.ndarray]) -> np.ndarray:
 
 
 _MODELS: OrderedDict = OrderedDict()
+_AXIS_MAJOR = [3 * mount + axis for axis in range(3) for mount in range(3)]  # rows (axis, mount)
 _BALANCER_STATIONS = operator.itemgetter(*(f"balancer_{j}_z" for j in range(1, 5)))
 _MOUNT_RATES = operator.itemgetter(*(f"mount_{i}_k{axis}" for i in range(1, 4) for axis in "xyz"))
 _MOUNT_DAMPINGS = operator.itemgetter(*(f"mount_{i}_c{axis}" for i in range(1, 4) for axis in "xyz"))
