@@ -26,7 +26,9 @@ from functools import cached_property
 
 import numpy as np
 
-SCAN_BLOCK = 64  # points per block of the recurrence (at most; see _block_length)
+# Points per block of the recurrence, at most (_block_length): the rounding of the cumulative sums
+# grows with the block, the carries' cost with the number of blocks (64 measured no faster).
+SCAN_BLOCK = 32
 
 # Above this condition number of the (scaled) eigenvector matrix, rounding in the modal
 # transform could exceed ~1e-10 relative, so the dense recurrence is used instead.

@@ -158,7 +158,7 @@ def test_the_blocked_recurrence_equals_the_step_by_step_one(decay, n):
     rho = np.exp(-decay * rng.random(6) + 1j * rng.uniform(0.01, 0.3, 6))
     increments = rng.standard_normal((6, 2, n)) + 1j * rng.standard_normal((6, 2, n))
     length = _block_length(rho)
-    assert np.all(np.abs(rho) ** -length <= 2.0)
+    assert np.all(np.abs(rho) ** -length <= 2.0) and length <= 32
     for z0 in (rng.standard_normal((6, 2)) + 1j * rng.standard_normal((6, 2)), None):
         expected = extended_recurrence(z0, increments, rho)
         got = first_order_recurrence(z0, increments, rho)
