@@ -373,8 +373,8 @@ def test_an_unfinished_study_as_design_is_named_in_a_warning(fmu_path, tmp_path,
         "status": "running", "settings": {"objective": objective}, "best_combination": {"crossover": 0.6,
                                                                                           "mutation": 0.05},
         "runs": [{"crossover": 0.6, "mutation": 0.05, "run": 1, "best": record}]}))
-    study, _ = study_design(tmp_path, interface, "orders")
-    assert study.value == 3e-3
+    study, _, space = study_design(tmp_path, interface, "orders")
+    assert study.value == 3e-3 and space.names == interface.design.names  # none recorded: the FMU's
     err = capsys.readouterr().err
     assert err == (f"engine-mount orders: warning: --design {tmp_path} is an unfinished study (status 'running'): "
                    f"using its best design so far; complete it with: engine-mount study --resume {tmp_path}\n")
