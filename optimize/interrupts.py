@@ -7,8 +7,10 @@ scipy or fmpy, so a Ctrl-C during start-up is as quiet as one during the study.
 """
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
+import threading
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -31,7 +33,7 @@ def verb(error: BaseException) -> str:
     return "terminated" if getattr(error, "signum", signal.SIGINT) == signal.SIGTERM else "interrupted"
 
 
-_state = {"first": None, "reported": False}
+_state = {"first": None, "reported": False, "held": 0}
 
 
 def _stop(signum, frame) -> None:
@@ -44,6 +46,8 @@ def _stop(signum, frame) -> None:
         return
     if _state["first"] is None:
         _state["first"] = signum
+    if _state["held"]:
+        return  # raised when the held section ends (held)
     # the outermost frame of model code on the stack (the model imports, calls numpy, logs...)
     outermost, here = None, frame
     while here is not None:
@@ -86,6 +90,57 @@ def _raise_on_return_to(outer) -> None:
 def reported() -> None:
     """The command has said it was interrupted (one line): signals from now on are ignored."""
     _state["reported"] = True
+
+
+def pending() -> int | None:
+    """The signal that has arrived and the command has not reported yet (None: none)."""
+    return None if _state["reported"] else _state["first"]
+
+
+def check() -> None:
+    """Raise the interrupt again if a signal has arrived and the command has not reported it.
+
+    The handler raises at whatever Python line runs when the signal arrives, and that line can
+    be Python called by C code that drops the exception or turns it into another: fork's
+    callbacks and weakref callbacks print it and go on, pybind11 turns it into an ImportError
+    while a module initialises (which an optional import then catches) or a ValueError inside
+    matplotlib's renderer, ``PyObject_HasAttr`` clears it. The signal itself is never forgotten:
+    a study calls this at every round and before every write, so a dropped interrupt stops it
+    there, before anything is saved after the signal."""
+    if not _state["reported"] and _state["first"] is not None:
+        raise Interrupted(_state["first"])
+
+
+@contextlib.contextmanager
+def held(signals=SIGNALS):
+    """Ctrl-C and SIGTERM held back while a child process is made, and raised when it exists.
+
+    Python-level: the handler only records a signal meanwhile (also one the kernel delivers to
+    another thread), so nothing is raised inside fork's callbacks (which drop it) or between
+    the spawn of a worker and the hand-over of its start-up data. Kernel-level, in the main
+    thread: the signals are blocked (not ignored: one that arrives stays pending and is
+    delivered when the block ends), and a child inherits the block, across exec too, until it
+    has its own dispositions (:func:`release`)."""
+    if threading.current_thread() is not threading.main_thread():  # handlers run in the main thread only
+        yield
+        return
+    before = None
+    _state["held"] += 1
+    try:
+        if hasattr(signal, "pthread_sigmask"):
+            before = signal.pthread_sigmask(signal.SIG_BLOCK, signals)
+        yield
+    finally:
+        if before is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, before)  # a pending signal is handled (recorded) here
+        _state["held"] -= 1
+    check()
+
+
+def release(signals=SIGNALS) -> None:
+    """End the block a child process inherited from :func:`held` (its dispositions set)."""
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, signals)
 
 
 def install() -> None:

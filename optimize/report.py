@@ -11,11 +11,11 @@ import io
 import math
 import multiprocessing
 import signal
-import sys
 import threading
 from collections.abc import Mapping
 from pathlib import Path
 
+from . import interrupts
 from .aca.constraints import INFEASIBLE
 from .io import atomic_write_bytes, atomic_write_text
 
@@ -552,35 +552,51 @@ def _draw_aside(function, *arguments):
     """``function(*arguments)`` started in a forked child process, or None where that is not safe
     (no fork, or other threads whose locks the child could inherit held). Drawing a figure is
     seconds of single-threaded matplotlib, and the two kinds of figure are independent: the
-    child draws one while this process draws the other, on the machine's second core."""
+    child draws one while this process draws the other, on the machine's second core.
+
+    The fork happens with Ctrl-C and SIGTERM held back (interrupts.held): fork's callbacks run
+    Python in this process, and an interrupt raised there would be dropped. One that arrives
+    meanwhile is raised once the child exists, and the child is then stopped here."""
     if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
         return None
-    child = multiprocessing.get_context("fork").Process(target=_quiet_on_interrupt, args=(function, *arguments),
+    child = multiprocessing.get_context("fork").Process(target=_draw_in_child, args=(function, *arguments),
                                                         daemon=True)
-    child.start()
+    try:
+        with interrupts.held():
+            child.start()
+    except BaseException:
+        if child.pid is not None:
+            _stop_aside(child, ())
+        raise
     return child
 
 
-def _quiet_on_interrupt(function, *arguments) -> None:
-    """``function(*arguments)`` in the forked child, which would inherit the command's Ctrl-C and
-    SIGTERM handler: a Ctrl-C reaches the child too (the whole process group), and multiprocessing
-    would print "Process ForkProcess-N:" and a traceback, a second line beside the command's one.
-    Here the first signal unwinds the child (its temporary files removed) and ignores every later
-    one: the parent's own clean-up terminates the child (SIGTERM) while it is still unwinding. The
-    parent reports the interrupt; the child only ends, with the signal's status."""
-    from .interrupts import SIGNALS, Interrupted, exit_status
+def _draw_in_child(function, *arguments) -> None:
+    """``function(*arguments)`` in the forked child. The child takes no part in an interrupt:
+    it ignores Ctrl-C (which reaches the whole process group) and SIGTERM, so that it never
+    prints (the command's one line is the parent's) and never half-handles one (an interrupt
+    raised in a weakref callback of matplotlib is printed and dropped). The parent stops it
+    (:func:`_stop_aside`) when it is interrupted, and the kernel when the parent dies (killed
+    with SIGKILL, as the workers are: optimize/execution/orphans.py)."""
+    from .execution.orphans import exit_with_parent
 
-    def stop_once(signum, frame):
-        for each in SIGNALS:
-            signal.signal(each, signal.SIG_IGN)
-        raise Interrupted(signum)
+    for signum in interrupts.SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    exit_with_parent()
+    interrupts.release()  # the block the fork was made under (a pending signal is discarded: ignored)
+    function(*arguments)
 
-    for signum in SIGNALS:
-        signal.signal(signum, stop_once)
-    try:
-        function(*arguments)
-    except KeyboardInterrupt as error:
-        sys.exit(exit_status(error))
+
+def _stop_aside(child, targets) -> None:
+    """End the child at once and remove what it was writing: the temporary files of the
+    atomic writes of ``targets`` it may have been in the middle of (``.NAME.*.tmp``, see
+    optimize/io.py). Its finished files are whole (written atomically) and stay."""
+    child.kill()
+    child.join()
+    for target in targets:
+        target = Path(target)
+        for temporary in target.parent.glob(f".{target.name}.*.tmp"):
+            temporary.unlink(missing_ok=True)
 
 
 def write_outputs(results: dict, out: Path) -> list[Path]:
@@ -595,9 +611,14 @@ def write_outputs(results: dict, out: Path) -> list[Path]:
         written += [out / "table2.md", out / "table2.csv"]
     _pyplot()  # imported once, before the fork, so the child need not import it again
     child = _draw_aside(order_figures, results, out) if _order_outputs(results, out) else None
-    written += convergence_figures(results, out)
-    if child is not None:
-        child.join()
+    try:
+        written += convergence_figures(results, out)
+        if child is not None:
+            child.join()
+    except BaseException:  # Ctrl-C, SIGTERM, an error: the child must not outlive this or leave half a file
+        if child is not None:
+            _stop_aside(child, _order_paths(results, out))
+        raise
     if child is None or child.exitcode != 0:
         order_figures(results, out)
     written += _order_paths(results, out)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import interrupts
 from .aca import ACAOptions, AntColonyOptimizer
 from .checkpoint import CHECKPOINT_SCHEMA, CheckpointError, config_digest, read_checkpoint
 from .execution.backend import Backend
@@ -155,7 +156,10 @@ class Study:
     def save(self) -> None:
         """Write checkpoint.json and results.json atomically. The optimisers' states arrive
         already serialised from wherever the runs advanced (in parallel on the workers), so this
-        serial step is mostly string assembly."""
+        serial step is mostly string assembly. Nothing is saved once a signal has arrived (its
+        interrupt may have been dropped on the way: interrupts.check), so a stopped study's
+        files are those of before the signal, and --resume continues from there."""
+        interrupts.check()
         config = self.config.to_dict()
         head = json.dumps({"schema": CHECKPOINT_SCHEMA, "config": config, "config_sha256": config_digest(config),
                            "finished": self.finished, "generation": self.generation, "unbalanced": self.unbalanced,
@@ -425,6 +429,7 @@ class _Cadence:
         self.last = -math.inf
 
     def round(self, study: Study) -> None:
+        interrupts.check()  # every round, saved or not: a dropped interrupt stops the study within one
         now = _clock()
         if study.done or now - self.last >= CHECKPOINT_INTERVAL_S:
             study.save()

@@ -112,7 +112,11 @@ def entry() -> None:
     on, before the first heavy import (numpy, scipy, fmpy: the commands import them)."""
     interrupts.install()
     try:
-        status = main()
+        try:
+            status = main()
+        except Exception:
+            interrupts.check()  # after a signal, an ImportError of a module it interrupted is the signal
+            raise
     except KeyboardInterrupt as error:  # before a command took over its own reporting (start-up)
         interrupts.reported()
         command = next((a for a in sys.argv[1:] if not a.startswith("-")), None)

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from ..fmu.description import FMUError, ModelInterface, strict_float, strict_int
-from ..interrupts import exit_status, reported, verb
+from ..interrupts import check, exit_status, reported, verb
 from ..io import LOCK_NAME, DirectoryLock, DirectoryLocked, remove_stale_temporaries
 
 # Files an engine-mount command leaves in its --out directory: a directory holding any of them
@@ -36,7 +36,13 @@ def report_errors(command: str, function, args, resumable: Path | None = None) -
     SIGTERM one line and exit status 130 or 143 (with the way to continue, if ``resumable``
     holds a checkpoint)."""
     try:
-        return function(args)
+        try:
+            status = function(args)
+        except Exception:
+            check()  # after a signal, an error is its interrupt turned into another by a library (pybind11)
+            raise
+        check()  # a signal whose interrupt was dropped on the way still ends the command as a signal
+        return status
     except UsageError as error:
         print(f"engine-mount {command}: error: {error}", file=sys.stderr)
         return 2

@@ -20,7 +20,6 @@ import dataclasses
 import multiprocessing.context
 import os
 import signal
-import threading
 import time
 from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor
@@ -31,6 +30,7 @@ from typing import Any
 import fmpy
 from threadpoolctl import threadpool_limits
 
+from .. import interrupts
 from ..aca.constraints import Constraint
 from ..fmu.description import DEFAULT_OBJECTIVE, DesignSpace, ModelInterface
 from ..fmu.driver import FMUDriver
@@ -89,6 +89,7 @@ def _worker_start(settings: EvaluationSettings) -> None:
     # Ctrl-C reaches the whole process group: the parent handles it and shuts the pool down, so a
     # worker finishes its task quietly instead of dying with a KeyboardInterrupt traceback.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    interrupts.release((signal.SIGINT,))  # held since the spawn (a pending one is discarded: ignored)
     exit_with_parent()
     os.environ.update(SINGLE_THREAD_ENV)
     _WORKER["evaluator"] = design_evaluator(settings, instance_name=f"worker-{os.getpid()}")
@@ -104,20 +105,17 @@ def _worker_pid(hold: float) -> int:
 
 
 class _WorkerProcess(multiprocessing.context.SpawnProcess):
-    """A spawned worker that ignores SIGINT from its first instruction: the parent ignores it for
-    the instant of the fork and exec (an ignored signal stays ignored across exec, and Python then
-    installs no KeyboardInterrupt handler). So a Ctrl-C while a worker is still importing numpy
-    and the FMU cannot print its traceback. (_worker_start ignores it too, for a worker spawned
-    from another thread, where the disposition cannot be changed.)"""
+    """A spawned worker that takes no SIGINT from its first instruction: the parent blocks it
+    for the instant of the fork and exec (a blocked signal stays blocked across exec), so a
+    Ctrl-C while a worker is still importing numpy and the FMU cannot print its traceback;
+    _worker_start then ignores it and ends the block. Blocked, not ignored, in the parent: a
+    Ctrl-C in that instant stays pending and is raised when the block ends, where ignoring it
+    for the instant lost it. (A worker spawned from another thread, where the main thread's
+    mask does not apply, ignores it from _worker_start on.)"""
 
     def start(self):
-        if threading.current_thread() is not threading.main_thread():
+        with interrupts.held((signal.SIGINT,)):
             return super().start()
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            return super().start()
-        finally:
-            signal.signal(signal.SIGINT, previous)
 
 
 class _WorkerContext(multiprocessing.context.SpawnContext):
@@ -161,10 +159,23 @@ class WorkerPool:
     def pids(self) -> list[int]:
         return [p.pid for p in self.executor()._processes.values()]  # noqa: SLF001 - no public accessor
 
-    def shutdown(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown(wait=True, cancel_futures=True)
-            self._executor = None
+    def shutdown(self, wait: bool = True) -> None:
+        """Stop the workers: after their running tasks (``wait``), or at once, as after Ctrl-C,
+        SIGTERM or an error, where the results no longer matter and waiting would keep the
+        command alive for as long as a worker takes to start (seconds of imports) or to finish
+        its group of runs. A worker holds nothing to clean up (the FMU's extraction is this
+        process's), so it is terminated and reaped here, before this process goes on."""
+        executor, self._executor = self._executor, None
+        if executor is None:
+            return
+        if not wait:
+            workers = list(executor._processes.values())  # noqa: SLF001 - no public accessor
+            executor.shutdown(wait=False, cancel_futures=True)
+            for worker in workers:
+                worker.terminate()
+            for worker in workers:
+                worker.join()
+        executor.shutdown(wait=True, cancel_futures=True)  # joins its manager thread (the workers are gone)
 
 
 class _LocalBackend(MapBackend):
@@ -261,9 +272,12 @@ class ProcessPoolBackend(_LocalBackend):
         pending = PoolTasks(self._pool, _worker_task, [(task, chunk) for chunk in chunks])
         return Future(pending.result, lambda: pending.futures.values())
 
-    def close(self) -> None:
-        self._pool.shutdown()
+    def close(self, wait: bool = True) -> None:
+        self._pool.shutdown(wait)
         super().close()
+
+    def __exit__(self, kind, *exc) -> None:
+        self.close(wait=kind is None)  # stopped by an exception: the workers at once
 
 
 def LocalEvaluator(settings: EvaluationSettings, workers: int = 1) -> InProcessBackend | ProcessPoolBackend:  # noqa: N802 - the backend's name since the first release
