@@ -498,22 +498,114 @@ def test_the_readme_writes_nothing_git_would_track():
     assert dask.index("kill %2") < dask.index("kill %1")  # workers (job 2) before the scheduler (job 1)
 
 
+# -- signals the interpreter or a library drops ---------------------------------------------------------
+# A study (two generations) run by a script that arranges for the signal to arrive where CPython
+# drops the KeyboardInterrupt the handler raises, then runs the command as its entry point does.
+DROPPED = {
+    # fork's callbacks in the parent: an exception raised there is printed and dropped (the
+    # forked child that draws the order figures; a random SIGTERM in the bench landed there)
+    "at fork": "os.register_at_fork(after_in_parent=lambda: os.kill(os.getpid(), SIGNUM))\n",
+    # C code that calls Python and clears any error (as matplotlib's renderer and pybind11's
+    # module initialisation drop or convert one): PyObject_HasAttr, during the order analysis
+    "in C code": (
+        "import ctypes\nfrom optimize import workflow\nanalyses = workflow.order_analyses\n"
+        "class Probe:\n    def __getattr__(self, name):\n        os.kill(os.getpid(), SIGNUM)\n"
+        "        return sum(range(1000))\n"  # Python lines for the handler to run (and raise) in
+        "def dropped(*arguments):\n    ctypes.pythonapi.PyObject_HasAttr.restype = ctypes.c_int\n"
+        "    ctypes.pythonapi.PyObject_HasAttr(ctypes.py_object(Probe()), ctypes.py_object('x'))\n"
+        "    return analyses(*arguments)\nworkflow.order_analyses = dropped\n"),
+    # a library that turns the interrupt into another error (pybind11: "ImportError:
+    # initialization failed" while scipy.optimize imports its HiGHS module)
+    "turned into an ImportError": (
+        "from optimize import workflow\nanalyses = workflow.order_analyses\n"
+        "def converted(*arguments):\n    try:\n        os.kill(os.getpid(), SIGNUM)\n        sum(range(1000))\n"
+        "    except KeyboardInterrupt as error:\n        raise ImportError('initialization failed') from error\n"
+        "    return analyses(*arguments)\nworkflow.order_analyses = converted\n"),
+}
+SHORT_STUDY = ["--iterations", "2", "--runs", "1", "--crossover", "0.6", "--mutation", "0.05", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def short_reference(fmu_path, tmp_path_factory) -> Path:
+    """The uninterrupted study the interrupted ones must resume to."""
+    out = tmp_path_factory.mktemp("short") / "study"
+    process = subprocess.run([sys.executable, "-m", "optimize", "study", "--fmu", str(fmu_path), "--out", str(out),
+                              *SHORT_STUDY], capture_output=True, text=True, timeout=300)
+    assert process.returncode == 0, process.stderr
+    return out
+
+
+@linux_only
+@pytest.mark.parametrize("where, signum", [("at fork", signal.SIGTERM), ("in C code", signal.SIGINT),
+                                           ("turned into an ImportError", signal.SIGTERM)])
+def test_a_signal_whose_interrupt_is_dropped_still_stops_the_study(fmu_path, short_reference, tmp_path, where,
+                                                                    signum):
+    out = tmp_path / "study"
+    code = ("import os, sys\n" + DROPPED[where].replace("SIGNUM", str(int(signum)))
+            + f"sys.argv = ['engine-mount', 'study', '--fmu', {str(fmu_path)!r}, '--out', {str(out)!r}, "
+            + ", ".join(repr(a) for a in SHORT_STUDY) + "]\nfrom optimize.cli import entry\nentry()\n")
+    temporary = tmp_path / "tmpdir"
+    temporary.mkdir()
+    process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                             env={**os.environ, "TMPDIR": str(temporary)}, start_new_session=True)
+    verb = "terminated" if signum == signal.SIGTERM else "interrupted"
+    assert process.returncode == 128 + signum, process.stderr  # was 0: the study completed, the signal lost
+    assert process.stderr.splitlines() == [f"engine-mount study: {verb}; continue with: engine-mount study "
+                                           f"--resume {out}"]
+    assert not json.loads((out / "checkpoint.json").read_text())["finished"]
+    assert leftovers(temporary, out) == []
+    if where != "at fork":
+        return  # resumed below once: the finishing phase's resume is test_study_state's
+    resumed = subprocess.run([sys.executable, "-m", "optimize", "study", "--resume", str(out), "--fmu",
+                              str(fmu_path), "--no-progress"], capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    for name in ("results.json", "table2.md", "table2.csv"):
+        assert (out / name).read_bytes() == (short_reference / name).read_bytes(), name
+
+
+_ASIDE = ("import os, signal, sys, time\nfrom pathlib import Path\nfrom optimize import interrupts, report\n"
+          "interrupts.install()\nout = Path(sys.argv[1])\n"
+          # the child is in the middle of an atomic write of orders.png when the parent is stopped
+          "def draw(out):\n    (out / '.orders.png.abcd1234.tmp').write_bytes(b'half')\n    time.sleep(60)\n"
+          "child = report._draw_aside(draw, out)\nassert child is not None\n"
+          "while not (out / '.orders.png.abcd1234.tmp').exists():\n    time.sleep(0.01)\n"
+          "print(child.pid, flush=True)\n")
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the figures' child is forked on Linux")
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_signal_in_the_forked_figure_child_ends_it_quietly_with_the_signals_status(signum, tmp_path):
-    # A Ctrl-C reaches the whole process group, so the child that draws the order figures gets it
-    # too, with the command's handler: it must end with 128 + the signal of the first and print
-    # nothing (the command's one line is the parent's), not multiprocessing's "Process ForkProcess-N:".
-    code = ("import os, signal, time\nfrom optimize import interrupts, report\ninterrupts.install()\n"
-            # the parent's clean-up terminates the child while it still unwinds: a second signal
-            f"def draw(path):\n    try:\n        os.kill(os.getpid(), {int(signum)})\n        time.sleep(10)\n"
-            "    finally:\n        os.kill(os.getpid(), signal.SIGTERM)\n        time.sleep(0.2)\n"
-            "        open('unwound', 'w').close()\n"  # reached only if the second signal did not raise
-            "child = report._draw_aside(draw, 'unused')\nassert child is not None\nchild.join(20)\n"
-            "print(child.exitcode)\n")
-    process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                             cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
-    assert process.returncode == 0, process.stderr
-    assert process.stdout.split() == [str(128 + int(signum))]
+def test_the_forked_figure_child_is_stopped_by_its_interrupted_parent_and_prints_nothing(signum, tmp_path):
+    # A Ctrl-C reaches the whole process group, the child too: the child ignores it and the
+    # parent, interrupted, ends it and removes the file it was writing; nothing is printed (the
+    # command's one line is the parent's), and the parent's status is the signal's.
+    code = _ASIDE + ("try:\n    os.killpg(0, SIGNUM) if SIGNUM == signal.SIGINT else os.kill(os.getpid(), SIGNUM)\n"
+                     "    time.sleep(30)\nexcept KeyboardInterrupt as error:\n"
+                     "    report._stop_aside(child, [out / 'orders.png'])\n    print(child.exitcode)\n"
+                     "    sys.exit(interrupts.exit_status(error))\n").replace("SIGNUM", str(int(signum)))
+    started = time.monotonic()
+    process = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True,
+                             timeout=60, start_new_session=True,
+                             env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert time.monotonic() - started < 20  # the child's 60 s draw was cut short
+    assert process.returncode == 128 + signum, process.stderr
+    child, status = process.stdout.split()
+    assert status == str(-signal.SIGKILL) and not alive(int(child))
     assert process.stderr == ""
-    assert (tmp_path / "unwound").exists()
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux's")
+def test_the_forked_figure_child_dies_with_its_parent(tmp_path):
+    process = subprocess.Popen([sys.executable, "-c", _ASIDE + "time.sleep(60)\n", str(tmp_path)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                               env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    try:
+        child = int(process.stdout.readline())
+        assert alive(child)
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait(timeout=20)
+        assert wait_until(lambda: not alive(child), 10), "the figure child outlived its parent"
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
