@@ -19,7 +19,7 @@ from processes import alive, children, descendants
 from test_fmu import Instance
 
 from fmu_src.pressure import MAX_TRACE_BYTES, load_pressure_trace
-from optimize import io
+from optimize import interrupts, io
 from optimize.cli import main
 from optimize.cli.common import UsageError, output_directory, report_errors, study_design
 from optimize.compare import significance
@@ -111,6 +111,42 @@ def test_sigterm_is_one_line_status_143_and_leaves_nothing(fmu_path, tmp_path, w
     assert err.strip().splitlines() == [f"engine-mount study: terminated; continue with: engine-mount study "
                                         f"--resume {out}"]
     # the resource tracker ends when the last holder of its pipe has gone: a moment after the parent
+    assert wait_until(lambda: not any(alive(p) for p in family), 10), [p for p in family if alive(p)]
+    assert leftovers(temporary, out) == []
+
+
+@linux_only
+def test_sigterm_while_the_workers_start_ends_the_command_at_once(fmu_path, tmp_path):
+    # The workers take 60 s to start (a sitecustomize that only they run): the pool must not wait
+    # for them, nor for a running task, once the command is stopped (it took as long as the
+    # workers' start-up, ~15 s on a loaded machine). They are terminated and reaped first.
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text("import time\nwith open('/proc/self/cmdline', 'rb') as handle:\n"
+                                           "    if b'--multiprocessing-fork' in handle.read():\n"
+                                           "        time.sleep(60)\n")
+    out = tmp_path / "study"
+    temporary = tmp_path / "tmpdir"
+    temporary.mkdir()
+    path = os.pathsep.join(p for p in (str(site), os.environ.get("PYTHONPATH")) if p)
+    process = subprocess.Popen([sys.executable, "-m", "optimize", "study", "--fmu", str(fmu_path), "--out", str(out),
+                                "--workers", "2", *QUICK], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                               env={**os.environ, "TMPDIR": str(temporary), "PYTHONPATH": path},
+                               start_new_session=True)
+    try:
+        assert wait_until(lambda: workers_up(process, 2), 120), "the workers never started"
+        family = descendants(process.pid)
+        process.send_signal(signal.SIGTERM)
+        sent = time.monotonic()
+        _, err = process.communicate(timeout=60)
+        took = time.monotonic() - sent
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert process.returncode == 143, err
+    assert err.strip().splitlines() == ["engine-mount study: terminated; nothing was saved"]
+    assert took < 2.0, f"{took:.1f} s from SIGTERM to exit"
     assert wait_until(lambda: not any(alive(p) for p in family), 10), [p for p in family if alive(p)]
     assert leftovers(temporary, out) == []
 
@@ -563,6 +599,44 @@ def test_a_signal_whose_interrupt_is_dropped_still_stops_the_study(fmu_path, sho
         assert (out / name).read_bytes() == (short_reference / name).read_bytes(), name
 
 
+@pytest.fixture
+def handlers(monkeypatch):
+    """The command's Ctrl-C and SIGTERM handler in this process, for one test."""
+    saved = {signum: signal.getsignal(signum) for signum in interrupts.SIGNALS}
+    monkeypatch.setattr(interrupts, "_state", {"first": None, "reported": False, "held": 0})
+    interrupts.install()
+    yield
+    for signum, handler in saved.items():
+        signal.signal(signum, handler)
+
+
+@linux_only
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_signal_while_a_child_process_is_made_is_held_and_raised_after(handlers, signum, threads):
+    # While a worker is spawned or the figure child forked, the signals are held (they were
+    # ignored for that instant: a Ctrl-C then was lost). Alone, this thread blocks them and the
+    # kernel keeps one pending; with another thread (a pool's), the kernel delivers it there and
+    # the handler, run in the main thread, only records it. It is raised when the section ends.
+    helper = threading.Event()
+    if threads > 1:
+        threading.Thread(target=helper.wait, args=(5,), daemon=True).start()
+    steps = []
+    try:
+        with interrupts.held():
+            os.kill(os.getpid(), signum)
+            sum(range(100000))
+            time.sleep(0.05)
+            steps.append("body ran to its end")
+    except KeyboardInterrupt as error:
+        steps.append(f"raised after: {error.signum}")
+    finally:
+        helper.set()
+    assert steps == ["body ran to its end", f"raised after: {int(signum)}"]
+    assert interrupts.pending() == signum  # until the command reports it
+    assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == set()  # the block ended
+
+
 _ASIDE = ("import os, signal, sys, time\nfrom pathlib import Path\nfrom optimize import interrupts, report\n"
           "interrupts.install()\nout = Path(sys.argv[1])\n"
           # the child is in the middle of an atomic write of orders.png when the parent is stopped
@@ -572,6 +646,7 @@ _ASIDE = ("import os, signal, sys, time\nfrom pathlib import Path\nfrom optimize
           "print(child.pid, flush=True)\n")
 
 
+@pytest.mark.slow  # a Python subprocess
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the figures' child is forked on Linux")
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
 def test_the_forked_figure_child_is_stopped_by_its_interrupted_parent_and_prints_nothing(signum, tmp_path):
@@ -594,6 +669,7 @@ def test_the_forked_figure_child_is_stopped_by_its_interrupted_parent_and_prints
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow  # a Python subprocess
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl(PR_SET_PDEATHSIG) is Linux's")
 def test_the_forked_figure_child_dies_with_its_parent(tmp_path):
     process = subprocess.Popen([sys.executable, "-c", _ASIDE + "time.sleep(60)\n", str(tmp_path)],
