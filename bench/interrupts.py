@@ -3,13 +3,16 @@
     .venv/bin/python bench/interrupts.py [--trials 20] [--fmu PATH] [--seed 1]
 
 For each signal (SIGINT to the process group, as a terminal's Ctrl-C; SIGTERM to the process,
-as `kill`) ``--trials`` studies are started, half with 1 worker and half with 2 (in every phase), each in its own
-session, $TMPDIR and --out. The moment is random: a quarter of the trials within the first
+as `kill`) studies are started until ``--trials`` of them were signalled before their last write
+(at most ``--trials`` + 10 studies: one that finishes before its signal does not count), half
+with 1 worker and half with 2 (in every phase), each in its own session, $TMPDIR and --out. The
+moment is random: a quarter of the trials within the first
 second (start-up: the imports of numpy, scipy and fmpy), a quarter in the finishing phase
 (certified optimum, order analysis, figures: 0 to 4 s after the checkpoint holds the last
 generation), the rest anywhere in between (1 s to 80 % of an uninterrupted run's wall time).
 A trial is clean when the process exits 130 (SIGINT) or 143 (SIGTERM), writes exactly one
-line on stderr and no traceback, and leaves no process (the workers and the resource tracker,
+line on stderr and no traceback, and leaves no process (the workers, the resource tracker and the
+forked child that draws the order figures,
 read from /proc), nothing in its $TMPDIR and no temporary file, lock file or .replaced copy
 around --out. A study that finished before its signal arrived
 is counted apart, as is one whose last write (checkpoint.json marked finished) came before the
@@ -207,12 +210,18 @@ def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--trials", type=int, default=20, help="trials per signal (default 20)")
+    parser.add_argument("--trials", type=int, default=20,
+                        help="signalled studies per signal (default 20; up to 10 more are started to make up for "
+                             "studies that finish before their signal)")
     parser.add_argument("--fmu", default=None, help="the FMU (default: this installation's)")
     parser.add_argument("--seed", type=int, default=1, help="seed of the random moments (default 1)")
     args = parser.parse_args()
     if not sys.platform.startswith("linux"):
         raise SystemExit("reads /proc: Linux only")
+    # the studies start as from a terminal, Ctrl-C not ignored: a shell's background job (`cmd &`
+    # without job control) ignores SIGINT, and an ignored signal stays ignored across exec, so a
+    # study would ignore Ctrl-C until its handler is installed (a SIGINT at 0.05 s was lost so)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     fmu = args.fmu
     if fmu is None:
         from optimize.fmu.cache import cached_fmu
@@ -231,7 +240,9 @@ def main() -> int:
     for signum in (signal.SIGINT, signal.SIGTERM):
         name = signal.Signals(signum).name
         counts = {"clean": 0, "not clean": 0, "finished before the signal": 0}
-        for k in range(args.trials):
+        k = -1
+        while counts["clean"] + counts["not clean"] < args.trials and k + 1 < args.trials + 10:
+            k += 1
             # every phase with 1 and with 2 workers: the worker count alternates, and swaps every four trials
             workers = 1 + (k + k // 4) % 2
             total = durations[workers]
