@@ -12,9 +12,8 @@ second (start-up: the imports of numpy, scipy and fmpy), a quarter in the finish
 generation), the rest anywhere in between (1 s to 80 % of an uninterrupted run's wall time).
 A trial is clean when the process exits 130 (SIGINT) or 143 (SIGTERM), writes exactly one
 line on stderr and no traceback, and leaves no process (the workers, the resource tracker and the
-forked child that draws the order figures,
-read from /proc), nothing in its $TMPDIR and no temporary file, lock file or .replaced copy
-around --out. A study that finished before its signal arrived
+forked child that draws the order figures, read from /proc), nothing in its $TMPDIR and no
+temporary file, lock file or .replaced copy around --out. A study that finished before its signal arrived
 is counted apart, as is one whose last write (checkpoint.json marked finished) came before the
 signal, which then arrived while the finished command was exiting (signals are ignored there
 and the status 0 stands); one that exits 0 having completed after the signal lost it: not clean.
