@@ -23,12 +23,18 @@ from typing import Any
 
 import numpy as np
 
+from .interrupts import held
+
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to a temporary file beside ``path``, fsync it, then rename it over ``path``."""
     path = Path(path)
-    descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    temporary = None
     try:
+        # Ctrl-C and SIGTERM held until the name is known: an interrupt raised inside mkstemp,
+        # after it made the file, would leave the file behind
+        with held():
+            descriptor, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes 0600; a results file is an ordinary file
         with os.fdopen(descriptor, "wb") as handle:
             handle.write(data)
@@ -36,7 +42,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
             os.fsync(handle.fileno())
         os.replace(temporary, path)
     except BaseException:
-        if os.path.exists(temporary):
+        if temporary is not None and os.path.exists(temporary):
             os.unlink(temporary)
         raise
     try:  # make the rename itself durable
