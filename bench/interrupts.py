@@ -22,7 +22,9 @@ Then every interrupted trial whose --out holds a checkpoint is continued with
 ``engine-mount study --resume DIR`` (same FMU, same workers, same $TMPDIR) to completion, and its
 results.json, table2.md and table2.csv are compared byte for byte with those of the uninterrupted
 study of that worker count (run once per worker count, which also gives the wall time the
-moments are drawn from). A trial stopped before any checkpoint exists must leave no --out
+moments are drawn from). The time from the signal to the exit (the status known and the output
+closed, as a caller waits for it) is printed per trial, and its median and maximum per signal.
+A trial stopped before any checkpoint exists must leave no --out
 ("nothing to resume"); one that finished before its signal is compared as it is. The closing
 table counts, per signal, worker count and phase: clean exits, resumed to identical bytes,
 nothing to resume, and the failures with what differed. Linux only (reads /proc). Runs for
@@ -36,6 +38,7 @@ import os
 import random
 import shutil
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -160,7 +163,7 @@ def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str
             time.sleep(0.02)
         family |= descendants(process.pid)
         sent = process.poll() is None
-        sent_at = time.time()
+        sent_at, sent_clock = time.time(), time.perf_counter()
         if sent:
             if signum == signal.SIGINT:
                 os.killpg(process.pid, signal.SIGINT)  # a terminal's Ctrl-C reaches the whole group
@@ -168,6 +171,7 @@ def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str
                 os.kill(process.pid, signal.SIGTERM)
         try:
             _, err = process.communicate(timeout=300)
+            exit_s = time.perf_counter() - sent_clock  # the caller's wait: the status, and its output closed
         except subprocess.TimeoutExpired:
             os.killpg(process.pid, signal.SIGKILL)
             _, err = process.communicate()
@@ -202,7 +206,7 @@ def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str
         if left_files:
             problems.append(f"files left: {left_files}")
         return {"clean": not problems, "why": "; ".join(problems), "delay": delay, "line": lines[:1],
-                "resume": resumed}
+                "resume": resumed, "exit_s": exit_s}
     finally:
         shutil.rmtree(base, ignore_errors=True)
 
@@ -234,11 +238,12 @@ def main() -> int:
         print("note: the uninterrupted studies with 1 and 2 workers differ: "
               + "; ".join(differences_between(references[1], references[2])))
     rng = random.Random(args.seed)
-    totals = {}
+    totals, waits = {}, {}
     cells: dict[tuple[str, int, str], dict] = {}
     for signum in (signal.SIGINT, signal.SIGTERM):
         name = signal.Signals(signum).name
         counts = {"clean": 0, "not clean": 0, "finished before the signal": 0}
+        exits = []
         k = -1
         while counts["clean"] + counts["not clean"] < args.trials and k + 1 < args.trials + 10:
             k += 1
@@ -250,6 +255,8 @@ def main() -> int:
                      "middle": rng.uniform(1.0, 0.8 * total)}[phase]
             result = trial(fmu, workers, signum, delay, references[workers], finishing=phase == "finishing")
             key = {True: "clean", False: "not clean", None: "finished before the signal"}[result["clean"]]
+            if "exit_s" in result:
+                exits.append(result["exit_s"])
             counts[key] += 1
             resumed, what = result["resume"]
             cell = cells.setdefault((name, workers, phase), {"trials": 0, "clean": 0, "finished": 0, "identical": 0,
@@ -269,13 +276,18 @@ def main() -> int:
             print(f"{name} #{k + 1:2d} {workers} worker(s) {phase:9s} at {delay:6.2f} s: {key}"
                   + (f" ({result['why']})" if result["why"] and result["clean"] is not True else "")
                   + (f" {result['line'][0]!r}" if result.get("line") and result["clean"] else "")
-                  + f"; {resumed}" + (f" ({what})" if what else ""), flush=True)
+                  + f"; {resumed}" + (f" ({what})" if what else "")
+                  + (f"; exit {result['exit_s']:.2f} s after the signal" if "exit_s" in result else ""), flush=True)
         totals[name] = counts
+        waits[name] = exits
     for name, counts in totals.items():
         interrupted = counts["clean"] + counts["not clean"]
         print(f"{name}: {counts['clean']} of {interrupted} interrupted studies ended cleanly (one line, exit "
               f"{130 if name == 'SIGINT' else 143}, no process or temporary file left); "
               f"{counts['finished before the signal']} finished before the signal")
+        if waits[name]:
+            print(f"{name}: from the signal to the exit (status and output closed), over the interrupted studies: "
+                  f"median {statistics.median(waits[name]):.2f} s, max {max(waits[name]):.2f} s")
     print()
     print("| signal | workers | phase | trials | clean exits | finished before the signal "
           "| resumed to identical bytes | nothing to resume | resume or byte failures |")
