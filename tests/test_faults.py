@@ -637,6 +637,36 @@ def test_a_signal_while_a_child_process_is_made_is_held_and_raised_after(handler
     assert signal.pthread_sigmask(signal.SIG_BLOCK, []) == set()  # the block ended
 
 
+@linux_only
+def test_a_signal_while_a_worker_is_spawned_is_raised_once_the_pool_can_stop_it(handlers, monkeypatch):
+    # Raised before the worker is in the pool's table, the interrupt left a process that no
+    # shutdown stopped (and that the interpreter's exit then waited for); raised after, the pool
+    # terminates it.
+    import multiprocessing.context
+
+    from optimize.execution import local
+
+    started = []
+    spawn = multiprocessing.context.SpawnProcess.start
+
+    def start(process):
+        spawn(process)
+        started.append(process)
+        os.kill(os.getpid(), signal.SIGTERM)  # the moment the worker exists
+        sum(range(100000))
+
+    monkeypatch.setattr(multiprocessing.context.SpawnProcess, "start", start)
+    executor = local._WorkerExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    with pytest.raises(KeyboardInterrupt) as raised:
+        executor.submit(os.getpid)
+    assert raised.value.signum == signal.SIGTERM
+    assert [p.pid for p in started] == list(executor._processes)
+    pool = local.WorkerPool(1, None)
+    pool._executor = executor
+    pool.shutdown(wait=False)
+    assert not started[0].is_alive() and started[0].exitcode == -signal.SIGTERM
+
+
 _ASIDE = ("import os, signal, sys, time\nfrom pathlib import Path\nfrom optimize import interrupts, report\n"
           "interrupts.install()\nout = Path(sys.argv[1])\n"
           # the child is in the middle of an atomic write of orders.png when the parent is stopped

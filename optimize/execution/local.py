@@ -17,7 +17,7 @@ A failed candidate is returned as NaN with the FMU's message beside it; it is ne
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing.context
+import multiprocessing
 import os
 import signal
 import time
@@ -104,22 +104,21 @@ def _worker_pid(hold: float) -> int:
     return os.getpid()
 
 
-class _WorkerProcess(multiprocessing.context.SpawnProcess):
-    """A spawned worker that takes no SIGINT from its first instruction: the parent blocks it
-    for the instant of the fork and exec (a blocked signal stays blocked across exec), so a
-    Ctrl-C while a worker is still importing numpy and the FMU cannot print its traceback;
-    _worker_start then ignores it and ends the block. Blocked, not ignored, in the parent: a
-    Ctrl-C in that instant stays pending and is raised when the block ends, where ignoring it
-    for the instant lost it. (A worker spawned from another thread, where the main thread's
-    mask does not apply, ignores it from _worker_start on.)"""
+class _WorkerExecutor(ProcessPoolExecutor):
+    """A process pool whose workers take no SIGINT from their first instruction, and whose
+    parent loses no signal while it starts one.
 
-    def start(self):
+    Each worker is spawned, and entered in the pool's table, with the signals held
+    (interrupts.held): SIGINT is blocked in this thread for the fork and exec (a blocked signal
+    stays blocked across exec), so a Ctrl-C while a worker still imports numpy and the FMU cannot
+    print its traceback, and _worker_start then ignores it and ends the block. In the parent a
+    signal meanwhile is kept and raised once the worker is in the table, where shutting the pool
+    down stops it. (Ignoring SIGINT for the instant instead, as before, lost a Ctrl-C then; one
+    raised before the worker was in the table left a process nobody stopped.)"""
+
+    def _spawn_process(self):
         with interrupts.held((signal.SIGINT,)):
-            return super().start()
-
-
-class _WorkerContext(multiprocessing.context.SpawnContext):
-    Process = _WorkerProcess
+            super()._spawn_process()
 
 
 class WorkerPool:
@@ -138,8 +137,8 @@ class WorkerPool:
             os.environ.update(SINGLE_THREAD_ENV)  # inherited by the spawned workers before numpy loads
             try:
                 # kept before the workers start, so that shutdown() stops them after a Ctrl-C
-                self._executor = ProcessPoolExecutor(self.workers, mp_context=_WorkerContext(),
-                                                     initializer=_worker_start, initargs=(self.settings,))
+                self._executor = _WorkerExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=_worker_start, initargs=(self.settings,))
                 list(self._executor.map(_worker_pid, [0.2] * self.workers))
             finally:
                 for key, value in saved.items():
