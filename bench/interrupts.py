@@ -49,7 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))  # the /proc helpers the signal tests use too
 
-from processes import alive, descendants
+from processes import descendants, survivors
 
 ITERATIONS = 10
 STUDY = ["--iterations", str(ITERATIONS), "--runs", "1", "--crossover", "0.6", "0.7", "--mutation", "0.05",
@@ -177,12 +177,7 @@ def trial(fmu: str, workers: int, signum: int, delay: float, reference: dict[str
             _, err = process.communicate()
             return {"clean": False, "why": "did not end within 300 s", "delay": delay,
                     "resume": ("failed", "not resumed: the interrupted study did not end")}
-        end = time.monotonic() + 10  # the resource tracker ends a moment after its last client
-        while time.monotonic() < end and any(alive(p) for p in family):
-            time.sleep(0.05)
-        left_processes = sorted(p for p in family if alive(p))
-        for pid in left_processes:
-            os.kill(pid, signal.SIGKILL)
+        left_processes = survivors(family, 10.0)
         left_files = [p.name for p in temporary.iterdir()]
         if out.exists():
             left_files += [p.name for p in out.iterdir() if p.name.endswith(".tmp") or p.name == LOCK_NAME]

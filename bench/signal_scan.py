@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))  # the /proc helpers the signal tests use too
 
-from processes import alive, descendants
+from processes import descendants, survivors
 
 # run in the study's process: arm the timer, then the command as its entry point runs it
 ARMED = '''
@@ -68,12 +68,7 @@ def run(fmu: str, seconds: float, signum: int, workers: int, iterations: int) ->
             family |= descendants(process.pid)
             time.sleep(0.02)
         err = process.stderr.read()
-        end = time.monotonic() + 5
-        while time.monotonic() < end and any(alive(p) for p in family):
-            time.sleep(0.05)
-        left = sorted(p for p in family if alive(p))
-        for pid in left:
-            os.kill(pid, signal.SIGKILL)
+        left = survivors(family, 5.0)
         files = [p.name for p in temporary.iterdir()]
         lines = err.strip().splitlines()
         clean = process.returncode == 128 + signum and len(lines) == 1 and not left and not files

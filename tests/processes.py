@@ -34,3 +34,21 @@ def alive(pid: int) -> bool:
             return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
     except OSError:
         return False
+
+
+def survivors(family: set[int], grace_s: float) -> list[int]:
+    """The processes of ``family`` still alive after up to ``grace_s`` seconds (a resource tracker
+    ends a moment after its last client), each then killed so that nothing outlives the check."""
+    import signal
+    import time
+
+    end = time.monotonic() + grace_s
+    while time.monotonic() < end and any(alive(p) for p in family):
+        time.sleep(0.05)
+    left = sorted(p for p in family if alive(p))
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+    return left
