@@ -486,6 +486,22 @@ SYSTEM_STOP = 0.16  # s: 160 steps of STEP, the system of tests/test_system.py
 # SYSTEM_STOP. Both FMUs at their defaults (SpeedProfile's speed is EngineMount's 159 rad/s start
 # value), so no host needs to apply the structure's parameter values. {ssp}, {osp}, {engine},
 # {speed}, {stop}, {step}, {peaks} are filled in.
+# The two FMUs connected in ecospy, in process or (@URL: a proxyfmu:// address) each in a proxy.
+_ECOSPY_CONNECTED = """
+import json, importlib.metadata
+from ecospy import EcosSimulation, EcosSimulationStructure
+with EcosSimulationStructure() as ss:
+    ss.add_model("speed", @URL{speed!r})
+    ss.add_model("engine", @URL{engine!r})
+    ss.make_real_connection("speed::omega", "engine::omega")
+    with EcosSimulation(structure=ss, step_size={step}) as sim:
+        sim.init()
+        sim.step(round({stop} / {step}))
+        peaks = [sim.get_real("engine::" + n) for n in {peaks!r}]
+        sim.terminate()
+print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.version("ecospy")@NOTE}}))
+"""
+
 SYSTEM_HOSTS = {
     "libcosimpy OSP": ("libcosimpy", "libcosim (libcosimpy), OspSystemStructure.xml", """
 import json, importlib.metadata
@@ -528,34 +544,11 @@ with EcosSimulation(step_size={step}, ssp_path={ssp!r}) as sim:
     sim.terminate()
 print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.version("ecospy")}}))
 """),
-    "ecospy connected": ("ecospy", "EcosSimulationStructure with make_real_connection, in the host's Python", """
-import json, importlib.metadata
-from ecospy import EcosSimulation, EcosSimulationStructure
-with EcosSimulationStructure() as ss:
-    ss.add_model("speed", {speed!r})
-    ss.add_model("engine", {engine!r})
-    ss.make_real_connection("speed::omega", "engine::omega")
-    with EcosSimulation(structure=ss, step_size={step}) as sim:
-        sim.init()
-        sim.step(round({stop} / {step}))
-        peaks = [sim.get_real("engine::" + n) for n in {peaks!r}]
-        sim.terminate()
-print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.version("ecospy")}}))
-"""),
-    "ecospy proxy": ("ecospy", "the same, both FMUs through proxyfmu:// (processes without Python)", """
-import json, importlib.metadata
-from ecospy import EcosSimulation, EcosSimulationStructure
-with EcosSimulationStructure() as ss:
-    ss.add_model("speed", "proxyfmu://localhost?file=" + {speed!r})
-    ss.add_model("engine", "proxyfmu://localhost?file=" + {engine!r})
-    ss.make_real_connection("speed::omega", "engine::omega")
-    with EcosSimulation(structure=ss, step_size={step}) as sim:
-        sim.init()
-        sim.step(round({stop} / {step}))
-        peaks = [sim.get_real("engine::" + n) for n in {peaks!r}]
-        sim.terminate()
-print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.version("ecospy") + " (proxyfmu)"}}))
-"""),
+    "ecospy connected": ("ecospy", "EcosSimulationStructure with make_real_connection, in the host's Python",
+                         _ECOSPY_CONNECTED.replace("@URL", "").replace("@NOTE", "")),
+    "ecospy proxy": ("ecospy", "the same, both FMUs through proxyfmu:// (processes without Python)",
+                     _ECOSPY_CONNECTED.replace("@URL", '"proxyfmu://localhost?file=" + ')
+                     .replace("@NOTE", ' + " (proxyfmu)"')),
 }
 
 
