@@ -486,6 +486,19 @@ SYSTEM_STOP = 0.16  # s: 160 steps of STEP, the system of tests/test_system.py
 # SYSTEM_STOP. Both FMUs at their defaults (SpeedProfile's speed is EngineMount's 159 rad/s start
 # value), so no host needs to apply the structure's parameter values. {ssp}, {osp}, {engine},
 # {speed}, {stop}, {step}, {peaks} are filled in.
+# The system in libcosim through libcosimpy, opened (@OPEN) from the OSP structure or the .ssp.
+_LIBCOSIMPY_SYSTEM = """
+import json, importlib.metadata
+from libcosimpy.CosimExecution import CosimExecution
+from libcosimpy.CosimObserver import CosimObserver
+e = CosimExecution.@OPEN
+o = CosimObserver.create_last_value(); e.add_observer(o)
+i = e.slave_index_from_instance_name("engine")
+v = {{x.name.decode(): x.reference for x in e.slave_variables(i)}}
+assert e.step(round({stop} / {step}))
+print(json.dumps({{"peaks": o.last_real_values(i, [v[n] for n in {peaks!r}]),
+                   "version": "libcosimpy " + importlib.metadata.version("libcosimpy")}}))
+"""
 # The two FMUs connected in ecospy, in process or (@URL: a proxyfmu:// address) each in a proxy.
 _ECOSPY_CONNECTED = """
 import json, importlib.metadata
@@ -503,30 +516,10 @@ print(json.dumps({{"peaks": peaks, "version": "ecospy " + importlib.metadata.ver
 """
 
 SYSTEM_HOSTS = {
-    "libcosimpy OSP": ("libcosimpy", "libcosim (libcosimpy), OspSystemStructure.xml", """
-import json, importlib.metadata
-from libcosimpy.CosimExecution import CosimExecution
-from libcosimpy.CosimObserver import CosimObserver
-e = CosimExecution.from_osp_config_file({osp!r})
-o = CosimObserver.create_last_value(); e.add_observer(o)
-i = e.slave_index_from_instance_name("engine")
-v = {{x.name.decode(): x.reference for x in e.slave_variables(i)}}
-assert e.step(round({stop} / {step}))
-print(json.dumps({{"peaks": o.last_real_values(i, [v[n] for n in {peaks!r}]),
-                   "version": "libcosimpy " + importlib.metadata.version("libcosimpy")}}))
-"""),
-    "libcosimpy SSP": ("libcosimpy", "libcosim (libcosimpy), .ssp", """
-import json, importlib.metadata
-from libcosimpy.CosimExecution import CosimExecution
-from libcosimpy.CosimObserver import CosimObserver
-e = CosimExecution.from_ssp_file({ssp!r}, round({step} * 1e9))
-o = CosimObserver.create_last_value(); e.add_observer(o)
-i = e.slave_index_from_instance_name("engine")
-v = {{x.name.decode(): x.reference for x in e.slave_variables(i)}}
-assert e.step(round({stop} / {step}))
-print(json.dumps({{"peaks": o.last_real_values(i, [v[n] for n in {peaks!r}]),
-                   "version": "libcosimpy " + importlib.metadata.version("libcosimpy")}}))
-"""),
+    "libcosimpy OSP": ("libcosimpy", "libcosim (libcosimpy), OspSystemStructure.xml",
+                       _LIBCOSIMPY_SYSTEM.replace("@OPEN", "from_osp_config_file({osp!r})")),
+    "libcosimpy SSP": ("libcosimpy", "libcosim (libcosimpy), .ssp",
+                       _LIBCOSIMPY_SYSTEM.replace("@OPEN", "from_ssp_file({ssp!r}, round({step} * 1e9))")),
     "fmpy.ssp": ("fmpy", "fmpy.ssp.simulate_ssp, .ssp", """
 import json, fmpy
 from fmpy.ssp.simulation import simulate_ssp
