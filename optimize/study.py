@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import uuid
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -95,21 +96,49 @@ class StudyConfig:
         return ACAOptions(crossover=crossover, mutation=mutation, iterations=self.iterations, **self.aca)
 
 
-@dataclass
 class Run:
-    crossover: float
-    mutation: float
-    run: int
-    seed: int
-    optimizer: AntColonyOptimizer
-    failures: list = field(default_factory=list)
-    state_json: str | None = None  # the optimizer's state as JSON, made where the run advanced
-    generation: int = 0            # generations (ask, evaluate, tell) this run has done
-    best_peaks: dict | None = None  # every peak output per speed of the final best design (once done)
+    """One ACA run of the study: its identity, what it has done, and its optimiser.
+
+    The optimiser is either held here (``optimizer``) or lives in a worker process that keeps it
+    between tasks; then this process holds only its latest state (``state_json``, as the worker
+    serialised it) and rebuilds the optimiser from it when asked for (the state is complete: the
+    rebuilt optimiser continues bit for bit, as ``--resume`` does)."""
+
+    def __init__(self, crossover: float, mutation: float, run: int, seed: int, optimizer: AntColonyOptimizer | None,
+                 failures: list | None = None, state_json: str | None = None, generation: int = 0,
+                 best_peaks: dict | None = None):
+        self.crossover, self.mutation, self.run, self.seed = crossover, mutation, run, seed
+        self._optimizer = optimizer
+        self.failures = [] if failures is None else failures
+        self.state_json = state_json    # the optimizer's state as JSON, made where the run advanced
+        self.generation = generation    # generations (ask, evaluate, tell) this run has done
+        self.best_peaks = best_peaks    # every peak output per speed of the final best design (once done)
+        self._stopped = False           # the run has stopped (known without the optimiser while it lives elsewhere)
+
+    @property
+    def optimizer(self) -> AntColonyOptimizer:
+        if self._optimizer is None:
+            self._optimizer = AntColonyOptimizer.from_state_dict(json.loads(self.state_json))
+        return self._optimizer
 
     @property
     def done(self) -> bool:
-        return bool(self.optimizer.stop())
+        return bool(self._optimizer.stop()) if self._optimizer is not None else self._stopped
+
+    def state(self) -> str:
+        """The optimiser's state as JSON (made here only if it was not made where the run advanced)."""
+        if self.state_json is None:
+            self.state_json = json.dumps(self._optimizer.state_dict())
+        return self.state_json
+
+    def take(self, advanced: Advanced) -> None:
+        """What the run's last task did (``advanced.optimizer`` None: the optimiser stayed in the
+        worker, and ``state_json`` is its state)."""
+        self._optimizer, self.state_json = advanced.optimizer, advanced.state_json
+        self._stopped = advanced.stopped
+        self.generation += advanced.generations
+        if advanced.best_peaks is not None:
+            self.best_peaks = advanced.best_peaks
 
 
 def run_seed(base_seed: int, run_index: int) -> int:
@@ -166,11 +195,9 @@ class Study:
                            "unbalanced_peaks": self.unbalanced_peaks, "annotations": self.annotations})
         runs = []
         for r in self.runs:
-            if r.state_json is None:
-                r.state_json = json.dumps(r.optimizer.state_dict())
             identity = json.dumps({"crossover": r.crossover, "mutation": r.mutation, "run": r.run, "seed": r.seed,
                                    "generation": r.generation, "failures": r.failures, "best_peaks": r.best_peaks})
-            runs.append(f'{identity[:-1]}, "optimizer": {r.state_json}}}')
+            runs.append(f'{identity[:-1]}, "optimizer": {r.state()}}}')
         atomic_write_text(self.checkpoint_path, f'{head[:-1]}, "runs": [{", ".join(runs)}]}}')
         atomic_write_text(self.out / "results.json", dumps(self.results()) + "\n")
 
@@ -236,13 +263,10 @@ class Study:
         """Take in one generation of the ``active`` runs (what ``backend.advance`` returned)."""
         evaluations = 0
         for run, generation in zip(active, advanced, strict=True):
-            run.optimizer, run.state_json = generation.optimizer, generation.state_json
+            run.take(generation)
             run.failures.extend({"design": self.config.design.record(f["design"]), "message": f["message"]}
                                 for f in generation.failures)
-            run.generation += 1
             evaluations += generation.evaluations
-            if generation.best_peaks is not None:
-                run.best_peaks = generation.best_peaks
         return evaluations
 
     @property
@@ -363,7 +387,9 @@ def run_study(study: Study, backend: Backend, progress: Callable[[Study, int], N
     if CHECKPOINT_INTERVAL_S has passed since its last save (and always once the runs are done).
     """
     study.out.mkdir(parents=True, exist_ok=True)
-    if backend.stream_groups and len(study.active_runs()) >= backend.workers:
+    if getattr(backend, "resident", False) and len(study.active_runs()) >= backend.workers:
+        _run_resident(study, backend, progress)
+    elif backend.stream_groups and len(study.active_runs()) >= backend.workers:
         _run_streaming(study, backend, progress)
     else:
         _run_in_generations(study, backend, progress)
@@ -413,6 +439,40 @@ def _run_streaming(study: Study, backend: Backend, progress) -> None:
         launch(members)
         if not in_flight or study.completed_round() > reached:
             # saved only at a completed round (every unfinished run one generation further)
+            checkpoint.round(study)
+            reached = study.completed_round()
+            if progress is not None:
+                progress(study, evaluations)
+            evaluations = 0
+
+
+def _run_resident(study: Study, backend: Backend, progress) -> None:
+    """Each worker owns a fixed set of the runs for the whole study and keeps their optimisers
+    between tasks: a task is "advance these runs, round by round, for about
+    CHECKPOINT_INTERVAL_S" and brings back only their states as JSON, their failures and counts
+    (an optimiser is rebuilt from its state only where the worker does not hold it as it was
+    last returned: the first task, or a replaced worker). The set goes back to its worker the
+    moment it returns; the study is saved at completed rounds, as when streaming groups."""
+    runs = study.runs
+    token = uuid.uuid4().hex  # the workers keep runs of this study only
+    in_flight: dict = {}
+
+    def launch(members: list[int]) -> None:
+        members = [i for i in members if not runs[i].done]
+        if members:
+            in_flight[backend.submit_resident(token, [(i, runs[i].state()) for i in members],
+                                              CHECKPOINT_INTERVAL_S)] = members
+
+    for members in split_evenly([i for i, r in enumerate(runs) if not r.done], backend.workers):
+        launch(members)
+    reached, evaluations = study.completed_round(), 0
+    checkpoint = _Cadence()
+    while in_flight:
+        pending = backend.next_completed(in_flight)
+        members = in_flight.pop(pending)
+        evaluations += study.apply([runs[i] for i in members], pending.result())
+        launch(members)  # before the checkpoint: the worker computes while this process writes
+        if not in_flight or study.completed_round() > reached:
             checkpoint.round(study)
             reached = study.completed_round()
             if progress is not None:

@@ -39,9 +39,13 @@ def random_designs(n, seed=0):
     return np.column_stack([rng.uniform(0, 1, (n, 4)), rng.uniform(0, 360, (n, 4))])
 
 
-def test_two_workers_give_the_results_of_one(fmu_path, reference_results, tmp_path):
+@pytest.mark.parametrize("workers", ["2", "3"])
+def test_a_study_gives_the_results_of_one_process_with_any_number_of_workers(fmu_path, reference_results, tmp_path,
+                                                                            workers):
+    """The runs stay in their workers (three workers: sets of 2, 1 and 1 of the 4 runs); the
+    results are the bytes of one process, and so is the final checkpoint."""
     assert all(r["polish"]["evaluations"] == 48 for r in json.loads(reference_results)["runs"])
-    assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT, "--workers", "2"]) == 0
+    assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT, "--workers", workers]) == 0
     assert (tmp_path / "results.json").read_bytes() == reference_results
 
 
@@ -167,7 +171,50 @@ def test_a_worker_killed_mid_batch_is_replaced_and_its_candidates_evaluated_agai
     assert not result.failed
 
 
-def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_space, reference_results, tmp_path):
+def test_a_worker_keeps_its_runs_between_tasks_and_rebuilds_only_what_it_does_not_hold(fmu_path, design_space):
+    """The resident protocol in this process: the second task reuses the optimisers the first
+    left (nothing rebuilt), a state the worker does not hold is rebuilt, and either way the runs
+    end in the states of the plain generation loop (advance_runs on optimisers held here)."""
+    from optimize.aca import ACAOptions, AntColonyOptimizer
+    from optimize.execution import local
+    from optimize.execution.generation import advance_runs
+
+    def fresh(seed):
+        return AntColonyOptimizer(design_space.lower, design_space.upper, design_space.periodic,
+                                  options=ACAOptions(iterations=3), seed=seed)
+
+    evaluator = local.design_evaluator(EvaluationSettings(str(fmu_path), HORIZON))
+    saved = dict(local._WORKER)
+    try:
+        local._WORKER.clear()
+        local._WORKER["evaluator"] = evaluator
+        runs = [(0, json.dumps(fresh(0).state_dict())), (1, json.dumps(fresh(1).state_dict()))]
+        first, rebuilt = local._worker_resident("study", runs, 0.0)  # no time: one round
+        assert rebuilt == 2 and [a.generations for a in first] == [1, 1] and first[0].optimizer is None
+        second, rebuilt = local._worker_resident("study", [(k, a.state_json) for k, a in zip((0, 1), first)], 0.0)
+        assert rebuilt == 0 and [a.generations for a in second] == [1, 1]
+        # run 1 as another worker left it: a state this worker does not hold is rebuilt
+        third, rebuilt = local._worker_resident("study", [(0, second[0].state_json), (1, first[1].state_json)], 60.0)
+        assert rebuilt == 1 and all(a.stopped for a in third)
+        assert [a.generations for a in third] == [2, 3] and local._WORKER["runs"] == {}  # 4 generations: init + 3
+        plain = [fresh(0), fresh(1)]
+        expected = advance_runs(plain, evaluator.evaluate, evaluator.describe, generations=10)
+        assert [a.generations for a in expected] == [4, 4]
+        assert [a.state_json for a in third] == [a.state_json for a in expected]
+        assert [a.best_peaks for a in third] == [a.best_peaks for a in expected]
+        assert sum(a.evaluations for a in (first[0], second[0], third[0])) == expected[0].evaluations
+    finally:
+        local._WORKER.clear()
+        local._WORKER.update(saved)
+        evaluator.close()
+
+
+def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_space, reference_results, tmp_path,
+                                                               monkeypatch):
+    import optimize.study
+
+    # one round per task, so that the study makes many tasks and a worker dies holding runs
+    monkeypatch.setattr(optimize.study, "CHECKPOINT_INTERVAL_S", 0.0)
     results = json.loads(reference_results)
     config = results["settings"]
     speeds, horizons = tuple(config["speeds_rad_s"]), tuple(config["horizons_s"])
@@ -179,9 +226,11 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
                                   horizons=horizons)
     with LocalEvaluator(settings, workers=2) as evaluator:
         class KillingBackend:
-            """The evaluator as the study drives it (groups of runs streamed to the workers),
-            with one worker killed while the sixth group is in flight."""
+            """The evaluator as the study drives it (each worker's runs kept in it, task after
+            task), with one worker killed while the sixth task is in flight: the runs it held
+            are rebuilt from the states the task carries."""
             workers, overlaps, stream_groups = evaluator.workers, evaluator.overlaps, evaluator.stream_groups
+            resident = evaluator.resident
             next_completed = staticmethod(evaluator.next_completed)
             submitted = 0
 
@@ -191,17 +240,19 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
             def submit(self, optimizers):
                 return evaluator.submit(optimizers)
 
-            def submit_group(self, optimizers):
+            def submit_resident(self, token, runs, budget_s):
                 self.submitted += 1
-                pending = evaluator.submit_group(optimizers)
+                pending = evaluator.submit_resident(token, runs, budget_s)
                 if self.submitted == 6:
                     os.kill(evaluator.worker_pids()[1], signal.SIGKILL)
                 return pending
 
         unbalanced = results["unbalanced"]
         peaks = {name: peak["per_speed"] for name, peak in unbalanced["peak_outputs"].items()}
-        study = run_study(Study(study_config, tmp_path, unbalanced[config["objective"]], peaks), KillingBackend())
-        assert evaluator.pool_rebuilds >= 1
+        backend = KillingBackend()
+        study = run_study(Study(study_config, tmp_path, unbalanced[config["objective"]], peaks), backend)
+        assert evaluator.pool_rebuilds >= 1 and backend.submitted > 6
+        assert evaluator.resident_rebuilds > len(study.runs)  # the dead worker's runs were rebuilt
         # what the finishing phase adds at the end (optimize.workflow)
         study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
         study.annotations["order_analysis"] = order_analyses(fmu_path, study.config, study.results())

@@ -67,6 +67,7 @@ class Backend(Protocol):
     workers: int         # evaluations that run at the same time
     overlaps: bool       # submitted work runs elsewhere: the caller can write its checkpoint meanwhile
     stream_groups: int   # groups of runs to keep in flight, each resubmitted when it returns (0: all together)
+    resident: bool       # workers keep the optimisers of the runs they advance (submit_resident)
 
     def evaluate(self, designs: np.ndarray) -> BatchResult:
         """The objective of each design (k, 8), worst case over the speeds."""
@@ -83,16 +84,23 @@ class Backend(Protocol):
     def submit_group(self, optimizers: Sequence) -> Future:
         """One generation of a group of optimisers as one unit of work (stream_groups > 0)."""
 
+    def submit_resident(self, token: str, runs: Sequence[tuple[Any, str]], budget_s: float) -> Future:
+        """Advance runs given as (key, state JSON) round by round for about ``budget_s`` in one
+        worker that keeps their optimisers (resident); a Future of their Advanced, without the
+        optimisers."""
+
     def next_completed(self, in_flight: Mapping[Future, Any]) -> Future:
         """The first of the in-flight groups (keys of ``in_flight``) to finish."""
 
     def close(self) -> None: ...
 
 
-def run_task(evaluator, task: str, chunk):
-    """``task`` on one chunk, where the work runs, with ``evaluator`` (a DesignEvaluator)."""
+def run_task(evaluator, task: str, chunk, serialise: bool = True):
+    """``task`` on one chunk, where the work runs, with ``evaluator`` (a DesignEvaluator);
+    ``serialise``: the advanced runs' states as JSON (not when the runs advance in the study's
+    own process, which serialises a state only for a checkpoint)."""
     if task == ADVANCE:
-        return advance_runs(chunk, evaluator.evaluate, evaluator.describe)
+        return advance_runs(chunk, evaluator.evaluate, evaluator.describe, serialise=serialise)
     designs, point_index = chunk
     return getattr(evaluator, task)(designs, point_index)
 
@@ -111,6 +119,7 @@ class MapBackend:
     workers: int = 1
     overlaps = False
     stream_groups = 0
+    resident = False
     points: int = 1
     peak_names: Sequence[str] = ()
 
@@ -158,12 +167,15 @@ class MapBackend:
             # fewer runs than workers: ask and tell here when asked for (the optimisers must not
             # advance before the caller has taken in the previous generation), and spread the
             # runs' (design, speed) evaluations instead, so that every worker has work
-            return Future(lambda: advance_runs(optimizers, self.evaluate, self.describe))
+            return Future(lambda: advance_runs(optimizers, self.evaluate, self.describe, serialise=False))
         return self._map(ADVANCE, split_evenly(optimizers, self.parts)).then(_flatten)
 
     def submit_group(self, optimizers: Sequence) -> Future:
         """One generation of these optimisers as a single task."""
         return self._map(ADVANCE, [list(optimizers)]).then(_flatten)
+
+    def submit_resident(self, token: str, runs: Sequence[tuple[Any, str]], budget_s: float) -> Future:
+        raise NotImplementedError(f"{type(self).__name__} keeps no runs in its workers")
 
     @staticmethod
     def next_completed(in_flight: Mapping[Future, Any]) -> Future:
@@ -204,4 +216,4 @@ class SerialBackend(MapBackend):
     def _map(self, task: str, chunks: list) -> Future:
         if task != ADVANCE:  # evaluate and describe are the given functions, never mapped
             raise NotImplementedError(task)
-        return Future.done([advance_runs(chunk, self.evaluate, self._describe) for chunk in chunks])
+        return Future.done([advance_runs(chunk, self.evaluate, self._describe, serialise=False) for chunk in chunks])

@@ -3,6 +3,7 @@ a worker process, a Dask worker). The backends call it; it knows nothing of them
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -18,33 +19,53 @@ Describe = Callable[[np.ndarray], list]
 
 
 class Advanced(NamedTuple):
-    """What one generation of one run gives back to the study."""
+    """What one or more generations of one run give back to the study."""
 
-    optimizer: AntColonyOptimizer
+    optimizer: AntColonyOptimizer | None  # the advanced optimiser; None when it stays where it advanced
     failures: list             # [{"design": [8 values], "message": the FMU's words}]
     evaluations: int
-    state_json: str            # the optimiser's new state, serialised where the run advanced
+    state_json: str | None     # the optimiser's new state, serialised where the run advanced (None: not asked for)
     best_peaks: Any            # every peak output of the final best design, once the run stops; else None
+    generations: int = 1       # generations (ask, evaluate, tell) done
+    stopped: bool = False      # the run has stopped
 
 
-def advance_runs(optimizers, evaluate: Evaluate, describe: Describe | None = None) -> list[Advanced]:
-    """One ask -> evaluate -> tell of each optimiser. The new state comes back as JSON, made
-    here (in parallel on the workers), so that checkpointing costs the study little; for an
-    optimiser that finished with this generation, every peak output of its best design
-    (``describe``; one more evaluation per speed, not counted in the run's evaluations)."""
-    out = []
-    for optimizer in optimizers:
-        designs = optimizer.ask()
-        result = evaluate(designs)
-        optimizer.tell(designs, result.values)
-        failures = [{"design": [float(v) for v in designs[i]], "message": message}
-                    for i, message in enumerate(result.errors) if message is not None]
-        best_peaks = None
-        if describe is not None and optimizer.stop():
-            peaks, message = describe(optimizer.result().x[None, :])[0]
-            best_peaks = peaks if message is None else {"error": message}
-        out.append(Advanced(optimizer, failures, len(designs), json.dumps(optimizer.state_dict()), best_peaks))
-    return out
+def advance_runs(optimizers, evaluate: Evaluate, describe: Describe | None = None, *, generations: int = 1,
+                 budget_s: float | None = None, serialise: bool = True) -> list[Advanced]:
+    """Ask -> evaluate -> tell of each optimiser, ``generations`` times (fewer for a run that
+    stops), round by round: every run one generation, then the next. With ``budget_s``, no new
+    round starts once that much time has passed (at least one is done): how far the runs get
+    depends on the clock, their results never do. The new states come back as JSON made here
+    (``serialise``; in parallel on the workers), so that checkpointing costs the study little; for
+    an optimiser that finished, every peak output of its best design (``describe``; one more
+    evaluation per speed, not counted in the run's evaluations)."""
+    optimizers = list(optimizers)
+    failures: list[list] = [[] for _ in optimizers]
+    evaluations, done = [0] * len(optimizers), [0] * len(optimizers)
+    best_peaks: list = [None] * len(optimizers)
+    start = time.monotonic() if budget_s is not None else 0.0
+    for _ in range(generations):
+        advanced = False
+        for k, optimizer in enumerate(optimizers):
+            if optimizer.stop():
+                continue
+            designs = optimizer.ask()
+            result = evaluate(designs)
+            optimizer.tell(designs, result.values)
+            failures[k].extend({"design": [float(v) for v in designs[i]], "message": message}
+                               for i, message in enumerate(result.errors) if message is not None)
+            evaluations[k] += len(designs)
+            done[k] += 1
+            advanced = True
+            if describe is not None and optimizer.stop():
+                peaks, message = describe(optimizer.result().x[None, :])[0]
+                best_peaks[k] = peaks if message is None else {"error": message}
+        if not advanced or (budget_s is not None and time.monotonic() - start >= budget_s):
+            break
+    return [Advanced(optimizer, failures[k], evaluations[k],
+                     json.dumps(optimizer.state_dict()) if serialise else None, best_peaks[k], done[k],
+                     bool(optimizer.stop()))
+            for k, optimizer in enumerate(optimizers)]
 
 
 def split_evenly(items: list, parts: int) -> list[list]:

@@ -17,9 +17,11 @@ A failed candidate is returned as NaN with the FMU's message beside it; it is ne
 from __future__ import annotations
 
 import dataclasses
+import json
 import multiprocessing
 import os
 import signal
+import sys
 import time
 from collections.abc import Mapping
 from concurrent.futures import ProcessPoolExecutor
@@ -31,11 +33,13 @@ import fmpy
 from threadpoolctl import threadpool_limits
 
 from .. import interrupts
+from ..aca import AntColonyOptimizer
 from ..aca.constraints import Constraint
 from ..fmu.description import DEFAULT_OBJECTIVE, DesignSpace, ModelInterface
 from ..fmu.driver import FMUDriver
 from ..io import extraction_directory, remove_extraction
 from .backend import Future, MapBackend, run_task
+from .generation import advance_runs
 from .objective import DesignEvaluator, OperatingPoint, operating_points
 from .orphans import exit_with_parent
 
@@ -97,6 +101,35 @@ def _worker_start(settings: EvaluationSettings) -> None:
 
 def _worker_task(task: str, chunk):
     return run_task(_WORKER["evaluator"], task, chunk)
+
+
+def _worker_resident(token: str, runs: list[tuple], budget_s: float) -> tuple[list, int]:
+    """Advance ``runs`` ((key, state JSON) pairs) for about ``budget_s`` (see advance_runs) with
+    the optimisers this worker keeps between tasks: one is rebuilt from its state only if this
+    worker does not hold it in exactly that state (its first task, a run another worker advanced,
+    a worker that replaced a dead one), so the results never depend on which worker a task
+    reached. Returns the runs' Advanced without the optimisers, and how many were rebuilt."""
+    held = _WORKER.setdefault("runs", {})
+    if _WORKER.get("token") != token:  # another study: its runs are no longer wanted
+        held.clear()
+        _WORKER["token"] = token
+    optimizers, rebuilt = [], 0
+    for key, state in runs:
+        kept = held.get(key)
+        if kept is not None and kept[0] == state:
+            optimizers.append(kept[1])
+        else:
+            optimizers.append(AntColonyOptimizer.from_state_dict(json.loads(state)))
+            rebuilt += 1
+    evaluator = _WORKER["evaluator"]
+    advanced = advance_runs(optimizers, evaluator.evaluate, evaluator.describe, generations=sys.maxsize,
+                            budget_s=budget_s)
+    for (key, _), optimizer, result in zip(runs, optimizers, advanced):
+        if result.stopped:
+            held.pop(key, None)
+        else:
+            held[key] = (result.state_json, optimizer)
+    return [result._replace(optimizer=None) for result in advanced], rebuilt
 
 
 def _worker_pid(hold: float) -> int:
@@ -225,10 +258,7 @@ class InProcessBackend(_LocalBackend):
 
     def _map(self, task: str, chunks: list) -> Future:
         """Done here and now (as the generations of a study without workers are)."""
-        results = []
-        for chunk in chunks:
-            results.append(run_task(self._evaluator, task, chunk))
-        return Future.done(results)
+        return Future.done([run_task(self._evaluator, task, chunk, serialise=False) for chunk in chunks])
 
     def close(self) -> None:
         if self._evaluator is not None:
@@ -248,10 +278,12 @@ class ProcessPoolBackend(_LocalBackend):
     """``workers`` processes, each holding one FMU driver for its life."""
 
     overlaps = True  # generations run in the workers: the caller can work meanwhile
+    resident = True  # the study's runs stay in the workers (submit_resident)
 
     def __init__(self, settings: EvaluationSettings, workers: int):
         super().__init__(settings, workers)
         self._pool = WorkerPool(workers, self.settings)
+        self.resident_rebuilds = 0  # optimisers rebuilt from their states in a worker (submit_resident)
 
     @property
     def stream_groups(self) -> int:
@@ -270,6 +302,19 @@ class ProcessPoolBackend(_LocalBackend):
     def _map(self, task: str, chunks: list) -> Future:
         pending = PoolTasks(self._pool, _worker_task, [(task, chunk) for chunk in chunks])
         return Future(pending.result, lambda: pending.futures.values())
+
+    def submit_resident(self, token: str, runs, budget_s: float) -> Future:
+        """The runs ((key, state JSON) pairs) advanced for about ``budget_s`` in one worker, which
+        keeps their optimisers for the next task (see _worker_resident); their states always
+        travel along, so a task that reaches another worker, or a replacement for a dead one,
+        rebuilds them and gives the same results."""
+        pending = PoolTasks(self._pool, _worker_resident, [(token, list(runs), budget_s)])
+        return Future(pending.result, lambda: pending.futures.values(), self._resident_result)
+
+    def _resident_result(self, results: list):
+        advanced, rebuilt = results[0]
+        self.resident_rebuilds += rebuilt
+        return advanced
 
     def close(self, wait: bool = True) -> None:
         self._pool.shutdown(wait)
