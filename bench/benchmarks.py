@@ -14,7 +14,7 @@ Sections:
           target <= 1.5x; a new speed: <= 1.3x)
   c       the steady-state one-cycle objective against a from-rest run long enough for its
           peak to agree within 0.5 %
-  d       study throughput with 2 workers against 1 (target >= 1.7x)
+  d       study throughput with 2 workers against 1 (target >= 1.8x)
   e       cost of one evaluation against horizon (from rest) and against solver_step
   f       throughput of a 5-speed study (worst case over 5 speeds) with 2 workers against 1
   g       importing the physics and instantiating the FMU in a fresh process, and one new
@@ -260,11 +260,19 @@ def section_c(args, out):
     return {"cycles": cycles, "agreement": agreement, "steady": t_steady, "transient": t_transient}
 
 
-def section_d(args, out, fmu: Path):
-    """Study throughput, 2 workers against 1: the two set-ups alternate, repeat after repeat, and
-    the figure is the median of the per-repeat ratios (the machine's load drifts)."""
+def load_average() -> str:
+    return "load average " + ", ".join(f"{v:.1f}" for v in os.getloadavg())
 
-    from optimize.execution.local import EvaluationSettings, LocalEvaluator
+
+def section_d(args, out, fmu: Path):
+    """Study throughput, 2 workers against 1, measured the same way: a pool of one worker process
+    and a pool of two (the runs kept in their workers, task after task), and this process alone
+    (``--workers 1``, no pickling at all). The three set-ups alternate, repeat after repeat, and
+    each figure is the median of the per-repeat ratios (the machine's load drifts). The machine
+    is shared: with both cores busy elsewhere a second worker has no core, so the load average is
+    printed before and after."""
+
+    from optimize.execution.local import EvaluationSettings, LocalEvaluator, ProcessPoolBackend
     from optimize.fmu.description import ModelInterface
     from optimize.io import file_sha256
     from optimize.study import StudyConfig
@@ -272,20 +280,29 @@ def section_d(args, out, fmu: Path):
     config = StudyConfig(file_sha256(fmu), ModelInterface.read(fmu).design, CYCLE, args.study_iterations, 5, 0,
                          tuple((c, m) for c in (0.6, 0.7, 0.8) for m in (0.03, 0.04, 0.05)))
     settings = EvaluationSettings(str(fmu), CYCLE)
-    with LocalEvaluator(settings, workers=2) as two, LocalEvaluator(settings, workers=1) as one:
-        for evaluator in (one, two):
+    before = load_average()
+    with LocalEvaluator(settings, workers=1) as here, ProcessPoolBackend(settings, 1) as one, \
+            ProcessPoolBackend(settings, 2) as two:
+        for evaluator in (here, one, two):
             evaluator.evaluate(random_designs(8))  # pool up and FMU loaded before timing
-        times, evaluations = time_studies([(1, one, config), (2, two, config)], args.repeats_study, 0.018)
-    assert evaluations[1] == evaluations[2]
+        times, evaluations = time_studies([("here", here, config), (1, one, config), (2, two, config)],
+                                          args.repeats_study, 0.018)
+        rebuilt = two.resident_rebuilds
+    assert evaluations[1] == evaluations[2] == evaluations["here"]
+    n = evaluations[1]
     ratios = [a / b for a, b in zip(times[1], times[2])]
-    t1, t2, n = statistics.median(times[1]), statistics.median(times[2]), evaluations[1]
-    ratio = statistics.median(ratios)
-    out.append(("d", f"study, 1 worker ({n} evaluations, {args.study_iterations} iterations x 45 runs)", fmt(t1),
-                f"{n / t1:.0f} evaluations/s"))
-    out.append(("d", "study, 2 workers", fmt(t2),
-                f"{n / t2:.0f} evaluations/s; median of {len(ratios)} paired ratios {ratio:.2f}x "
-                f"(range {min(ratios):.2f}-{max(ratios):.2f}; target >= 1.7x)"))
-    return {"one": t1, "two": t2, "evaluations": n, "ratio": ratio}
+    against_here = [a / b for a, b in zip(times["here"], times[2])]
+    t_here, t1, t2 = (statistics.median(times[k]) for k in ("here", 1, 2))
+    out.append(("d", f"study in this process, --workers 1 ({n} evaluations, {args.study_iterations} iterations x "
+                     f"45 runs; {before})", fmt(t_here), f"{n / t_here:.0f} evaluations/s"))
+    out.append(("d", "study, a pool of 1 worker process", fmt(t1), f"{n / t1:.0f} evaluations/s"))
+    out.append(("d", f"study, a pool of 2 worker processes ({rebuilt} optimisers rebuilt in a worker over "
+                     f"{len(times[2])} studies of 45 runs; {load_average()})", fmt(t2),
+                f"{n / t2:.0f} evaluations/s; against 1 worker: median of {len(ratios)} paired ratios "
+                f"**{statistics.median(ratios):.2f}x** (range {min(ratios):.2f}-{max(ratios):.2f}); against this "
+                f"process: {statistics.median(against_here):.2f}x (range {min(against_here):.2f}-"
+                f"{max(against_here):.2f}); target >= 1.8x"))
+    return {"here": t_here, "one": t1, "two": t2, "evaluations": n, "ratio": statistics.median(ratios)}
 
 
 def section_e(args, out):

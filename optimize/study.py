@@ -28,7 +28,7 @@ from . import interrupts
 from .aca import ACAOptions, AntColonyOptimizer
 from .checkpoint import CHECKPOINT_SCHEMA, CheckpointError, config_digest, read_checkpoint
 from .execution.backend import Backend
-from .execution.generation import Advanced, split_evenly
+from .execution.generation import Advanced, run_summary, split_evenly
 from .fmu.description import DEFAULT_OBJECTIVE, DesignSpace
 from .io import atomic_write_text, dumps
 
@@ -114,6 +114,7 @@ class Run:
         self.generation = generation    # generations (ask, evaluate, tell) this run has done
         self.best_peaks = best_peaks    # every peak output per speed of the final best design (once done)
         self._stopped = False           # the run has stopped (known without the optimiser while it lives elsewhere)
+        self._summary: dict | None = None  # run_summary, as the worker that holds the optimiser made it
 
     @property
     def optimizer(self) -> AntColonyOptimizer:
@@ -125,6 +126,10 @@ class Run:
     def done(self) -> bool:
         return bool(self._optimizer.stop()) if self._optimizer is not None else self._stopped
 
+    def summary(self) -> dict:
+        """run_summary of the optimiser: made here if it is held here, else as the worker made it."""
+        return run_summary(self._optimizer) if self._optimizer is not None else self._summary
+
     def state(self) -> str:
         """The optimiser's state as JSON (made here only if it was not made where the run advanced)."""
         if self.state_json is None:
@@ -135,7 +140,7 @@ class Run:
         """What the run's last task did (``advanced.optimizer`` None: the optimiser stayed in the
         worker, and ``state_json`` is its state)."""
         self._optimizer, self.state_json = advanced.optimizer, advanced.state_json
-        self._stopped = advanced.stopped
+        self._stopped, self._summary = advanced.stopped, advanced.summary
         self.generation += advanced.generations
         if advanced.best_peaks is not None:
             self.best_peaks = advanced.best_peaks
@@ -280,29 +285,34 @@ class Study:
 
     def evaluations(self) -> int:
         """FMU evaluations of every run so far (each speed of a design counts once per design)."""
-        return sum(r.optimizer.nfev for r in self.runs)
+        return sum(r._optimizer.nfev if r._optimizer is not None else r._summary["nfev"] for r in self.runs)
 
     def best_value(self) -> float:
-        values = [r.optimizer.result().fun for r in self.runs if r.optimizer.initialized]
+        values = [summary["fun"] for summary in (r.summary() for r in self.runs) if summary["initialized"]]
         return min(values) if values else math.nan
+
+    @property
+    def polishing(self) -> bool:
+        """Some run has done its iterations and polishes its best design."""
+        return any(r.summary()["polishing"] for r in self.runs)
 
     # -- results -------------------------------------------------------------------------------
     def results(self) -> dict:
         objective, speeds = self.config.objective, list(self.config.speeds)
         runs = []
         for r in self.runs:
+            summary = r.summary()
             record = {"crossover": r.crossover, "mutation": r.mutation, "run": r.run, "seed": r.seed,
                       "complete": r.done, "best": None, "history": [], "polish": None,
-                      "evaluations": r.optimizer.nfev, "failed_evaluations": r.failures,
-                      "stop_reasons": r.optimizer.stop()}
-            if r.optimizer.initialized:
-                res = r.optimizer.result()
-                record["best"] = {**self.config.design.record(res.x), objective: float(res.fun),
+                      "evaluations": summary["nfev"], "failed_evaluations": r.failures,
+                      "stop_reasons": summary["stop_reasons"]}
+            if summary["initialized"]:
+                record["best"] = {**self.config.design.record(summary["x"]), objective: summary["fun"],
                                   **peak_summary(r.best_peaks, objective, speeds)}
-                record["history"] = [float(v) for v in res.history]  # the ACA's, one value per iteration
-                if "polish_history" in res:
-                    record["polish"] = {"evaluations": int(res.polish_nfev), "aca_best": float(res.history[-1]),
-                                        "history": [float(v) for v in res.polish_history]}
+                record["history"] = list(summary["history"])  # the ACA's, one value per iteration
+                if "polish" in summary:
+                    polish = summary["polish"]
+                    record["polish"] = {**polish, "history": list(polish["history"])}
             runs.append(record)
         combinations = summarise(runs, self.config.grid, objective)
         best = min(combinations, key=lambda c: (c["mean"], c["median"])) if all(

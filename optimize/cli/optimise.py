@@ -100,7 +100,7 @@ class Progress:
         if self.bar is not None:
             self.bar.n = min(self.bar.total, max(0, study.completed_round() - 1))
             best = report.quantity(study.config.objective, study.best_value(), study.config.units)
-            polishing = " (polishing)" if any(r.optimizer.polishing for r in study.runs) else ""
+            polishing = " (polishing)" if study.polishing else ""
             self.bar.set_postfix_str(f"best {best}, {study.evaluations()} evaluations{polishing}")
 
     def close(self) -> None:

@@ -28,6 +28,7 @@ class Advanced(NamedTuple):
     best_peaks: Any            # every peak output of the final best design, once the run stops; else None
     generations: int = 1       # generations (ask, evaluate, tell) done
     stopped: bool = False      # the run has stopped
+    summary: dict | None = None  # run_summary of the optimiser, when it stays where it advanced
 
 
 def advance_runs(optimizers, evaluate: Evaluate, describe: Describe | None = None, *, generations: int = 1,
@@ -66,6 +67,23 @@ def advance_runs(optimizers, evaluate: Evaluate, describe: Describe | None = Non
                      json.dumps(optimizer.state_dict()) if serialise else None, best_peaks[k], done[k],
                      bool(optimizer.stop()))
             for k, optimizer in enumerate(optimizers)]
+
+
+def run_summary(optimizer: AntColonyOptimizer) -> dict:
+    """What a study reports of a run's optimiser (results.json, the progress line), made where
+    the optimiser is, so that a study whose optimisers live in worker processes never rebuilds
+    them: evaluations, stop reasons, and once initialised the best design, its value, the
+    per-iteration history and the polish."""
+    summary = {"nfev": optimizer.nfev, "stop_reasons": optimizer.stop(), "initialized": optimizer.initialized,
+               "polishing": optimizer.polishing}
+    if optimizer.initialized:
+        result = optimizer.result()
+        summary.update(x=[float(v) for v in result.x], fun=float(result.fun),
+                       history=[float(v) for v in result.history])
+        if "polish_history" in result:
+            summary["polish"] = {"evaluations": int(result.polish_nfev), "aca_best": float(result.history[-1]),
+                                 "history": [float(v) for v in result.polish_history]}
+    return summary
 
 
 def split_evenly(items: list, parts: int) -> list[list]:

@@ -39,7 +39,7 @@ from ..fmu.description import DEFAULT_OBJECTIVE, DesignSpace, ModelInterface
 from ..fmu.driver import FMUDriver
 from ..io import extraction_directory, remove_extraction
 from .backend import Future, MapBackend, run_task
-from .generation import advance_runs
+from .generation import advance_runs, run_summary
 from .objective import DesignEvaluator, OperatingPoint, operating_points
 from .orphans import exit_with_parent
 
@@ -129,7 +129,8 @@ def _worker_resident(token: str, runs: list[tuple], budget_s: float) -> tuple[li
             held.pop(key, None)
         else:
             held[key] = (result.state_json, optimizer)
-    return [result._replace(optimizer=None) for result in advanced], rebuilt
+    return [result._replace(optimizer=None, summary=run_summary(optimizer))
+            for optimizer, result in zip(optimizers, advanced)], rebuilt
 
 
 def _worker_pid(hold: float) -> int:
