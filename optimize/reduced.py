@@ -752,3 +752,21 @@ def solve_reference(problem: ReducedProblem, starts: int = 50, seed: int = 0, gr
                      np.array([to_s @ s.w for s in solves]), grid_result, unbalanced,
                      time.perf_counter() - started, problem.objective, problem.speeds,
                      problem.peak_per_speed(s_star), problem.peak_per_speed(np.zeros(n_s)), problem.groups)
+
+
+def certified_reference(fixed: Mapping[str, Any], horizons: Sequence[float], objective: str,
+                        speeds: Sequence[float] | None, names: Sequence[str], starts: int):
+    """The certified optimum of a study's settings (``fixed`` without the speed, the horizon of
+    each speed, the objective, the speeds or None, the design variables' names): the Reference
+    of solve_reference under one BLAS thread (the same bits in any process), or the note (a str)
+    saying why it cannot be computed."""
+    from threadpoolctl import threadpool_limits
+
+    try:
+        with threadpool_limits(limits=1, user_api="blas"):
+            problem = reduced_problem(dict(fixed), list(horizons), objective=objective, speeds=speeds,
+                                      groups=groups_of(names))
+            return solve_reference(problem, starts=starts, grid=False)
+    except (ValueError, RuntimeError) as error:
+        return f"not computed: {error}"
+

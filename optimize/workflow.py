@@ -22,10 +22,9 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from threadpoolctl import threadpool_limits
-
 from . import orders, report
 from .aca.constraints import Constraint, constraint_record, parse_constraints
+from .certificate import SolvedAside
 from .designs import EVALUATION_SETTINGS, paper_design
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .execution.objective import operating_points
@@ -124,24 +123,33 @@ def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str 
 
 
 # -- the finishing phase ---------------------------------------------------------------------------
-def certified_optimum(study: Study, evaluator) -> dict:
+def certified_arguments(config: StudyConfig) -> tuple:
+    """The arguments of optimize.reduced.certified_reference for these settings (plain values:
+    they travel to the process that solves it beside the study)."""
+    return ({k: v for k, v in config.fixed.items() if k != SPEED_INPUT}, list(config.horizons_s), config.objective,
+            list(config.speeds) or None, tuple(config.design.names), REFERENCE_STARTS)
+
+
+def solve_certified(config: StudyConfig):
+    """The in-process part of the certified optimum (optimize.reduced) of these settings: its
+    Reference, or the note (a str) saying why it cannot be computed. It depends on the settings
+    alone, not on the runs, so a study solves it beside them (optimize.certificate)."""
+    from .reduced import certified_reference
+
+    return certified_reference(*certified_arguments(config))
+
+
+def certified_optimum(study: Study, evaluator, solved=None) -> dict:
     """The certified global optimum of the study's objective (optimize.reduced), checked against
     the FMU: its design, evaluated by the FMU, must give D*. An FMU that is not this
-    installation's model gives a record saying so instead."""
-    from .reduced import groups_of, reduced_problem, solve_reference
-
+    installation's model gives a record saying so instead. ``solved``: solve_certified of the
+    study's settings if it was computed already (None: computed here)."""
     config = study.config
     if config.constraints:
         return {"value": None, "note": "not computed: the certificate covers balancer designs without constraints"}
-    try:
-        # one BLAS thread whatever the backend, so that D* is the same bits with any --workers
-        with threadpool_limits(limits=1, user_api="blas"):
-            problem = reduced_problem({k: v for k, v in config.fixed.items() if k != SPEED_INPUT},
-                                      list(config.horizons_s), objective=config.objective,
-                                      speeds=list(config.speeds) or None, groups=groups_of(config.design.names))
-            reference = solve_reference(problem, starts=REFERENCE_STARTS, grid=False)
-    except (ValueError, RuntimeError) as error:
-        return {"value": None, "note": f"not computed: {error}"}
+    reference = solve_certified(config) if solved is None else solved
+    if isinstance(reference, str):
+        return {"value": None, "note": reference}
     fmu_value = float(evaluator.evaluate(reference.design[None, :]).values[0])
     if not abs(fmu_value - reference.value) <= 1e-9 * reference.value:
         return {"value": None, "note": f"the FMU gives {fmu_value!r} for the in-process model's optimal design, "
@@ -233,6 +241,19 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
                                   speeds=config.speeds, horizons=config.horizons, interface=interface,
                                   constraints=tuple(Constraint.parse(text) for text in config.constraints),
                                   design=None if declared else config.design)
+    # the certified optimum depends on the settings alone: solved beside the runs
+    solving = SolvedAside(certified_arguments(config)) if not config.constraints and (
+        study is None or "certified_optimum" not in study.annotations) else None
+    try:
+        results, wall = _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started,
+                                 solving)
+    finally:
+        if solving is not None:
+            solving.close()
+    return results, wall
+
+
+def _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started, solving):
     with open_backend(settings, workers, scheduler) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
@@ -247,7 +268,8 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
                 if display is not None:
                     display.close()
         if "certified_optimum" not in study.annotations:
-            study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
+            study.annotations["certified_optimum"] = certified_optimum(
+                study, evaluator, solving.result() if solving is not None else None)
             study.save()
     if config.constraints and "constraints" not in study.annotations:
         best = config.design.from_record(report.chosen_run(study.results())["best"])
