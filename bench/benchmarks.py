@@ -20,7 +20,7 @@ Sections:
   g       importing the physics and instantiating the FMU in a fresh process, and one new
           design in-process and through the FMU, against the same from a baseline revision
           (--baseline, default main) built in the same run
-  study   the default study's wall time (engine-mount study), fresh process
+  study   the default study's wall time (engine-mount study), fresh process, 1 and 2 workers
 
 This machine is shared and noisy: every time is the median of several repeats, and each
 section's ratio is taken between numbers measured side by side.
@@ -521,21 +521,34 @@ def section_g(args, out, fmu: Path):
 
 def section_study(args, out, fmu: Path):
     """The default study (``engine-mount study --fmu FMU --out DIR``: the ACA runs, the certified
-    optimum and the order analysis), wall time of the command in a fresh process, median of repeats."""
+    optimum and the order analysis, the figures), wall time of the command in a fresh process,
+    with ``--workers 1`` (the default) and ``--workers 2`` alternating, median of repeats; the
+    two must write the same results.json. The load average is printed before and after."""
+    import hashlib
     import subprocess
     import tempfile
 
     engine_mount = Path(sys.executable).with_name("engine-mount")
-    times = []
+    before = load_average()
+    times: dict[int, list[float]] = {1: [], 2: []}
+    digests = set()
     for _ in range(args.repeats_study):
-        with tempfile.TemporaryDirectory(prefix="engine_mount_study_") as directory:
-            start = time.perf_counter()
-            subprocess.run([str(engine_mount), "study", "--fmu", str(fmu), "--no-progress", "--out",
-                            str(Path(directory) / "study")], check=True, capture_output=True)
-            times.append(time.perf_counter() - start)
-    out.append(("study", "the default study, `engine-mount study --out DIR`, fresh process",
-                fmt(statistics.median(times)), f"range {fmt(min(times))}-{fmt(max(times))} (target <= 5 s)"))
-    return {"study": statistics.median(times)}
+        for workers in times:
+            with tempfile.TemporaryDirectory(prefix="engine_mount_study_") as directory:
+                start = time.perf_counter()
+                subprocess.run([str(engine_mount), "study", "--fmu", str(fmu), "--no-progress", "--workers",
+                                str(workers), "--out", str(Path(directory) / "study")], check=True, capture_output=True)
+                times[workers].append(time.perf_counter() - start)
+                digests.add(hashlib.sha256((Path(directory) / "study" / "results.json").read_bytes()).hexdigest())
+    assert len(digests) == 1, "the study's results depend on the worker count"
+    ratios = [a / b for a, b in zip(times[1], times[2])]
+    for workers, label in ((1, f"the default study, `engine-mount study --out DIR`, fresh process ({before})"),
+                           (2, f"the same with `--workers 2` ({load_average()})")):
+        extra = (f"; --workers 1 / --workers 2: median of paired ratios {statistics.median(ratios):.2f}x"
+                 if workers == 2 else "")
+        out.append(("study", label, fmt(statistics.median(times[workers])),
+                    f"range {fmt(min(times[workers]))}-{fmt(max(times[workers]))} (target <= 5 s){extra}"))
+    return {"study": statistics.median(times[1]), "study_2": statistics.median(times[2])}
 
 
 def main(argv=None) -> int:
