@@ -1,16 +1,16 @@
 """The paper's study: independent ACA runs over a crossover x mutation grid.
 
 Each run's generation — ask, evaluation of its candidates on the FMU, tell — happens wherever
-the run is sent: in this process, in a worker process (runs go to the workers in groups, each
-group resubmitted the moment it returns) or on a Dask cluster (all runs together, generation by
-generation). A run depends only on its seed and the FMU, so where it advanced never changes the
-results.
+the run is sent: in this process, in a worker process (each worker keeps a fixed set of the runs
+for the whole study and advances them task after task, about CHECKPOINT_INTERVAL_S of
+generations per task) or on a Dask cluster (all runs together, generation by generation). A run
+depends only on its seed and the FMU, so where it advanced never changes the results.
 
 The study writes ``checkpoint.json`` (the optimisers' complete states) and ``results.json``
 atomically when every unfinished run has done one more generation and at least
 CHECKPOINT_INTERVAL_S has passed since the last write (and always at the end), so a killed study
-loses at most that much work and ``--resume`` continues it to the same final results as an
-uninterrupted study.
+loses about that much work (twice that with worker processes, whose tasks last about as long)
+and ``--resume`` continues it to the same final results as an uninterrupted study.
 """
 from __future__ import annotations
 
@@ -389,10 +389,11 @@ def summarise(runs: list[dict], grid, objective: str = DEFAULT_OBJECTIVE) -> lis
 def run_study(study: Study, backend: Backend, progress: Callable[[Study, int], None] | None = None) -> Study:
     """Advance ``study`` to completion on ``backend``, saving it as it goes and at the end.
 
-    Runs are independent, so a backend with worker processes (``stream_groups``) gets the runs
-    in groups, each group resubmitted the moment it returns: no worker waits for the slowest
-    group of a generation (unless there are fewer runs than workers: then the runs advance
-    together and the backend splits their evaluations instead). Each time every unfinished run
+    Runs are independent, so a backend whose workers keep runs (``resident``) gives each worker
+    a fixed set of them for the whole study, and one that streams (``stream_groups``) gets the
+    runs in groups, each resubmitted the moment it returns: either way no worker waits for the
+    others (unless there are fewer runs than workers: then the runs advance together and the
+    backend splits their evaluations instead). Each time every unfinished run
     has done one more generation, ``progress(study, evaluations)`` is told and the study is saved
     if CHECKPOINT_INTERVAL_S has passed since its last save (and always once the runs are done).
     """
