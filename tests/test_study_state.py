@@ -123,3 +123,21 @@ def test_a_checkpoint_of_the_wrong_shape_or_with_edited_settings_is_refused_in_o
     assert err.startswith(f"engine-mount study: error: --resume {str(out)!r}: ") and err.count("\n") == 1, err
     assert fragment in err and "Traceback" not in err
     assert digest(out) == before
+
+
+def test_results_json_text_is_optimize_io_dumps_with_or_without_numpy_values():
+    """results.json skips io.dumps' conversion walk when there is nothing to convert; the text
+    is the same either way (numpy floats are floats to json; other numpy values take the walk)."""
+    import numpy as np
+
+    from optimize.io import dumps
+    from optimize.study import _results_text
+
+    plain = {"runs": [{"best": {"x": [0.1, 2.5e-7]}, "history": [1.0, 0.5], "stop_reasons": {"iterations": 3},
+                       "complete": True, "polish": None}], "grid": [(0.6, 0.03)], "value": 1 / 3}
+    with_numpy = {**plain, "value": np.float64(1 / 3), "count": np.int64(7), "flag": np.bool_(True),
+                  "array": np.array([0.25, 1e-300])}
+    for results in (plain, with_numpy):
+        assert _results_text(results) == dumps(results) + "\n"
+    with pytest.raises(ValueError):
+        _results_text({"value": float("nan")})
