@@ -58,7 +58,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
 from fmu_src import parameters as P
 from fmu_src.forces import N_COLUMNS, design_coefficients
@@ -351,6 +350,15 @@ class LocalSolve:
 
 
 RESTARTS = 4  # SLSQP runs per local solve at most (see _continued)
+
+
+def minimize(*arguments, **options):
+    """scipy.optimize.minimize, imported on the first solve: a study reads the design groups of
+    this module (groups_of) in its finishing phase, and scipy.optimize takes about half a second
+    to import (the certified optimum itself is solved in a process of its own)."""
+    from scipy.optimize import minimize as scipy_minimize
+
+    return scipy_minimize(*arguments, **options)
 
 
 def _epigraph_solve(problem: ReducedProblem, w0: np.ndarray, scale: float, block: int = 64) -> LocalSolve:
