@@ -285,3 +285,31 @@ def test_a_dask_worker_killed_mid_batch_is_retried_by_dask(fmu_path, cluster):
         expected = single.evaluate(designs[::89])
     assert np.array_equal(result.values[::89], expected.values)
     assert not result.failed
+
+
+@pytest.mark.parametrize("resume_workers", ["1", "2"])
+def test_a_study_stopped_mid_way_on_two_workers_resumes_to_the_bytes_of_one_process(
+        fmu_path, reference_results, tmp_path, monkeypatch, resume_workers):
+    """Stopped (Ctrl-C) right after its third checkpoint while the workers hold the runs, at
+    wherever each run had got to, and resumed with one or two workers: the results of one
+    uninterrupted process."""
+    import optimize.study
+
+    monkeypatch.setattr(optimize.study, "CHECKPOINT_INTERVAL_S", 0.0)  # a task of one round, a checkpoint each
+    real_save, saves = optimize.study.Study.save, []
+
+    def save_then_stop(study):
+        real_save(study)
+        saves.append(study.generation)
+        if len(saves) == 3 and not study.done:
+            raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(optimize.study.Study, "save", save_then_stop)
+        assert main(["study", "--fmu", str(fmu_path), "--out", str(tmp_path), *SHORT, "--workers", "2"]) == 130
+    checkpoint = json.loads((tmp_path / "checkpoint.json").read_text())
+    assert checkpoint["generation"] > 0 and not checkpoint["finished"]
+    assert json.loads((tmp_path / "results.json").read_text())["status"] == "running"
+    assert main(["study", "--fmu", str(fmu_path), "--resume", str(tmp_path), "--no-progress",
+                 "--workers", resume_workers]) == 0
+    assert (tmp_path / "results.json").read_bytes() == reference_results
