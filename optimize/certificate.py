@@ -7,8 +7,6 @@ nothing heavy: the process imports optimize.reduced (and scipy) itself, this one
 """
 from __future__ import annotations
 
-import os
-
 
 def solve(connection, arguments: tuple) -> None:
     """optimize.reduced.certified_reference(*arguments) sent through ``connection``: the entry
@@ -24,29 +22,25 @@ def solve(connection, arguments: tuple) -> None:
 class SolvedAside:
     """optimize.reduced.certified_reference(*arguments) in a process started like a worker:
     spawned (it inherits no open file, so not the lock on the output directory), SIGINT ignored
-    (the command handles Ctrl-C and stops it), one BLAS thread, and it dies with this process.
+    (the command handles Ctrl-C and stops it), one BLAS thread as this process would limit it, and
+    it dies with this process.
     ``result()`` is its Reference or note, or None if it could not run or failed: the caller then
     solves it itself, so nothing depends on the process but the time."""
 
     def __init__(self, arguments: tuple):
-        from .execution.local import SINGLE_THREAD_ENV, _WorkerContext
+        from .execution.local import _WorkerContext
 
         context = _WorkerContext()
         self._receiver, sender = context.Pipe(duplex=False)
         self._child = context.Process(target=solve, args=(sender, arguments), daemon=True)
-        saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-        os.environ.update(SINGLE_THREAD_ENV)  # inherited before the child's numpy loads
+        # the BLAS threads as in this process (limited to one inside certified_reference): a
+        # process whose OpenBLAS starts with one thread can round D* differently in the last bits
         try:
             self._child.start()
         except OSError:
             self._child = None
         finally:
             sender.close()
-            for key, value in saved.items():
-                if value is None:
-                    os.environ.pop(key, None)
-                else:
-                    os.environ[key] = value
 
     def result(self):
         """The Reference or note, once the process has sent it (None if it could not)."""
