@@ -58,6 +58,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.optimize import minimize
 
 from fmu_src import parameters as P
 from fmu_src.forces import N_COLUMNS, design_coefficients
@@ -350,15 +351,6 @@ class LocalSolve:
 
 
 RESTARTS = 4  # SLSQP runs per local solve at most (see _continued)
-
-
-def minimize(*arguments, **options):
-    """scipy.optimize.minimize, imported on the first solve: a study reads the design groups of
-    this module (groups_of) in its finishing phase, and scipy.optimize takes about half a second
-    to import (the certified optimum itself is solved in a process of its own)."""
-    from scipy.optimize import minimize as scipy_minimize
-
-    return scipy_minimize(*arguments, **options)
 
 
 def _epigraph_solve(problem: ReducedProblem, w0: np.ndarray, scale: float, block: int = 64) -> LocalSolve:
@@ -766,7 +758,7 @@ def certified_reference(fixed: Mapping[str, Any], horizons: Sequence[float], obj
                         speeds: Sequence[float] | None, names: Sequence[str], starts: int):
     """The certified optimum of a study's settings (``fixed`` without the speed, the horizon of
     each speed, the objective, the speeds or None, the design variables' names): the Reference
-    of solve_reference under one BLAS thread (the same bits in any process), or the note (a str)
+    of solve_reference under one BLAS thread, or the note (a str)
     saying why it cannot be computed."""
     from threadpoolctl import threadpool_limits
 
@@ -777,4 +769,3 @@ def certified_reference(fixed: Mapping[str, Any], horizons: Sequence[float], obj
             return solve_reference(problem, starts=starts, grid=False)
     except (ValueError, RuntimeError) as error:
         return f"not computed: {error}"
-

@@ -24,7 +24,6 @@ from pathlib import Path
 
 from . import orders, report
 from .aca.constraints import Constraint, constraint_record, parse_constraints
-from .certificate import SolvedAside
 from .designs import EVALUATION_SETTINGS, paper_design
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .execution.objective import operating_points
@@ -124,16 +123,15 @@ def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str 
 
 # -- the finishing phase ---------------------------------------------------------------------------
 def certified_arguments(config: StudyConfig) -> tuple:
-    """The arguments of optimize.reduced.certified_reference for these settings (plain values:
-    they travel to the process that solves it beside the study)."""
+    """The arguments of optimize.reduced.certified_reference for these settings."""
     return ({k: v for k, v in config.fixed.items() if k != SPEED_INPUT}, list(config.horizons_s), config.objective,
             list(config.speeds) or None, tuple(config.design.names), REFERENCE_STARTS)
 
 
 def solve_certified(config: StudyConfig):
     """The in-process part of the certified optimum (optimize.reduced) of these settings: its
-    Reference, or the note (a str) saying why it cannot be computed. It depends on the settings
-    alone, not on the runs, so a study solves it beside them (optimize.certificate)."""
+    Reference, or the note (a str) saying why it cannot be computed. It is solved in the study's
+    own process: solved in another one, D* can differ in its last bits (docs/performance.md)."""
     from .reduced import certified_reference
 
     return certified_reference(*certified_arguments(config))
@@ -241,19 +239,10 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
                                   speeds=config.speeds, horizons=config.horizons, interface=interface,
                                   constraints=tuple(Constraint.parse(text) for text in config.constraints),
                                   design=None if declared else config.design)
-    # the certified optimum depends on the settings alone: solved beside the runs
-    solving = SolvedAside(certified_arguments(config)) if not config.constraints and (
-        study is None or "certified_optimum" not in study.annotations) else None
-    try:
-        results, wall = _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started,
-                                 solving)
-    finally:
-        if solving is not None:
-            solving.close()
-    return results, wall
+    return _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started)
 
 
-def _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started, solving):
+def _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started):
     with open_backend(settings, workers, scheduler) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
@@ -268,8 +257,7 @@ def _execute(fmu, out, config, study, settings, workers, scheduler, progress, co
                 if display is not None:
                     display.close()
         if "certified_optimum" not in study.annotations:
-            study.annotations["certified_optimum"] = certified_optimum(
-                study, evaluator, solving.result() if solving is not None else None)
+            study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
             study.save()
     if config.constraints and "constraints" not in study.annotations:
         best = config.design.from_record(report.chosen_run(study.results())["best"])

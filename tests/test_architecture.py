@@ -21,7 +21,7 @@ LAYERS = [
                               "optimize.compare", "optimize.sweep", "optimize.orders", "optimize.runup",
                               "optimize.designs", "optimize.reduced", "optimize.doctor", "optimize.parameters",
                               "optimize.campbell", "optimize.html_report",
-                              "optimize.modes", "optimize.certificate")),
+                              "optimize.modes")),
     ("execution", ("optimize.execution",)),
     ("ACA and FMU interface", ("optimize.aca", "optimize.fmu")),
     ("FMU (the slave)", ("fmu_src.EngineMount",)),

@@ -142,24 +142,3 @@ def test_results_json_text_is_optimize_io_dumps_with_or_without_numpy_values():
     with pytest.raises(ValueError):
         _results_text({"value": float("nan")})
 
-
-@pytest.mark.slow
-def test_the_certified_optimum_solved_beside_the_study_is_the_same_bits_as_in_this_process():
-    """optimize.certificate's spawned process gives exactly the Reference this process computes
-    (a study's results must not depend on where D* was solved)."""
-    from optimize.certificate import SolvedAside
-    from optimize.designs import PAPER_DESIGN_NAMES
-    from optimize.fmu.description import cycle_duration
-    from optimize.reduced import certified_reference
-
-    arguments = ({}, [cycle_duration(159.0)], "peak_dynamic_mount_displacement", [159.0], tuple(PAPER_DESIGN_NAMES),
-                 20)
-    aside = SolvedAside(arguments)
-    try:
-        solved = aside.result()
-    finally:
-        aside.close()
-    here = certified_reference(*arguments)
-    assert solved is not None and solved.value > 0
-    assert (solved.value, solved.lower_bound) == (here.value, here.lower_bound)
-    assert solved.design.tobytes() == here.design.tobytes()
