@@ -60,6 +60,16 @@ def peak_names(results: dict) -> list[str]:
     return list(results["unbalanced"].get("peak_outputs") or [results["settings"]["objective"]])
 
 
+def reference_of(results: dict) -> tuple[str, str]:
+    """(short, long) name of the design the study measures against: the unbalanced engine for a
+    balancer design space (crank discs, shafts), else the design space's start design (every design
+    variable at the FMU's default, e.g. Table 1's mount rates)."""
+    names = ((results.get("settings") or {}).get("design_space") or {}).get("names") or ["balancer_"]
+    if all(name.startswith(("balancer_", "lanchester_")) for name in names):
+        return "the unbalanced engine", "Unbalanced engine (all balancer masses 0)"
+    return "the start design", "Start design (the design variables at the FMU's defaults)"
+
+
 def resultant(best: dict) -> tuple[float, float]:
     """|sum m_j e^{i Delta_j}| [kg] and its angle [deg in [0, 360)] of a design record."""
     total = sum(m * cmath.exp(1j * math.radians(a)) for m, a in zip(best["balancer_mass"], best["balancer_lead_angle"]))
@@ -413,9 +423,10 @@ def _change(value: float, reference: float, decimals: int = 1) -> str:
 RAISE_WARNING_FRACTION = 5e-4
 
 
-def raised_peaks(design: dict, unbalanced: dict, speeds: list[float], units: Mapping[str, str]) -> list[str]:
-    """Every peak output the design raises above the unbalanced engine's by at least 0.05 %
-    (+0.1 % as shown), at any speed."""
+def raised_peaks(design: dict, unbalanced: dict, speeds: list[float], units: Mapping[str, str],
+                 reference_name: str = "unbalanced engine") -> list[str]:
+    """Every peak output the design raises above the reference's (the unbalanced engine, or a
+    design space's start design) by at least 0.05 % (+0.1 % as shown), at any speed."""
     raised = []
     for name, peaks in (design.get("peak_outputs") or {}).items():
         reference = unbalanced.get("peak_outputs", {}).get(name)
@@ -425,7 +436,7 @@ def raised_peaks(design: dict, unbalanced: dict, speeds: list[float], units: Map
             if value > base * (1.0 + RAISE_WARNING_FRACTION):
                 where = f" at {speeds[k]:g} rad/s" if speeds else ""
                 raised.append(f"{name}{where}: {quantity(name, value, units)} against {quantity(name, base, units)} "
-                              f"unbalanced ({_change(value, base)})")
+                              f"{reference_name.removesuffix(' engine')} ({_change(value, base)})")
     return raised
 
 
@@ -438,8 +449,9 @@ def summary(results: dict, wall_time: float | None = None) -> str:
     d0 = unbalanced[objective]
     unit = shown_unit(objective, units)
     factor = scaled(units.get(objective, ""), 1.0)[0]
+    reference_short, reference_long = reference_of(results)
     lines = [f"Optimised: {settings_text(results)}",
-             "Unbalanced engine (all balancer masses 0): " + ", ".join(
+             f"{reference_long}: " + ", ".join(
                  f"{n} {quantity(n, v, units)}" for n in names if (v := _value(unbalanced, n, objective)) is not None),
              "", f"crossover  mutation  best [{unit}]  mean [{unit}]  std [{unit}]  evaluations"]
     for c in results["combinations"]:
@@ -459,13 +471,13 @@ def summary(results: dict, wall_time: float | None = None) -> str:
             "",
             f"Best combination: crossover {best['crossover']:g}, mutation {best['mutation']:g}: "
             f"mean {objective} = {quantity(objective, combo['mean'], units)} ({_change(combo['mean'], d0)} against "
-            f"the unbalanced engine), best = {quantity(objective, combo['best'], units)}",
+            f"{reference_short}), best = {quantity(objective, combo['best'], units)}",
         ]
         run = chosen_run(results)
         design = run["best"]
         parts = [f"{n} {quantity(n, v, units)} ({_change(v, u)})" for n in names
                  if (v := _value(design, n, objective)) is not None and (u := _value(unbalanced, n, objective))]
-        lines.append(f"Its best design (run {run['run']}), against the unbalanced engine: " + ", ".join(parts))
+        lines.append(f"Its best design (run {run['run']}), against {reference_short}: " + ", ".join(parts))
         polish = polish_text(results)
         if polish:
             lines.append(polish)
@@ -481,7 +493,8 @@ def summary(results: dict, wall_time: float | None = None) -> str:
                              "optimum's own design is in results.json, certified_optimum)")
         elif reference.get("note"):
             lines.append(f"Certified optimum: {reference['note']}")
-        for text in raised_peaks(design, unbalanced, settings["speeds_rad_s"], units):
+        for text in raised_peaks(design, unbalanced, settings["speeds_rad_s"], units,
+                                 reference_short.removeprefix("the ")):
             lines.append(f"WARNING: this design raises {text}")
     lines += orders_summary(results)
     failed = sum(len(r["failed_evaluations"]) for r in results["runs"])
@@ -659,7 +672,8 @@ def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]
         best, unbalanced = run["best"], results["unbalanced"]
         names = peak_names(results)
         optimum = (results.get("certified_optimum") or {}).get("value")
-        rows = [["unbalanced engine (all balancer masses 0)",
+        reference_short, reference_long = reference_of(results)
+        rows = [[reference_long[0].lower() + reference_long[1:],
                  *(_cell(n, _value(unbalanced, n, objective), units) for n in names), "0 %", ""],
                 [f"best found (run {run['run']}{', after the polish' if run.get('polish') else ''})",
                  *(_cell(n, _value(best, n, objective), units) for n in names),
@@ -669,8 +683,8 @@ def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]
             rows.append(["certified optimum (optimize.reduced)",
                          *(_cell(n, optimum, units) if n == objective else "–" for n in names),
                          _change(optimum, unbalanced[objective]), "0 %"])
-        header = ["design", *(label(n, units) for n in names), "objective against unbalanced",
-                  "above the certified optimum"]
+        header = ["design", *(label(n, units) for n in names),
+                  f"objective against {reference_short.removeprefix('the ')}", "above the certified optimum"]
         body = table(header, rows, raw=True)
         reference = results.get("certified_optimum") or {}
         if optimum is None and reference.get("note"):

@@ -303,3 +303,16 @@ def test_the_summary_warns_of_a_raised_peak_only_when_the_rise_shows():
     units = {"peak_dynamic_mount_force": "N"}
     warnings = raised_peaks(peaks(100.001, 100.2, 90.0), unbalanced, [100.0, 159.0, 250.0], units)
     assert len(warnings) == 1 and "at 159 rad/s" in warnings[0] and "+0.2 %" in warnings[0]
+
+
+def test_a_mount_study_is_measured_against_its_start_design_not_an_unbalanced_engine():
+    """A study of the mount rates starts from Table 1's mounts, with the balancers as they were:
+    the summary names that reference (the unbalanced engine only for a balancer design space)."""
+    from optimize.report import reference_of
+
+    def results(names):
+        return {"settings": {"design_space": {"names": names}}}
+
+    assert reference_of(results(["balancer_mass_1", "lanchester_unbalance_1"]))[0] == "the unbalanced engine"
+    assert reference_of(results(["mount_1_kx", "balancer_mass_1"]))[0] == "the start design"
+    assert reference_of({"settings": {}})[0] == "the unbalanced engine"  # results of the first schema
