@@ -451,6 +451,14 @@ def _run_streaming(study: Study, backend: Backend, progress) -> None:
     unfinished = [i for i, r in enumerate(runs) if not r.done]
     for members in split_evenly(unfinished, backend.stream_groups):
         launch(members)
+    _collect(study, backend, progress, in_flight, launch)
+
+
+def _collect(study: Study, backend: Backend, progress, in_flight: dict, launch) -> None:
+    """Take each task's result as it completes and ``launch`` its runs again at once (the worker
+    computes while this process writes); the study is saved only at a completed round (every
+    unfinished run one generation further), as the checkpoint cadence allows."""
+    runs = study.runs
     reached, evaluations = study.completed_round(), 0
     checkpoint = _Cadence()
     while in_flight:
@@ -459,7 +467,6 @@ def _run_streaming(study: Study, backend: Backend, progress) -> None:
         evaluations += study.apply([runs[i] for i in members], pending.result())
         launch(members)
         if not in_flight or study.completed_round() > reached:
-            # saved only at a completed round (every unfinished run one generation further)
             checkpoint.round(study)
             reached = study.completed_round()
             if progress is not None:
@@ -486,19 +493,7 @@ def _run_resident(study: Study, backend: Backend, progress) -> None:
 
     for members in split_evenly([i for i, r in enumerate(runs) if not r.done], backend.workers):
         launch(members)
-    reached, evaluations = study.completed_round(), 0
-    checkpoint = _Cadence()
-    while in_flight:
-        pending = backend.next_completed(in_flight)
-        members = in_flight.pop(pending)
-        evaluations += study.apply([runs[i] for i in members], pending.result())
-        launch(members)  # before the checkpoint: the worker computes while this process writes
-        if not in_flight or study.completed_round() > reached:
-            checkpoint.round(study)
-            reached = study.completed_round()
-            if progress is not None:
-                progress(study, evaluations)
-            evaluations = 0
+    _collect(study, backend, progress, in_flight, launch)
 
 
 class _Cadence:
