@@ -663,7 +663,7 @@ def study_sections(results: dict, out: Path) -> list[tuple[str, str | None, str]
                f"at {esc(speeds_text(speeds))}" if speeds else "at the FMU's start speed")
             + f". {settings.get('iterations')} iterations, {settings.get('runs')} runs per combination.</p>")
     if space:
-        body += table(["design variable", "lower", "upper", "periodic", "unbalanced engine"],
+        body += table(["design variable", "lower", "upper", "periodic", reference_of(results)[0].removeprefix("the ")],
                       zip(space["names"], space["lower"], space["upper"], space["periodic"], space["unbalanced"]))
     sections.append(("Objective and design space", body, ""))
 
