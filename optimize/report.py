@@ -64,8 +64,10 @@ def reference_of(results: dict) -> tuple[str, str]:
     """(short, long) name of the design the study measures against: the unbalanced engine for a
     balancer design space (crank discs, shafts), else the design space's start design (every design
     variable at the FMU's default, e.g. Table 1's mount rates)."""
+    from .designs import BALANCER_PREFIXES
+
     names = ((results.get("settings") or {}).get("design_space") or {}).get("names") or ["balancer_"]
-    if all(name.startswith(("balancer_", "lanchester_")) for name in names):
+    if all(name.startswith(BALANCER_PREFIXES) for name in names):
         return "the unbalanced engine", "Unbalanced engine (all balancer masses 0)"
     return "the start design", "Start design (the design variables at the FMU's defaults)"
 
