@@ -22,6 +22,7 @@ from . import parameters as P
 from .forces import N_COLUMNS, EngineExcitation
 from .mounts import Modes, MountSystem, loss_factor_damping
 from .parameters import ParameterError
+from .peak import cycle_table
 from .pressure import BuiltinPressureCycle, load_pressure_trace
 from .rk4 import make_solver
 
@@ -253,6 +254,15 @@ class Orbit(Trajectory):
     def __init__(self, *args):
         super().__init__(*args)
         self._axis_major: dict[int, np.ndarray] = {}
+        self._peak_tables: dict[int, Any] = {}
+
+    def peak_table(self, quantity: int):
+        """The kept :func:`fmu_src.peak.cycle_table` of a peak quantity: ``peak_table(q).peak(c)``
+        is a design's peak over the whole cycle."""
+        found = self._peak_tables.get(quantity)
+        if found is None:
+            found = self._peak_tables[quantity] = cycle_table(self.axis_major_basis(quantity), self.steps + 1)
+        return found
 
     def axis_major_basis(self, quantity: int) -> np.ndarray:
         """(columns, 9 (n + 1)) basis of a peak quantity ordered (column, axis, mount, point), kept:

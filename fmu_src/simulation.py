@@ -33,6 +33,7 @@ from .model import (
     model_for,
 )
 from .parameters import ParameterError
+from .peak import window_peak
 
 _ORDINAL = {1: "first", 2: "second", 3: "third", 4: "fourth", 5: "fifth", 6: "sixth"}
 # name -> (unit, description) of every output, in the order the FMU registers them.
@@ -274,28 +275,14 @@ class _StatePoint(Trajectory):
 
 def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
     """Largest mount norm of a (columns, 3, 3, m) basis contracted with a design's coefficients
-    (its leading columns: see _coefficients).
-
-    Every point is computed: one matrix product and three squares. A bound that skips blocks of
-    points was measured slower here (docs/performance.md, "The peak of a design")."""
-    m = basis.shape[-1]
-    if m == 0:
-        return 0.0
-    n = coefficients.size
-    u = (coefficients @ basis[:n].reshape(n, -1)).reshape(3, 3, m)
-    squared = u * u
-    return math.sqrt(float((squared[:, 0] + squared[:, 1] + squared[:, 2]).max()))
+    (its leading columns: see _coefficients), every point computed (fmu_src.peak's one formula)."""
+    return window_peak(basis, coefficients)
 
 
 def _cycle_peak(orbit: Orbit, quantity: int, coefficients: np.ndarray) -> float:
-    """_full_peak over a whole stored cycle (the optimiser's case), on the basis kept in the
-    axis-major order: one product and three contiguous rows, no temporary of the strided sum."""
-    u = coefficients @ orbit.axis_major_basis(quantity)[:coefficients.size]
-    u *= u
-    rows = u.reshape(3, -1)
-    squared = rows[0] + rows[1]
-    squared += rows[2]
-    return math.sqrt(float(squared.max()))
+    """_full_peak over a whole stored cycle (the optimiser's case): the orbit's kept table, which
+    computes only the blocks of points that can hold the maximum (fmu_src.peak), the same value."""
+    return orbit.peak_table(quantity).peak(coefficients)
 
 
 def _window_peak(window: _Window, quantity: int) -> float:

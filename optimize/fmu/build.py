@@ -47,9 +47,13 @@ from .description import MODEL_IDENTIFIER, TOOL_NAME
 from .native_host import find_compiler, fmi_headers, python_embedding
 
 SOURCE = Path(fmu_src.__file__).resolve().parent  # the physics package, installed or in a checkout
-PHYSICS_MODULES = ("__init__", "parameters", "pressure", "mounts", "forces", "rk4", "model", "simulation")
+PHYSICS_MODULES = ("__init__", "parameters", "pressure", "mounts", "forces", "rk4", "peak", "model", "simulation")
 NATIVE_SOURCE = SOURCE / "native"
-NATIVE_FILES = ("loader.c", "loader3.c", "bridge.c", "fmu_bridge.h", "fmu_bridge_helpers.py")
+NATIVE_FILES = ("loader.c", "loader3.c", "bridge.c", "fmu_bridge.h", "fmu_bridge_helpers.py", "peak.c")
+# fmu_src._peak in the FMU (the same flags as setup.py: no fused multiply-add, so its doubles are
+# those of the numpy fallback); limited API, so one file serves every CPython from 3.11
+PEAK_KERNEL = "_peak.abi3.so"
+PEAK_FLAGS = ("-O3", "-ffp-contract=off", "-fno-math-errno", "-DPy_LIMITED_API=0x030B0000")
 FMI_VERSIONS = (2, 3)
 # where each FMI version puts the Linux binary (FMI 3.0 names platforms <arch>-<os>)
 LINUX_BINARIES = {2: "binaries/linux64", 3: "binaries/x86_64-linux"}
@@ -415,9 +419,11 @@ def python_environment_text(model_identifier: str = MODEL_IDENTIFIER) -> str:
 
 
 def compile_native_binary(directory: Path, guid: str, model_identifier: str = MODEL_IDENTIFIER,
-                          fmi_version: int = 2, fmi3_header: str | None = None) -> dict[str, bytes]:
+                          fmi_version: int = 2, fmi3_header: str | None = None,
+                          package: str | None = None) -> dict[str, bytes]:
     """Compile fmu_src/native/ for this machine and this interpreter: {archive name: content} of
-    the two libraries and the environment file of the FMU ``model_identifier`` with ``guid``
+    the two libraries, the peak kernel of the physics package ``package`` if given (resources/
+    <package>/_peak.abi3.so) and the environment file of the FMU ``model_identifier`` with ``guid``
     (any pythonfmu FMU works), with the FMI 2.0 entry points (loader.c) or the FMI 3.0 ones
     (loader3.c, ``fmi_version=3``, with ``fmi3_header``: :func:`fmi3_loader_header`) over the same
     bridge. Raises NativeBinaryUnavailable with the reason."""
@@ -446,6 +452,10 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
                   "-ldl", "-lpthread"],
         common + [str(NATIVE_SOURCE / "bridge.c"), "-o", str(bridge)],
     ]
+    kernel = directory / PEAK_KERNEL
+    if package is not None:
+        commands.append([compiler, "-std=c11", *PEAK_FLAGS, "-fPIC", "-shared", "-Wall", "-I", str(include),
+                         str(NATIVE_SOURCE / "peak.c"), "-o", str(kernel)])
     for command in commands:
         try:
             result = subprocess.run(command, capture_output=True, text=True, timeout=300)
@@ -454,7 +464,8 @@ def compile_native_binary(directory: Path, guid: str, model_identifier: str = MO
         if result.returncode != 0:
             raise NativeBinaryUnavailable(f"{shlex.join(command)} failed:\n{result.stderr.strip()}")
     binaries = LINUX_BINARIES[fmi_version]
-    return {f"{binaries}/{loader.name}": loader.read_bytes(),
+    kernels = {f"resources/{package}/{PEAK_KERNEL}": kernel.read_bytes()} if package is not None else {}
+    return {**kernels, f"{binaries}/{loader.name}": loader.read_bytes(),
             f"{binaries}/{bridge.name}": bridge.read_bytes(),
             BRIDGE_HELPERS: (NATIVE_SOURCE / "fmu_bridge_helpers.py").read_bytes(),
             PYTHON_ENVIRONMENT: python_environment_text(model_identifier).encode("utf-8")}
@@ -522,7 +533,7 @@ def build(output: str | Path, binary: str = "auto", fmi_version: int = 2) -> Pat
             try:
                 header = fmi3_loader_header(fmi3_layout(fmi2_description)) if fmi_version == 3 else None
                 replacements = compile_native_binary(temporary / "native", guid_for(digest), fmi_version=fmi_version,
-                                                     fmi3_header=header)
+                                                     fmi3_header=header, package=package.name)
             except NativeBinaryUnavailable as error:
                 if binary == "native" or fmi_version == 3:
                     raise
