@@ -190,13 +190,24 @@ def helpers():
 def test_the_helpers_find_the_deepest_slave_class_of_the_named_module(helpers, tmp_path, monkeypatch):
     (tmp_path / "slavemodule.txt").write_text("quirks_slave\n", encoding="utf-8")
     (tmp_path / "quirks_slave.py").write_text(
-        "class Fmi2Slave: pass\nclass Base(Fmi2Slave): pass\nclass Model(Base):\n"
-        "    log_categories = {'logAll': 'all', 'logStatusError': 'errors'}\n", encoding="utf-8")
+        "class Fmi2Slave:\n    def enter_initialization_mode(self): pass\nclass Base(Fmi2Slave): pass\n"
+        "class Model(Base):\n    log_categories = {'logAll': 'all', 'logStatusError': 'errors'}\n", encoding="utf-8")
     monkeypatch.setattr(sys, "path", list(sys.path))
     monkeypatch.delitem(sys.modules, "quirks_slave", raising=False)
-    model, categories = helpers.load(str(tmp_path), [], 0, "Quirks", "")
+    model, categories, enter_inherited = helpers.load(str(tmp_path), [], 0, "Quirks", "")
     assert model.__name__ == "Model" and categories == ("logAll", "logStatusError")
+    assert enter_inherited is True  # the bridge does not call the base class's empty method
     assert sys.path[0] == str(tmp_path)
+
+
+def test_the_helpers_say_when_the_model_has_its_own_enter_initialization_mode(helpers, tmp_path, monkeypatch):
+    (tmp_path / "slavemodule.txt").write_text("quirks_enter\n", encoding="utf-8")
+    (tmp_path / "quirks_enter.py").write_text(
+        "class Fmi2Slave:\n    def enter_initialization_mode(self): pass\n"
+        "class Model(Fmi2Slave):\n    def enter_initialization_mode(self): self.entered = True\n", encoding="utf-8")
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    monkeypatch.delitem(sys.modules, "quirks_enter", raising=False)
+    assert helpers.load(str(tmp_path), [], 0, "Quirks", "")[2] is False
 
 
 def test_a_missing_package_says_how_to_install_the_pinned_requirement(helpers, tmp_path, monkeypatch):

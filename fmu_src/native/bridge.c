@@ -74,6 +74,7 @@ static const char *const NAME_TEXT[N_NAMES] = {
 static PyObject *names[N_NAMES];
 static PyObject *helper_load, *helper_describe, *empty_tuple;
 static PyObject *model_class;
+static int enter_is_inherited; /* the model keeps Fmi2Slave's enter_initialization_mode, which does nothing */
 static char **known_categories; /* the model's log categories (modelDescription.xml LogCategories) */
 static size_t n_known_categories;
 
@@ -427,6 +428,9 @@ static int prepare_process(const FmuBridgeStart *start, Instance *in)
         if (name && (known_categories[n_known_categories] = strdup(name))) ++n_known_categories;
     }
     PyErr_Clear();
+    PyObject *inherited = PyTuple_GetItem(result, 2);
+    enter_is_inherited = inherited && PyObject_IsTrue(inherited) == 1;
+    PyErr_Clear();
     model_class = PyTuple_GetItem(result, 0);
     Py_XINCREF(model_class);
     Py_DECREF(result);
@@ -625,7 +629,9 @@ static fmi2Status setup_experiment(fmi2Component c, fmi2Boolean tolerance_define
 static fmi2Status enter_initialization_mode(fmi2Component c)
 {
     BEGIN("fmi2EnterInitializationMode", 0)
-    status = call_status(in, "fmi2EnterInitializationMode", ENTER_INITIALIZATION_MODE, NULL, 0, 1);
+    /* a call per design evaluation: a method that does nothing is not called */
+    status = enter_is_inherited ? fmi2OK
+                                : call_status(in, "fmi2EnterInitializationMode", ENTER_INITIALIZATION_MODE, NULL, 0, 1);
     END
 }
 

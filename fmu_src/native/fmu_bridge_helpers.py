@@ -26,7 +26,9 @@ class StartError(Exception):
 
 
 def load(resources, site_dirs, started_python, model_identifier, install_hint):
-    """The slave class named by ``resources/slavemodule.txt`` and its log categories.
+    """The slave class named by ``resources/slavemodule.txt``, its log categories and whether it
+    keeps the base class's ``enter_initialization_mode`` (which does nothing: the bridge then
+    does not call it).
 
     The module's deepest subclass of pythonfmu's ``Fmi2Slave`` is the model (pythonfmu's own
     rule). A missing third-party package becomes a :class:`StartError` that says how to install it
@@ -53,7 +55,10 @@ def load(resources, site_dirs, started_python, model_identifier, install_hint):
     model = slave_class(module)
     if model is None:
         raise StartError(f"{module_name} (resources/slavemodule.txt) has no subclass of pythonfmu.{SLAVE_BASE}")
-    return model, tuple(str(c) for c in (getattr(model, "log_categories", None) or ()))
+    base = next(k for k in model.__mro__ if k.__name__ == SLAVE_BASE)
+    kept = getattr(base, "enter_initialization_mode", None)
+    inherited = kept is not None and getattr(model, "enter_initialization_mode", None) is kept
+    return model, tuple(str(c) for c in (getattr(model, "log_categories", None) or ())), inherited
 
 
 def slave_class(module):

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import fmpy
+import numpy as np
 from fmpy.fmi2 import (
     FMU2Slave,
     fmi2Boolean,
@@ -125,6 +126,7 @@ class FMUDriver:
             self._fixed_others.append((name, (fmi2ValueReference * len(vrs))(*vrs), len(vrs),
                                        (element * len(vrs))(*items)))
         self._hot_arrays = None  # the hot path's arrays hold the fixed Reals: made again when used
+        self._horizon = ctypes.c_double(math.nan)  # the last step size of peak(), as an argument
 
     def _instantiate(self) -> None:
         kind, extra = FMU2Slave, {}
@@ -153,8 +155,14 @@ class FMUDriver:
         # functions of their own without ctypes' argument converters (``dll[name]``: fmpy's carry
         # argtypes, which convert every argument on every call, about a third of each call's
         # cost); the FMI 3.0 twin's fmi2_calls() take the same objects.
-        self._hot_calls = (tuple(self._calls[name] for name in HOT_PATH_CALLS) if hasattr(self._slave, "fmi2_calls")
-                           else tuple(self._slave.dll[name] for name in HOT_PATH_CALLS))
+        # They are bound through ctypes.PyDLL on the same library handle: the GIL stays held over
+        # the call (the FMU's own binary and pythonfmu's run Python inside and take it back at
+        # once with PyGILState_Ensure; handing it over and back costs about 0.3 us per call).
+        if hasattr(self._slave, "fmi2_calls"):
+            self._hot_calls = tuple(self._calls[name] for name in HOT_PATH_CALLS)
+        else:
+            library = ctypes.PyDLL(self._slave.dll._name, handle=self._slave.dll._handle)
+            self._hot_calls = tuple(library[name] for name in HOT_PATH_CALLS)
         self._component_arg = ctypes.c_void_p(self._component)
 
     # -- the one FMI call path -------------------------------------------------------------------
@@ -194,12 +202,13 @@ class FMUDriver:
     def _arrays(self):
         """(value references, values) for one fmi2SetReal of the fixed Reals, the design and the
         start speed, the fixed values filled in; the number of fixed Reals; the output readers;
-        the value counts as c_size_t by count."""
+        the value counts as c_size_t by count; a numpy view of the values."""
         if self._hot_arrays is None:
             vrs, values = self._fixed_reals
             references = [*vrs, *self._design_and_speed_vrs]
             array = (fmi2Real * len(references))(*values)
-            self._hot_arrays = ((fmi2ValueReference * len(references))(*references), array, len(vrs), {}, {})
+            self._hot_arrays = ((fmi2ValueReference * len(references))(*references), array, len(vrs), {}, {},
+                                np.frombuffer(array, dtype=np.float64))
         return self._hot_arrays
 
     def _reader(self, references: Sequence[int]):
@@ -238,12 +247,15 @@ class FMUDriver:
         self._fresh = False
         for call, vrs, count, values in self._fixed_others:  # rare: --set of a non-Real
             self._call(call, vrs, count, values)
-        vrs, values, count, _, sizes = self._hot_arrays or self._arrays()
+        vrs, values, count, _, sizes, view = self._hot_arrays or self._arrays()
         if design is not None:
             end = count + len(design)
-            # ctypes converts each value as float() does; a numpy row goes over as Python floats
-            tolist = getattr(design, "tolist", None)
-            values[count:end] = design if tolist is None else tolist()
+            # a float64 row is copied through a numpy view of the ctypes array (half the cost of
+            # ctypes converting a list); ctypes converts anything else as float() does
+            if isinstance(design, np.ndarray) and design.dtype == np.float64:
+                view[count:end] = design
+            else:
+                values[count:end] = design.tolist() if isinstance(design, np.ndarray) else design
             count = end
             if omega is not None:
                 values[count] = float(omega)
@@ -257,7 +269,7 @@ class FMUDriver:
                 raise self._refusal("fmi2SetReal", status)
         if design is None and omega is not None:
             self._set_speed(omega)
-        status = setup(component, 0, _ZERO, ctypes.c_double(start_time), 0, _ZERO)
+        status = setup(component, 0, _ZERO, _ZERO if start_time == 0.0 else ctypes.c_double(start_time), 0, _ZERO)
         if status > FMI2_WARNING:
             raise self._refusal("fmi2SetupExperiment", status)
         status = enter(component)
@@ -291,7 +303,10 @@ class FMUDriver:
         or any value is not finite."""
         self.start(design, 0.0, omega)
         _, _, _, _, _, do_step, get_real = self._hot_calls
-        status = do_step(self._component_arg, _ZERO, ctypes.c_double(horizon), 1)
+        step = self._horizon
+        if step.value != horizon:  # (a study evaluates one horizon after another)
+            step = self._horizon = ctypes.c_double(horizon)
+        status = do_step(self._component_arg, _ZERO, step, 1)
         if status > FMI2_WARNING:
             raise self._refusal("fmi2DoStep", status)
         vrs, values, count = self._reader(references)
