@@ -18,6 +18,7 @@ import time
 from pathlib import Path
 
 from optimize import report
+from optimize.execution import aside
 
 
 def short_study_results() -> dict:
@@ -37,14 +38,14 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     results = json.loads(args.results.read_text()) if args.results else short_study_results()
-    side_by_side = report._draw_aside  # noqa: SLF001 - the bench switches the child off for its baseline
+    side_by_side = aside.start  # the bench switches the child off for its baseline
     ways = {"one after the other": lambda *_: None, "side by side": side_by_side}
     times, ratios, written = {name: [] for name in ways}, [], {}
     report.write_outputs(results, Path(tempfile.mkdtemp()))  # matplotlib imported and its font cache warm
     for _ in range(args.repeats):
         pair = []
-        for name, aside in ways.items():
-            report._draw_aside = aside  # noqa: SLF001
+        for name, way in ways.items():
+            aside.start = way
             out = Path(tempfile.mkdtemp(prefix="bench_figures_"))
             started = time.perf_counter()
             report.write_outputs(results, out)
@@ -52,7 +53,7 @@ def main() -> int:
             times[name].append(pair[-1])
             written[name] = sorted(p.name for p in out.iterdir()), (out / "orders.csv").read_bytes()
         ratios.append(pair[0] / pair[1])
-    report._draw_aside = side_by_side  # noqa: SLF001
+    aside.start = side_by_side
     assert written["one after the other"] == written["side by side"]
     print("| figures | median | ratio |\n|---|---|---|")
     for name in ways:

@@ -222,7 +222,9 @@ def orders_figure(analysis: Mapping[str, Any], title: str | None = None) -> byte
     figure.suptitle((title or f"Engine orders of the steady-state cycle at {analysis['speed_rpm']:.0f} rpm "
                               f"({analysis['omega_rad_s']:g} rad/s)") + "\n" + NORM_TEXT, fontsize=9.5)
     buffer = io.BytesIO()
-    figure.tight_layout(rect=(0, 0.04, 1, 0.99))
+    # fixed margins, not tight_layout: measuring every tick label's extent on the six log axes
+    # took 0.7 of the figure's 1.8 s (docs/performance.md, "The default study")
+    figure.subplots_adjust(left=0.06, right=0.99, bottom=0.1, top=0.865, wspace=0.2, hspace=0.08)
     figure.savefig(buffer, format="png", dpi=110)
     plt.close(figure)
     return buffer.getvalue()

@@ -9,14 +9,11 @@ import cmath
 import csv
 import io
 import math
-import multiprocessing
-import signal
-import threading
 from collections.abc import Mapping
 from pathlib import Path
 
-from . import interrupts
 from .aca.constraints import INFEASIBLE
+from .execution import aside
 from .io import atomic_write_bytes, atomic_write_text
 
 # short column labels of the FMU's peak outputs (others are shown by name)
@@ -323,6 +320,7 @@ def combination_figure(results: dict, crossover: float, mutation: float):
              title=f"ACA convergence, crossover {crossover:g}, mutation {mutation:g}")
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8)
+    figure.subplots_adjust(left=0.14, right=0.98, bottom=0.12, top=0.92)  # fixed: see _save
     return figure
 
 
@@ -372,6 +370,7 @@ def overlay_figure(results: dict):
     _polish_ticks(right, means)
     right.legend(fontsize=7, ncol=2)
     figure.suptitle(f"ACA convergence, {objective}")
+    figure.subplots_adjust(left=0.07, right=0.99, bottom=0.11, top=0.86, wspace=0.22)  # fixed: see _save
     return figure
 
 
@@ -392,8 +391,9 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
 
 
 def _save(figure, path: Path) -> None:
+    """The figure as a PNG, atomically. Its margins are fixed where it is made: tight_layout
+    measures every label's extent first, a third of the drawing time of a figure."""
     buffer = io.BytesIO()
-    figure.tight_layout()
     figure.savefig(buffer, format="png", dpi=110)
     atomic_write_bytes(path, buffer.getvalue())
 
@@ -563,57 +563,6 @@ def order_figures(results: dict, out: Path) -> list[Path]:
     return _order_paths(results, out)
 
 
-def _draw_aside(function, *arguments):
-    """``function(*arguments)`` started in a forked child process, or None where that is not safe
-    (no fork, or other threads whose locks the child could inherit held). Drawing a figure is
-    seconds of single-threaded matplotlib, and the two kinds of figure are independent: the
-    child draws one while this process draws the other, on the machine's second core.
-
-    The fork happens with Ctrl-C and SIGTERM held back (interrupts.held): fork's callbacks run
-    Python in this process, and an interrupt raised there would be dropped. One that arrives
-    meanwhile is raised once the child exists, and the child is then stopped here."""
-    if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
-        return None
-    child = multiprocessing.get_context("fork").Process(target=_draw_in_child, args=(function, *arguments),
-                                                        daemon=True)
-    try:
-        with interrupts.held():
-            child.start()
-    except BaseException:
-        if child.pid is not None:
-            _stop_aside(child, ())
-        raise
-    return child
-
-
-def _draw_in_child(function, *arguments) -> None:
-    """``function(*arguments)`` in the forked child. The child takes no part in an interrupt:
-    it ignores Ctrl-C (which reaches the whole process group) and SIGTERM, so that it never
-    prints (the command's one line is the parent's) and never half-handles one (an interrupt
-    raised in a weakref callback of matplotlib is printed and dropped). The parent stops it
-    (:func:`_stop_aside`) when it is interrupted, and the kernel when the parent dies (killed
-    with SIGKILL, as the workers are: optimize/execution/orphans.py)."""
-    from .execution.orphans import exit_with_parent
-
-    for signum in interrupts.SIGNALS:
-        signal.signal(signum, signal.SIG_IGN)
-    exit_with_parent()
-    interrupts.release()  # the block the fork was made under (a pending signal is discarded: ignored)
-    function(*arguments)
-
-
-def _stop_aside(child, targets) -> None:
-    """End the child at once and remove what it was writing: the temporary files of the
-    atomic writes of ``targets`` it may have been in the middle of (``.NAME.*.tmp``, see
-    optimize/io.py). Its finished files are whole (written atomically) and stay."""
-    child.kill()
-    child.join()
-    for target in targets:
-        target = Path(target)
-        for temporary in target.parent.glob(f".{target.name}.*.tmp"):
-            temporary.unlink(missing_ok=True)
-
-
 def write_outputs(results: dict, out: Path) -> list[Path]:
     """Table 2, the figures and report.html, which embeds them (results.json is written by the
     study itself). The order figures are drawn in a child process while this one draws the
@@ -625,14 +574,14 @@ def write_outputs(results: dict, out: Path) -> list[Path]:
         atomic_write_text(out / "table2.csv", table2_csv(results))
         written += [out / "table2.md", out / "table2.csv"]
     _pyplot()  # imported once, before the fork, so the child need not import it again
-    child = _draw_aside(order_figures, results, out) if _order_outputs(results, out) else None
+    child = aside.start(order_figures, results, out) if _order_outputs(results, out) else None
     try:
         written += convergence_figures(results, out)
         if child is not None:
             child.join()
     except BaseException:  # Ctrl-C, SIGTERM, an error: the child must not outlive this or leave half a file
         if child is not None:
-            _stop_aside(child, _order_paths(results, out))
+            child.stop(_order_paths(results, out))
         raise
     if child is None or child.exitcode != 0:
         order_figures(results, out)

@@ -25,6 +25,7 @@ from pathlib import Path
 from . import orders, report
 from .aca.constraints import Constraint, constraint_record, parse_constraints
 from .designs import EVALUATION_SETTINGS, paper_design
+from .execution import aside
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .execution.objective import operating_points
 from .fmu.description import SPEED_INPUT, FMUError, ModelInterface, cycle_duration
@@ -243,6 +244,29 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
 
 
 def _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started):
+    # The certified optimum depends on the settings alone: it is solved in a forked child while
+    # the runs advance (the second core; before the backend exists, whose worker pool or threads
+    # would make forking unsafe), and here afterwards if the child cannot run or fails.
+    solving = None
+    if not config.constraints and (study is None or "certified_optimum" not in study.annotations):
+        solving = aside.start(solve_certified, config, returns=True)
+    try:
+        return _execute_with(fmu, out, config, study, settings, workers, scheduler, progress, command, started,
+                             solving)
+    finally:
+        if solving is not None and solving.exitcode is None:
+            solving.stop()  # an interrupt or an error before the runs finished
+
+
+def _solved(solving):
+    """The child's solve_certified, or None (then certified_optimum solves it here)."""
+    if solving is None:
+        return None
+    ok, reference = solving.result()
+    return reference if ok else None
+
+
+def _execute_with(fmu, out, config, study, settings, workers, scheduler, progress, command, started, solving):
     with open_backend(settings, workers, scheduler) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
@@ -257,7 +281,7 @@ def _execute(fmu, out, config, study, settings, workers, scheduler, progress, co
                 if display is not None:
                     display.close()
         if "certified_optimum" not in study.annotations:
-            study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
+            study.annotations["certified_optimum"] = certified_optimum(study, evaluator, _solved(solving))
             study.save()
     if config.constraints and "constraints" not in study.annotations:
         best = config.design.from_record(report.chosen_run(study.results())["best"])

@@ -667,11 +667,12 @@ def test_a_signal_while_a_worker_is_spawned_is_raised_once_the_pool_can_stop_it(
     assert not started[0].is_alive() and started[0].exitcode == -signal.SIGTERM
 
 
-_ASIDE = ("import os, signal, sys, time\nfrom pathlib import Path\nfrom optimize import interrupts, report\n"
+_ASIDE = ("import os, signal, sys, time\nfrom pathlib import Path\nfrom optimize import interrupts\n"
+          "from optimize.execution import aside\n"
           "interrupts.install()\nout = Path(sys.argv[1])\n"
           # the child is in the middle of an atomic write of orders.png when the parent is stopped
           "def draw(out):\n    (out / '.orders.png.abcd1234.tmp').write_bytes(b'half')\n    time.sleep(60)\n"
-          "child = report._draw_aside(draw, out)\nassert child is not None\n"
+          "child = aside.start(draw, out)\nassert child is not None\n"
           "while not (out / '.orders.png.abcd1234.tmp').exists():\n    time.sleep(0.01)\n"
           "print(child.pid, flush=True)\n")
 
@@ -685,7 +686,7 @@ def test_the_forked_figure_child_is_stopped_by_its_interrupted_parent_and_prints
     # command's one line is the parent's), and the parent's status is the signal's.
     code = _ASIDE + ("try:\n    os.killpg(0, SIGNUM) if SIGNUM == signal.SIGINT else os.kill(os.getpid(), SIGNUM)\n"
                      "    time.sleep(30)\nexcept KeyboardInterrupt as error:\n"
-                     "    report._stop_aside(child, [out / 'orders.png'])\n    print(child.exitcode)\n"
+                     "    child.stop([out / 'orders.png'])\n    print(child.exitcode)\n"
                      "    sys.exit(interrupts.exit_status(error))\n").replace("SIGNUM", str(int(signum)))
     started = time.monotonic()
     process = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True,

@@ -93,6 +93,10 @@ class Progress:
         if enabled:
             from tqdm import tqdm
 
+            # no monitor thread: the bar is updated every round anyway, and a second thread would
+            # keep the figures and the certified optimum from being computed in forked children
+            # beside this process (report._draw_aside)
+            tqdm.monitor_interval = 0
             self.bar = tqdm(total=iterations, initial=max(0, done), unit="iteration", dynamic_ncols=True,
                             file=sys.stderr)
 
