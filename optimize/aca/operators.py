@@ -122,18 +122,16 @@ def trail_diffusion(rng: np.random.Generator, superior: np.ndarray, n_children: 
     periodic = np.asarray(periodic, dtype=bool)
     n_sup, d = superior.shape
     period = upper - lower
-    children = np.empty((n_children, d))
     parents = np.empty((n_children, 2), dtype=int)
-    for c in range(n_children):
-        p = rng.choice(n_sup, size=2, replace=False)
-        alpha = rng.random(d)
-        p1, p2 = superior[p[0]], superior[p[1]]
-        diff = np.where(periodic, periodic_difference(p1, p2, period), p1 - p2)
-        blend = p2 + alpha * diff
-        child = np.where(alpha <= 0.5, blend, np.where(alpha <= 0.75, p1, p2))
-        children[c] = _bound(child, lower, upper, periodic)
-        parents[c] = p
-    return children, parents
+    alpha = np.empty((n_children, d))
+    for c in range(n_children):  # the draws child by child, as specified; the arithmetic at once
+        parents[c] = rng.choice(n_sup, size=2, replace=False)
+        alpha[c] = rng.random(d)
+    p1, p2 = superior[parents[:, 0]], superior[parents[:, 1]]
+    diff = np.where(periodic, periodic_difference(p1, p2, period), p1 - p2)
+    blend = p2 + alpha * diff
+    children = np.where(alpha <= 0.5, blend, np.where(alpha <= 0.75, p1, p2))
+    return _bound(children, lower, upper, periodic), parents
 
 
 def local_search_moves(rng: np.random.Generator, X: np.ndarray, age: np.ndarray,

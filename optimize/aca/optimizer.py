@@ -150,16 +150,14 @@ class AntColonyOptimizer(AskTellOptimizer):
         # Values already known: a row identical to the solution it came from.
         inf_X = np.vstack([walk_X, diff_X])
         known = np.full(nw + nd, np.nan)
-        for i in range(nw):
-            if source[i] >= 0:
-                origin_x, origin_v = sup_X[source[i]], sup_v[source[i]]
-            else:
-                origin_x, origin_v = walk_old[i], self.values[ns + i]
-            if np.array_equal(walk_X[i], origin_x):
-                known[i] = origin_v
-        for c in range(nd):
+        replaced = source >= 0
+        origin_X = np.where(replaced[:, None], sup_X[np.maximum(source, 0)], walk_old)
+        origin_v = np.where(replaced, sup_v[np.maximum(source, 0)], self.values[ns:ns + nw])
+        same = (walk_X == origin_X).all(axis=1)
+        known[:nw][same] = origin_v[same]
+        for c in range(nd):  # a child identical to a parent (the first if to both) has its value
             for p in parents[c]:
-                if np.array_equal(diff_X[c], sup_X[p]):
+                if (diff_X[c] == sup_X[p]).all():
                     known[nw + c] = sup_v[p]
                     break
         inf_eval = np.flatnonzero(np.isnan(known))
