@@ -538,9 +538,14 @@ def test_the_readme_writes_nothing_git_would_track():
 # A study (two generations) run by a script that arranges for the signal to arrive where CPython
 # drops the KeyboardInterrupt the handler raises, then runs the command as its entry point does.
 DROPPED = {
-    # fork's callbacks in the parent: an exception raised there is printed and dropped (the
-    # forked child that draws the order figures; a random SIGTERM in the bench landed there)
-    "at fork": "os.register_at_fork(after_in_parent=lambda: os.kill(os.getpid(), SIGNUM))\n",
+    # fork's callbacks in the parent: an exception raised there is printed and dropped. The
+    # first fork is the child that solves the certified optimum, before the runs (nothing is
+    # saved yet); the second the child that draws the order figures (a random SIGTERM in the
+    # bench landed there)
+    "at the first fork": "os.register_at_fork(after_in_parent=lambda: os.kill(os.getpid(), SIGNUM))\n",
+    "at the figures' fork": (
+        "forks = []\nos.register_at_fork(after_in_parent=lambda: forks.append(1) or "
+        "(len(forks) == 2 and os.kill(os.getpid(), SIGNUM)))\n"),
     # C code that calls Python and clears any error (as matplotlib's renderer and pybind11's
     # module initialisation drop or convert one): PyObject_HasAttr, during the order analysis
     "in C code": (
@@ -572,7 +577,8 @@ def short_reference(fmu_path, tmp_path_factory) -> Path:
 
 
 @linux_only
-@pytest.mark.parametrize("where, signum", [("at fork", signal.SIGTERM), ("in C code", signal.SIGINT),
+@pytest.mark.parametrize("where, signum", [("at the first fork", signal.SIGTERM),
+                                           ("at the figures' fork", signal.SIGTERM), ("in C code", signal.SIGINT),
                                            ("turned into an ImportError", signal.SIGTERM)])
 def test_a_signal_whose_interrupt_is_dropped_still_stops_the_study(fmu_path, short_reference, tmp_path, where,
                                                                     signum):
@@ -586,11 +592,15 @@ def test_a_signal_whose_interrupt_is_dropped_still_stops_the_study(fmu_path, sho
                              env={**os.environ, "TMPDIR": str(temporary)}, start_new_session=True)
     verb = "terminated" if signum == signal.SIGTERM else "interrupted"
     assert process.returncode == 128 + signum, process.stderr  # was 0: the study completed, the signal lost
+    if where == "at the first fork":  # before the first round: nothing to continue, and nothing left
+        assert process.stderr.splitlines() == [f"engine-mount study: {verb}; nothing was saved"]
+        assert not (out / "checkpoint.json").exists() and leftovers(temporary, out) == []
+        return
     assert process.stderr.splitlines() == [f"engine-mount study: {verb}; continue with: engine-mount study "
                                            f"--resume {out}"]
     assert not json.loads((out / "checkpoint.json").read_text())["finished"]
     assert leftovers(temporary, out) == []
-    if where != "at fork":
+    if where != "at the figures' fork":
         return  # resumed below once: the finishing phase's resume is test_study_state's
     resumed = subprocess.run([sys.executable, "-m", "optimize", "study", "--resume", str(out), "--fmu",
                               str(fmu_path), "--no-progress"], capture_output=True, text=True, timeout=300)
