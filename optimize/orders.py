@@ -177,6 +177,7 @@ def orders_figure(analysis: Mapping[str, Any], title: str | None = None) -> byte
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
+    from matplotlib.ticker import LogLocator
 
     orders = np.asarray(analysis["orders"])
     labels = list(analysis["designs"])
@@ -202,6 +203,9 @@ def orders_figure(analysis: Mapping[str, Any], title: str | None = None) -> byte
                     axis.plot(x[shown], per_axis[shown], ls="none", marker=AXIS_MARKERS[a], ms=3.2,
                               mfc="none" if a == "z" else colour, mec="k", mew=0.5)
             axis.set_yscale("log")
+            # minor ticks at 2 and 5 of each decade, not 2..9: the eight per decade on six axes
+            # of up to seven decades were a third of the figure's drawing time
+            axis.yaxis.set_minor_locator(LogLocator(base=10.0, subs=(2.0, 5.0)))
             axis.set_ylim(floor, top * 2.0)
             axis.set_xticks(orders)
             axis.set_xticklabels([f"{o:g}" for o in orders], fontsize=7)
