@@ -1,6 +1,6 @@
 """The study's figures drawn one after the other against side by side (report.write_outputs:
-orders.png in a forked child while this process draws the convergence figures), alternating,
-measured in one run.
+orders.png and the convergence overlay in a forked child while this process draws the
+combinations' convergence figures), alternating, measured in one run.
 
     .venv/bin/python bench/figures.py [--results DIR/results.json] [--repeats 3]
 

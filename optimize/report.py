@@ -376,6 +376,11 @@ def overlay_figure(results: dict):
 
 def convergence_figures(results: dict, out: Path) -> list[Path]:
     """One figure per combination and the overlay (see overlay_figure)."""
+    return combination_figures(results, out) + overlay_figures(results, out)
+
+
+def combination_figures(results: dict, out: Path) -> list[Path]:
+    """convergence_<combination>.png: one figure per combination (see combination_figure)."""
     plt = _pyplot()
     written = []
     for combo in results["combinations"]:
@@ -384,10 +389,16 @@ def convergence_figures(results: dict, out: Path) -> list[Path]:
         _save(figure, path)
         plt.close(figure)
         written.append(path)
+    return written
+
+
+def overlay_figures(results: dict, out: Path) -> list[Path]:
+    """convergence_overlay.png (see overlay_figure)."""
+    plt = _pyplot()
     figure = overlay_figure(results)
     _save(figure, out / "convergence_overlay.png")
     plt.close(figure)
-    return written + [out / "convergence_overlay.png"]
+    return [out / "convergence_overlay.png"]
 
 
 def _save(figure, path: Path) -> None:
@@ -563,10 +574,18 @@ def order_figures(results: dict, out: Path) -> list[Path]:
     return _order_paths(results, out)
 
 
+def _aside_figures(results: dict, out: Path) -> None:
+    """What the child draws: the order figures and the overlay (about as long as the nine
+    combination figures this process draws meanwhile)."""
+    order_figures(results, out)
+    overlay_figures(results, out)
+
+
 def write_outputs(results: dict, out: Path) -> list[Path]:
     """Table 2, the figures and report.html, which embeds them (results.json is written by the
-    study itself). The order figures are drawn in a child process while this one draws the
-    convergence figures (drawn here if the child cannot run or fails: no output is dropped)."""
+    study itself). The order figures and the overlay are drawn in a child process while this one
+    draws the combinations' convergence figures (drawn here if the child cannot run or fails: no
+    output is dropped)."""
     out = Path(out)
     written = []
     if has_table2(results):
@@ -574,17 +593,19 @@ def write_outputs(results: dict, out: Path) -> list[Path]:
         atomic_write_text(out / "table2.csv", table2_csv(results))
         written += [out / "table2.md", out / "table2.csv"]
     _pyplot()  # imported once, before the fork, so the child need not import it again
-    child = aside.start(order_figures, results, out) if _order_outputs(results, out) else None
+    child = aside.start(_aside_figures, results, out)
+    aside_paths = _order_paths(results, out) + [out / "convergence_overlay.png"]
     try:
-        written += convergence_figures(results, out)
+        written += combination_figures(results, out)
         if child is not None:
             child.join()
     except BaseException:  # Ctrl-C, SIGTERM, an error: the child must not outlive this or leave half a file
         if child is not None:
-            child.stop(_order_paths(results, out))
+            child.stop(aside_paths)
         raise
     if child is None or child.exitcode != 0:
-        order_figures(results, out)
+        _aside_figures(results, out)
+    written.append(out / "convergence_overlay.png")
     written += _order_paths(results, out)
     written.append(write_study_report(results, out))
     return written
