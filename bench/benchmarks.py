@@ -264,6 +264,27 @@ def load_average() -> str:
     return "load average " + ", ".join(f"{v:.1f}" for v in os.getloadavg())
 
 
+def _spin(_=None) -> float:
+    start = time.perf_counter()
+    total = 0
+    for k in range(3_000_000):
+        total += k
+    return time.perf_counter() - start
+
+
+def parallel_capacity() -> str:
+    """How much of a second core this process gets now: a pure-Python loop alone, then two at
+    once in two processes (the machine is shared; its other tenants' share varies by the minute,
+    and every "two workers" figure is bounded by this one)."""
+    import multiprocessing
+
+    alone = statistics.median(_spin() for _ in range(3))
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        pool.map(_spin, range(2))  # the workers started
+        pair = statistics.median(max(pool.map(_spin, range(2))) for _ in range(3))
+    return f"two CPU-bound processes at once: {2 * alone / pair:.2f}x the work of one ({alone:.2f} s alone)"
+
+
 def section_d(args, out, fmu: Path):
     """Study throughput, 2 workers against 1, measured the same way: a pool of one worker process
     and a pool of two (the runs kept in their workers, task after task), and this process alone
@@ -569,7 +590,7 @@ def main(argv=None) -> int:
     rows: list[tuple[str, str, str, str]] = []
     fmu = build_fmu(args.binary) if wanted & {"a", "b", "d", "f", "g", "study"} else None
     print(f"machine: {platform.platform()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
-          f"numpy {np.__version__}, FMU binary: {args.binary}", flush=True)
+          f"numpy {np.__version__}, FMU binary: {args.binary}; {parallel_capacity()}", flush=True)
     solver = section_solver(args, rows) if "solver" in wanted else None
     if wanted & {"a", "b"}:
         section_a_b(args, rows, fmu, solver)
