@@ -164,3 +164,17 @@ def test_the_fmu_carries_the_kernel_and_gives_the_in_process_doubles(fmu_path):
         simulation = Simulation(design_values(row))
         simulation.advance(cycle_duration())
         assert peaks == simulation.peaks()
+
+
+@pytest.mark.parametrize("phasing", [{}, INLINE_FOUR], ids=["paper", "inline-four"])
+def test_a_cycle_read_in_eight_steps_has_the_peaks_of_one_step_exactly(phasing):
+    """The windows of a run that reads its peaks mid-cycle go through the same formula as the
+    whole cycle's table: the peaks do not depend on how a run was cut into steps, to the bit."""
+    for design in designs(20, seed=8):
+        whole = Simulation({**phasing, **design})
+        whole.advance(cycle_duration())
+        stepped = Simulation({**phasing, **design})
+        for k in range(1, 9):
+            stepped.advance(cycle_duration() * k / 8)
+            stepped.peaks()
+        assert stepped.peaks() == whole.peaks()
