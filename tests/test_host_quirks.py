@@ -187,27 +187,27 @@ def helpers():
     return module
 
 
-def test_the_helpers_find_the_deepest_slave_class_of_the_named_module(helpers, tmp_path, monkeypatch):
-    (tmp_path / "slavemodule.txt").write_text("quirks_slave\n", encoding="utf-8")
-    (tmp_path / "quirks_slave.py").write_text(
-        "class Fmi2Slave:\n    def enter_initialization_mode(self): pass\nclass Base(Fmi2Slave): pass\n"
-        "class Model(Base):\n    log_categories = {'logAll': 'all', 'logStatusError': 'errors'}\n", encoding="utf-8")
+QUIRKS_BASE = "class Fmi2Slave:\n    def enter_initialization_mode(self): pass\n"
+
+
+@pytest.mark.parametrize("module, source, categories, enter_inherited", [
+    # the deepest subclass is the model; it keeps the base class's empty method, which the
+    # bridge then does not call
+    ("quirks_slave", "class Base(Fmi2Slave): pass\nclass Model(Base):\n"
+                     "    log_categories = {'logAll': 'all', 'logStatusError': 'errors'}\n",
+     ("logAll", "logStatusError"), True),
+    ("quirks_enter", "class Model(Fmi2Slave):\n    def enter_initialization_mode(self): self.entered = True\n",
+     (), False),
+], ids=["deepest class", "own enter_initialization_mode"])
+def test_the_helpers_find_the_model_its_categories_and_whether_it_keeps_the_empty_enter(
+        helpers, tmp_path, monkeypatch, module, source, categories, enter_inherited):
+    (tmp_path / "slavemodule.txt").write_text(module + "\n", encoding="utf-8")
+    (tmp_path / f"{module}.py").write_text(QUIRKS_BASE + source, encoding="utf-8")
     monkeypatch.setattr(sys, "path", list(sys.path))
-    monkeypatch.delitem(sys.modules, "quirks_slave", raising=False)
-    model, categories, enter_inherited = helpers.load(str(tmp_path), [], 0, "Quirks", "")
-    assert model.__name__ == "Model" and categories == ("logAll", "logStatusError")
-    assert enter_inherited is True  # the bridge does not call the base class's empty method
+    monkeypatch.delitem(sys.modules, module, raising=False)
+    model, found, inherited = helpers.load(str(tmp_path), [], 0, "Quirks", "")
+    assert model.__name__ == "Model" and found == categories and inherited is enter_inherited
     assert sys.path[0] == str(tmp_path)
-
-
-def test_the_helpers_say_when_the_model_has_its_own_enter_initialization_mode(helpers, tmp_path, monkeypatch):
-    (tmp_path / "slavemodule.txt").write_text("quirks_enter\n", encoding="utf-8")
-    (tmp_path / "quirks_enter.py").write_text(
-        "class Fmi2Slave:\n    def enter_initialization_mode(self): pass\n"
-        "class Model(Fmi2Slave):\n    def enter_initialization_mode(self): self.entered = True\n", encoding="utf-8")
-    monkeypatch.setattr(sys, "path", list(sys.path))
-    monkeypatch.delitem(sys.modules, "quirks_enter", raising=False)
-    assert helpers.load(str(tmp_path), [], 0, "Quirks", "")[2] is False
 
 
 def test_a_missing_package_says_how_to_install_the_pinned_requirement(helpers, tmp_path, monkeypatch):
