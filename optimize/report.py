@@ -581,32 +581,60 @@ def _aside_figures(results: dict, out: Path) -> None:
     overlay_figures(results, out)
 
 
-def write_outputs(results: dict, out: Path) -> list[Path]:
+def warm_figures() -> None:
+    """A figure helper's first job (optimize.execution.aside.helper): matplotlib imported and
+    its fonts loaded, while the study still runs."""
+    plt = _pyplot()
+    figure = plt.figure(figsize=(1, 1))
+    figure.text(0.5, 0.5, "0.5 mm")
+    figure.savefig(io.BytesIO(), format="png", dpi=20)
+    plt.close(figure)
+
+
+def _combination_paths(results: dict, out: Path) -> list[Path]:
+    return [out / f"convergence_{combination_label(c['crossover'], c['mutation'])}.png"
+            for c in results["combinations"]]
+
+
+def write_outputs(results: dict, out: Path, helpers=None) -> list[Path]:
     """Table 2, the figures and report.html, which embeds them (results.json is written by the
-    study itself). The order figures and the overlay are drawn in a child process while this one
-    draws the combinations' convergence figures (drawn here if the child cannot run or fails: no
-    output is dropped)."""
+    study itself). The figures are drawn in two halves side by side: the combinations'
+    convergence figures, and the order figures with the overlay. ``helpers``: two warm children
+    (optimize.execution.aside.helper, their first job warm_figures) that draw one half each;
+    without them a child is forked for the second half while this process draws the first.
+    Whatever a child cannot draw is drawn here: no output is dropped."""
     out = Path(out)
     written = []
     if has_table2(results):
         atomic_write_text(out / "table2.md", table2_markdown(results))
         atomic_write_text(out / "table2.csv", table2_csv(results))
         written += [out / "table2.md", out / "table2.csv"]
-    _pyplot()  # imported once, before the fork, so the child need not import it again
-    child = aside.start(_aside_figures, results, out)
-    aside_paths = _order_paths(results, out) + [out / "convergence_overlay.png"]
+    halves = [(combination_figures, _combination_paths(results, out)),
+              (_aside_figures, _order_paths(results, out) + [out / "convergence_overlay.png"])]
+    children = list(helpers) if helpers is not None else [None, None]
+    if helpers is None:
+        _pyplot()  # imported once, before the fork, so the child need not import it again
+        children[1] = aside.start(_aside_figures, results, out, returns=True)
+    else:  # each helper's warm-up done, then its half sent
+        children = [child if child is not None and child.result()[0] and child.submit(draw, results, out) else None
+                    for child, (draw, _) in zip(children, halves)]
+    drawn_here = [helpers is None, False]  # without helpers this process draws the first half itself
     try:
-        written += combination_figures(results, out)
-        if child is not None:
-            child.join()
-    except BaseException:  # Ctrl-C, SIGTERM, an error: the child must not outlive this or leave half a file
-        if child is not None:
-            child.stop(aside_paths)
+        if helpers is None:
+            combination_figures(results, out)
+        drawn = [child is not None and child.result()[0] for child in children]
+    except BaseException:  # Ctrl-C, SIGTERM, an error: no child may outlive this or leave half a file
+        for child, (_, paths) in zip(children, halves):
+            if child is not None:
+                child.stop(paths)
         raise
-    if child is None or child.exitcode != 0:
-        _aside_figures(results, out)
-    written.append(out / "convergence_overlay.png")
-    written += _order_paths(results, out)
+    for child, ok, here, (draw, paths) in zip(children, drawn, drawn_here, halves):
+        if child is not None:
+            child.finish()
+            child.join()
+        if not ok and not here:
+            draw(results, out)  # no child could draw it: drawn here
+        written += paths
     written.append(write_study_report(results, out))
     return written
 

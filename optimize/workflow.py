@@ -208,13 +208,14 @@ def constraint_values(fmu: Path, config: StudyConfig, design) -> list[dict]:
     return constraint_record(constraints, values)
 
 
-def write_outputs(study: Study, run_info: dict) -> dict:
-    """What the finishing phase writes beside results.json; the study is marked complete by the
-    last write, after every other file is in place (so that an interrupted finish is redone)."""
+def write_outputs(study: Study, helpers, run_info: dict) -> dict:
+    """What the finishing phase writes beside results.json (``helpers``: report.write_outputs');
+    the study is marked complete by the last write, after every other file is in place (so that
+    an interrupted finish is redone)."""
     out = study.out
     study.finished = True
     results = study.results()
-    report.write_outputs(results, out)  # Table 2, the convergence and order figures, report.html
+    report.write_outputs(results, out, helpers)  # Table 2, the convergence and order figures, report.html
     atomic_write_json(out / "run_info.json", run_info)
     study.save()
     return results
@@ -244,29 +245,41 @@ def execute(fmu: Path, out: Path, config: StudyConfig | None = None, *, study: S
 
 
 def _execute(fmu, out, config, study, settings, workers, scheduler, progress, command, started):
-    # The certified optimum depends on the settings alone: it is solved in a forked child while
-    # the runs advance (the second core; before the backend exists, whose worker pool or threads
-    # would make forking unsafe), and here afterwards if the child cannot run or fails.
-    solving = None
-    if not config.constraints and (study is None or "certified_optimum" not in study.annotations):
-        solving = aside.start(solve_certified, config, returns=True)
-    try:
+    # Two helpers are forked before the backend exists (whose worker pool or threads would make
+    # forking unsafe) and work on the second core while the runs advance: the first solves the
+    # certified optimum (it depends on the settings alone), then both import matplotlib; at the
+    # end each draws half of the figures, warm (report.write_outputs). Whatever they cannot do
+    # is done here.
+    solving = not config.constraints and (study is None or "certified_optimum" not in study.annotations)
+    helpers = [None, None]
+    try:  # (an interrupt while the second is forked must stop the first: a daemon child that
+        # ignores SIGTERM would keep multiprocessing's exit handler waiting for it)
+        helpers[0] = aside.helper()
+        if helpers[0] is not None:
+            if solving:
+                helpers[0].submit(solve_certified, config)
+            helpers[0].submit(report.warm_figures)
+            helpers[1] = aside.helper()
+            if helpers[1] is not None:
+                helpers[1].submit(report.warm_figures)
         return _execute_with(fmu, out, config, study, settings, workers, scheduler, progress, command, started,
-                             solving)
+                             tuple(helpers), solving)
     finally:
-        if solving is not None and solving.exitcode is None:
-            solving.stop()  # an interrupt or an error before the runs finished
+        for child in helpers:
+            if child is not None and child.exitcode is None:
+                child.stop()  # an interrupt or an error before the figures
 
 
-def _solved(solving):
-    """The child's solve_certified, or None (then certified_optimum solves it here)."""
-    if solving is None:
+def _solved(helper, submitted: bool):
+    """The helper's solve_certified, or None (then certified_optimum solves it here)."""
+    if helper is None or not submitted:
         return None
-    ok, reference = solving.result()
+    ok, reference = helper.result()
     return reference if ok else None
 
 
-def _execute_with(fmu, out, config, study, settings, workers, scheduler, progress, command, started, solving):
+def _execute_with(fmu, out, config, study, settings, workers, scheduler, progress, command, started, helpers,
+                  solving):
     with open_backend(settings, workers, scheduler) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
@@ -281,7 +294,7 @@ def _execute_with(fmu, out, config, study, settings, workers, scheduler, progres
                 if display is not None:
                     display.close()
         if "certified_optimum" not in study.annotations:
-            study.annotations["certified_optimum"] = certified_optimum(study, evaluator, _solved(solving))
+            study.annotations["certified_optimum"] = certified_optimum(study, evaluator, _solved(helpers[0], solving))
             study.save()
     if config.constraints and "constraints" not in study.annotations:
         best = config.design.from_record(report.chosen_run(study.results())["best"])
@@ -297,7 +310,7 @@ def _execute_with(fmu, out, config, study, settings, workers, scheduler, progres
         study.annotations["modes"] = mode_table(study.config, study.results())
         study.save()
     wall = time.perf_counter() - started
-    results = write_outputs(study, {
+    results = write_outputs(study, helpers if all(helpers) else None, {
         "wall_time_s": wall, "workers": workers, "command": list(command), "python": sys.version,
         "machine": platform.platform(), "cpus": os.cpu_count()})
     return results, wall

@@ -539,11 +539,11 @@ def test_the_readme_writes_nothing_git_would_track():
 # drops the KeyboardInterrupt the handler raises, then runs the command as its entry point does.
 DROPPED = {
     # fork's callbacks in the parent: an exception raised there is printed and dropped. The
-    # first fork is the child that solves the certified optimum, before the runs (nothing is
-    # saved yet); the second the child that draws the order figures (a random SIGTERM in the
-    # bench landed there)
+    # study forks its two helpers (the certified optimum, then half of the figures each) before
+    # the runs, so nothing is saved yet (a random SIGTERM in the bench once landed in the fork
+    # of the figure child)
     "at the first fork": "os.register_at_fork(after_in_parent=lambda: os.kill(os.getpid(), SIGNUM))\n",
-    "at the figures' fork": (
+    "at the second fork": (
         "forks = []\nos.register_at_fork(after_in_parent=lambda: forks.append(1) or "
         "(len(forks) == 2 and os.kill(os.getpid(), SIGNUM)))\n"),
     # C code that calls Python and clears any error (as matplotlib's renderer and pybind11's
@@ -578,7 +578,7 @@ def short_reference(fmu_path, tmp_path_factory) -> Path:
 
 @linux_only
 @pytest.mark.parametrize("where, signum", [("at the first fork", signal.SIGTERM),
-                                           ("at the figures' fork", signal.SIGTERM), ("in C code", signal.SIGINT),
+                                           ("at the second fork", signal.SIGTERM), ("in C code", signal.SIGINT),
                                            ("turned into an ImportError", signal.SIGTERM)])
 def test_a_signal_whose_interrupt_is_dropped_still_stops_the_study(fmu_path, short_reference, tmp_path, where,
                                                                     signum):
@@ -592,7 +592,7 @@ def test_a_signal_whose_interrupt_is_dropped_still_stops_the_study(fmu_path, sho
                              env={**os.environ, "TMPDIR": str(temporary)}, start_new_session=True)
     verb = "terminated" if signum == signal.SIGTERM else "interrupted"
     assert process.returncode == 128 + signum, process.stderr  # was 0: the study completed, the signal lost
-    if where == "at the first fork":  # before the first round: nothing to continue, and nothing left
+    if where.endswith("fork"):  # before the first round: nothing to continue, and nothing left
         assert process.stderr.splitlines() == [f"engine-mount study: {verb}; nothing was saved"]
         assert not (out / "checkpoint.json").exists() and leftovers(temporary, out) == []
         return
@@ -600,8 +600,8 @@ def test_a_signal_whose_interrupt_is_dropped_still_stops_the_study(fmu_path, sho
                                            f"--resume {out}"]
     assert not json.loads((out / "checkpoint.json").read_text())["finished"]
     assert leftovers(temporary, out) == []
-    if where != "at the figures' fork":
-        return  # resumed below once: the finishing phase's resume is test_study_state's
+    if where != "turned into an ImportError":
+        return  # resumed below once (interrupted in the finishing phase, during the order analysis)
     resumed = subprocess.run([sys.executable, "-m", "optimize", "study", "--resume", str(out), "--fmu",
                               str(fmu_path), "--no-progress"], capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr

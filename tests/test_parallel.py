@@ -157,7 +157,7 @@ def _kill_soon(pid, delay):
 
 
 def test_a_worker_killed_mid_batch_is_replaced_and_its_candidates_evaluated_again(fmu_path):
-    designs = random_designs(12_000)
+    designs = random_designs(60_000)  # about 1 s per worker at 30 us an evaluation: the kill lands in it
     with LocalEvaluator(EvaluationSettings(str(fmu_path), HORIZON), workers=2) as evaluator:
         victim = evaluator.worker_pids()[0]
         killer = _kill_soon(victim, 0.3)

@@ -3,11 +3,17 @@ figures (report.write_outputs) and its certified optimum (workflow.execute), eac
 single-threaded Python whose inputs this process already holds.
 
 A child is forked only where that is safe: on a platform with fork and while this process has
-no other thread (whose locks the child could inherit held); otherwise :func:`start` returns
-None and the caller does the work itself. The fork happens with Ctrl-C and SIGTERM held back
-(interrupts.held): fork's callbacks run Python in this process, and an interrupt raised there
-would be dropped. One that arrives meanwhile is raised once the child exists, and the caller
-then stops it (:meth:`Aside.stop`).
+no other thread (whose locks the child could inherit held); otherwise :func:`start` and
+:func:`helper` return None and the caller does the work itself. The fork happens with Ctrl-C
+and SIGTERM held back (interrupts.held): fork's callbacks run Python in this process, and an
+interrupt raised there would be dropped. One that arrives meanwhile is raised once the child
+exists, and the caller then stops it (:meth:`Aside.stop`).
+
+A child runs the jobs it is sent, one after another, and with ``returns`` sends each one's
+value back: a *helper* (:func:`helper`) is forked early, does its first jobs (the certified
+optimum; importing matplotlib) while this process runs the ACA, and is sent its last job when
+its inputs exist (the figures), warm. A job that raises ends the child (its traceback on
+stderr, as multiprocessing prints a target's); the caller then does that job itself.
 
 The child takes no part in an interrupt: it ignores Ctrl-C (which reaches the whole process
 group) and SIGTERM, so that it never prints (the command's one line is the parent's) and never
@@ -19,6 +25,7 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import threading
+import traceback
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +33,12 @@ from .. import interrupts
 
 
 class Aside:
-    """``function(*arguments)`` running in a forked child; with ``returns``, its return value
-    comes back (pickled) through a pipe."""
+    """A forked child and the pipes to it: jobs go out, with ``returns`` their values come back."""
 
-    def __init__(self, process, receiver=None):
+    def __init__(self, process, jobs, values=None):
         self.process = process
-        self._receiver = receiver
+        self._jobs = jobs
+        self._values = values
 
     @property
     def pid(self) -> int | None:
@@ -41,22 +48,33 @@ class Aside:
     def exitcode(self) -> int | None:
         return self.process.exitcode
 
-    def join(self) -> None:
-        self.process.join()
+    def submit(self, function, *arguments) -> bool:
+        """Send ``function(*arguments)`` (picklable: a module-level function) as the next job;
+        False if the child is gone (its job is then the caller's)."""
+        try:
+            self._jobs.send((function, arguments))
+            return True
+        except (OSError, ValueError):  # a closed pipe, or the child died
+            return False
 
     def result(self) -> tuple[bool, Any]:
-        """``(True, value)`` once the child returned ``value``; ``(False, None)`` if it failed or
-        died (the caller then computes the value itself)."""
+        """The next job's value, waited for: ``(True, value)``, or ``(False, None)`` if the job
+        failed or the child died (the caller then does that job itself)."""
         try:
-            value = self._receiver.recv()  # before join: a large value would fill the pipe
+            value = self._values.recv()
         except (EOFError, OSError):
-            value = _FAILED
-        finally:
-            self._receiver.close()
-        self.process.join()
-        if value is _FAILED or isinstance(value, _Failure) or self.process.exitcode != 0:
             return False, None
-        return True, value
+        return (False, None) if isinstance(value, _Failure) else (True, value)
+
+    def finish(self) -> None:
+        """No more jobs: the child ends after the ones sent."""
+        try:
+            self._jobs.send(None)
+        except (OSError, ValueError):
+            pass
+
+    def join(self) -> None:
+        self.process.join()
 
     def stop(self, targets=()) -> None:
         """End the child at once and remove what it was writing: the temporary files of the
@@ -64,8 +82,9 @@ class Aside:
         optimize/io.py). Its finished files are whole (written atomically) and stay."""
         self.process.kill()
         self.process.join()
-        if self._receiver is not None:
-            self._receiver.close()
+        for pipe in (self._jobs, self._values):
+            if pipe is not None:
+                pipe.close()
         for target in targets:
             target = Path(target)
             for temporary in target.parent.glob(f".{target.name}.*.tmp"):
@@ -73,21 +92,18 @@ class Aside:
 
 
 class _Failure:
-    """What the child sends when the function raised: the parent computes the value itself."""
+    """What the child sends when a job raised."""
 
 
-_FAILED = object()
-
-
-def start(function, *arguments, returns: bool = False) -> Aside | None:
-    """``function(*arguments)`` started in a forked child, or None where that is not safe (see
-    the module's docstring)."""
+def helper(returns: bool = True) -> Aside | None:
+    """A forked child waiting for jobs (:meth:`Aside.submit`), or None where forking is not safe."""
     if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
         return None
     context = multiprocessing.get_context("fork")
-    receiver, sender = context.Pipe(duplex=False) if returns else (None, None)
-    process = context.Process(target=_run_in_child, args=(sender, function, *arguments), daemon=True)
-    child = Aside(process, receiver)
+    jobs_out, jobs_in = context.Pipe(duplex=False)  # (receiving end, sending end)
+    values_out, values_in = context.Pipe(duplex=False) if returns else (None, None)
+    process = context.Process(target=_serve, args=(jobs_out, values_in), daemon=True)
+    child = Aside(process, jobs_in, values_out)
     try:
         with interrupts.held():
             process.start()
@@ -95,25 +111,44 @@ def start(function, *arguments, returns: bool = False) -> Aside | None:
         if process.pid is not None:
             child.stop()
         raise
-    finally:
-        if sender is not None:
-            sender.close()  # the child's copy is the pipe's only writer: EOF when it dies
+    finally:  # the child holds the other ends: EOF on each side when the other is gone
+        jobs_out.close()
+        if values_in is not None:
+            values_in.close()
     return child
 
 
-def _run_in_child(sender, function, *arguments) -> None:
+def start(function, *arguments, returns: bool = False) -> Aside | None:
+    """``function(*arguments)`` started in a forked child that ends after it, or None where
+    that is not safe (see the module's docstring)."""
+    child = helper(returns)
+    if child is not None:
+        child.submit(function, *arguments)
+        child.finish()
+    return child
+
+
+def _serve(jobs, values) -> None:
     from .orphans import exit_with_parent
 
     for signum in interrupts.SIGNALS:
         signal.signal(signum, signal.SIG_IGN)
     exit_with_parent()
     interrupts.release()  # the block the fork was made under (a pending signal is discarded: ignored)
-    if sender is None:
-        function(*arguments)
-        return
-    try:
-        value = function(*arguments)
-    except Exception:
-        sender.send(_Failure())
-        raise
-    sender.send(value)
+    while True:
+        try:
+            job = jobs.recv()
+        except EOFError:  # the parent is gone or closed the pipe
+            return
+        if job is None:
+            return
+        function, arguments = job
+        try:
+            value = function(*arguments)
+        except Exception:
+            traceback.print_exc()
+            if values is not None:
+                values.send(_Failure())
+            raise SystemExit(1) from None
+        if values is not None:
+            values.send(value)
