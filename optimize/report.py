@@ -374,11 +374,6 @@ def overlay_figure(results: dict):
     return figure
 
 
-def convergence_figures(results: dict, out: Path) -> list[Path]:
-    """One figure per combination and the overlay (see overlay_figure)."""
-    return combination_figures(results, out) + overlay_figures(results, out)
-
-
 def combination_figures(results: dict, out: Path) -> list[Path]:
     """convergence_<combination>.png: one figure per combination (see combination_figure)."""
     plt = _pyplot()
@@ -575,8 +570,8 @@ def order_figures(results: dict, out: Path) -> list[Path]:
 
 
 def _aside_figures(results: dict, out: Path) -> None:
-    """What the child draws: the order figures and the overlay (about as long as the nine
-    combination figures this process draws meanwhile)."""
+    """The second half of the figures: the order figures and the overlay (about as long to
+    draw as the nine combination figures, the first half)."""
     order_figures(results, out)
     overlay_figures(results, out)
 

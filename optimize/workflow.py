@@ -131,8 +131,9 @@ def certified_arguments(config: StudyConfig) -> tuple:
 
 def solve_certified(config: StudyConfig):
     """The in-process part of the certified optimum (optimize.reduced) of these settings: its
-    Reference, or the note (a str) saying why it cannot be computed. It is solved in the study's
-    own process: solved in another one, D* can differ in its last bits (docs/performance.md)."""
+    Reference, or the note (a str) saying why it cannot be computed. A study solves it in a
+    child forked from its own process (the same libraries and BLAS limits: the same double);
+    solved in a process started afresh it once differed in its last bits (docs/performance.md)."""
     from .reduced import certified_reference
 
     return certified_reference(*certified_arguments(config))
