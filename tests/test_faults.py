@@ -726,3 +726,18 @@ def test_the_forked_figure_child_dies_with_its_parent(tmp_path):
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
             process.wait()
+
+
+@pytest.mark.slow  # a Python subprocess
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the helpers are forked on Linux")
+def test_a_helper_left_running_does_not_keep_the_command_from_ending(tmp_path):
+    # A path that misses Aside.stop must not hang the exit: multiprocessing terminates its daemon
+    # children with SIGTERM, which a helper ignores, and then waits for them.
+    code = ("import sys, time\nfrom optimize.execution import aside\nh = aside.helper()\n"
+            "h.submit(time.sleep, 60)\nprint(h.pid, flush=True)\n")
+    started = time.monotonic()
+    process = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                             env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert process.returncode == 0 and process.stderr == "", process.stderr
+    assert time.monotonic() - started < 20
+    assert not alive(int(process.stdout))

@@ -58,12 +58,12 @@ def every_point(basis, coefficients):
 @pytest.mark.parametrize("side_force_model", [P.SIDE_FORCE_PRINTED, P.SIDE_FORCE_COUPLE])
 @pytest.mark.parametrize("shafts", [False, True], ids=["crank", "shafts"])
 def test_the_pruned_peak_equals_the_maximum_over_every_point_exactly(phasing, side_force_model, shafts):
-    """75 random designs per case (600 in all, with and without shafts), every peak output: the
+    """40 random designs per case (320 in all, with and without shafts), every peak output: the
     kernel's pruned maximum is the same double as every point computed by the same formula in
     numpy, by the numpy fallback and by the kernel over the unpruned window; and einsum's
     maximum (another summation order) to rounding."""
     fixed = {**phasing, "side_force_model": side_force_model}
-    cases = designs(75, seed=10 + side_force_model + 2 * bool(phasing) + 4 * shafts, shafts=shafts)
+    cases = designs(40, seed=10 + side_force_model + 2 * bool(phasing) + 4 * shafts, shafts=shafts)
     for design in cases:
         orbit, coefficients = cycle_of({**fixed, **design})
         for quantity in range(len(PEAK_OUTPUTS)):

@@ -22,14 +22,30 @@ dies (killed with SIGKILL, as the workers are: optimize/execution/orphans.py).
 """
 from __future__ import annotations
 
+import atexit
 import multiprocessing
+import multiprocessing.util  # its exit handler registered before this module's (which then runs first)
 import signal
 import threading
 import traceback
+import weakref
 from pathlib import Path
 from typing import Any
 
 from .. import interrupts
+
+# Every child not yet joined. At exit multiprocessing terminates its daemon children with
+# SIGTERM, which these ignore, and then waits for them: one the caller did not stop (a path that
+# missed it) would keep the command from ending. This handler, registered after multiprocessing's
+# (atexit runs last-registered first), kills them before.
+_LIVE: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _kill_live_children() -> None:
+    for child in list(_LIVE):
+        if child.exitcode is None:
+            child.stop()
 
 
 class Aside:
@@ -107,6 +123,7 @@ def helper(returns: bool = True) -> Aside | None:
     try:
         with interrupts.held():
             process.start()
+            _LIVE.add(child)
     except BaseException:
         if process.pid is not None:
             child.stop()
