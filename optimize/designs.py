@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from fmu_src import parameters as P
 
 from .fmu.description import LITERAL_OBJECTIVE, DesignSpace
 
@@ -185,3 +187,20 @@ def load_study_design(directory: str | Path, space: DesignSpace | None = None, d
     except (AttributeError, KeyError, TypeError, ValueError) as error:  # valid JSON, wrong shape
         raise DesignError(f"{str(path)!r} is not a results.json of this tool: a field has the wrong type "
                           f"({error.__class__.__name__}: {error})") from None
+
+
+def group_names(groups: Sequence[str]) -> tuple[str, ...]:
+    """The design variables of the physics' design groups ``groups`` (fmu_src.parameters
+    DESIGN_GROUPS: crank, lanchester), in the order a design vector lists them."""
+    unknown = [g for g in groups if g not in P.DESIGN_GROUPS]
+    if unknown or not groups or len(set(groups)) != len(groups):
+        raise ValueError(f"design-space groups {list(groups)!r}: each of {', '.join(P.DESIGN_GROUPS)} at most once")
+    return tuple(name for group in P.DESIGN_GROUPS if group in groups for name in P.DESIGN_GROUPS[group])
+
+
+def groups_of(names: Sequence[str]) -> tuple[str, ...]:
+    """The groups a design space's variable names make up (ValueError if they are not whole groups)."""
+    groups = tuple(g for g, members in P.DESIGN_GROUPS.items() if members[0] in names)
+    if tuple(names) != group_names(groups):
+        raise ValueError(f"design variables {list(names)!r} are not whole design-space groups")
+    return groups

@@ -65,6 +65,7 @@ from fmu_src.forces import N_COLUMNS, design_coefficients
 from fmu_src.model import model_for
 from fmu_src.simulation import PEAK_OUTPUTS, cycle_duration, peak_outputs, response_basis
 
+from .designs import group_names, groups_of
 from .fmu.description import DEFAULT_OBJECTIVE
 from .io import jsonable
 
@@ -75,22 +76,6 @@ def design_values(design, groups: Sequence[str] = P.DEFAULT_DESIGN_GROUPS) -> di
     """A design vector (the design parameters of ``groups``, each group in its table order) as
     parameter values."""
     return dict(zip(group_names(groups), (float(v) for v in design), strict=True))
-
-
-def group_names(groups: Sequence[str]) -> tuple[str, ...]:
-    """The design variables of ``groups``, in the order a design vector lists them."""
-    unknown = [g for g in groups if g not in P.DESIGN_GROUPS]
-    if unknown or not groups or len(set(groups)) != len(groups):
-        raise ValueError(f"design-space groups {list(groups)!r}: each of {', '.join(P.DESIGN_GROUPS)} at most once")
-    return tuple(name for group in P.DESIGN_GROUPS if group in groups for name in P.DESIGN_GROUPS[group])
-
-
-def groups_of(names: Sequence[str]) -> tuple[str, ...]:
-    """The groups a design space's variable names make up (ValueError if they are not whole groups)."""
-    groups = tuple(g for g, members in P.DESIGN_GROUPS.items() if members[0] in names)
-    if tuple(names) != group_names(groups):
-        raise ValueError(f"design variables {list(names)!r} are not whole design-space groups")
-    return groups
 
 
 # the local solves' optimal values must agree to this (relative): a check that the problem is as

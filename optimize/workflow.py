@@ -22,9 +22,11 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import numpy as np
+
 from . import orders, report
 from .aca.constraints import Constraint, constraint_record, parse_constraints
-from .designs import EVALUATION_SETTINGS, paper_design
+from .designs import EVALUATION_SETTINGS, groups_of, paper_design
 from .execution import aside
 from .execution.local import EvaluationSettings, LocalEvaluator
 from .execution.objective import operating_points
@@ -130,13 +132,18 @@ def certified_arguments(config: StudyConfig) -> tuple:
 
 
 def solve_certified(config: StudyConfig):
-    """The in-process part of the certified optimum (optimize.reduced) of these settings: its
-    Reference, or the note (a str) saying why it cannot be computed. A study solves it in a
-    child forked from its own process (the same libraries and BLAS limits: the same double);
-    solved in a process started afresh it once differed in its last bits (docs/performance.md)."""
+    """The in-process part of the certified optimum (optimize.reduced) of these settings:
+    ``(D*, its dual lower bound, its design)``, or the note (a str) saying why it cannot be
+    computed. A study solves it in a child forked from its own process (the same libraries and
+    BLAS limits: the same double; solved in a process started afresh it once differed in its
+    last bits, docs/performance.md), and gets back only these numbers: the Reference itself would
+    make this process import scipy.optimize to unpickle it."""
     from .reduced import certified_reference
 
-    return certified_reference(*certified_arguments(config))
+    reference = certified_reference(*certified_arguments(config))
+    if isinstance(reference, str):
+        return reference
+    return float(reference.value), float(reference.lower_bound), [float(v) for v in reference.design]
 
 
 def certified_optimum(study: Study, evaluator, solved=None) -> dict:
@@ -147,23 +154,23 @@ def certified_optimum(study: Study, evaluator, solved=None) -> dict:
     config = study.config
     if config.constraints:
         return {"value": None, "note": "not computed: the certificate covers balancer designs without constraints"}
-    reference = solve_certified(config) if solved is None else solved
-    if isinstance(reference, str):
-        return {"value": None, "note": reference}
-    fmu_value = float(evaluator.evaluate(reference.design[None, :]).values[0])
-    if not abs(fmu_value - reference.value) <= 1e-9 * reference.value:
+    solved = solve_certified(config) if solved is None else solved
+    if isinstance(solved, str):
+        return {"value": None, "note": solved}
+    value, lower_bound, design = solved
+    design = np.asarray(design, dtype=float)
+    fmu_value = float(evaluator.evaluate(design[None, :]).values[0])
+    if not abs(fmu_value - value) <= 1e-9 * value:
         return {"value": None, "note": f"the FMU gives {fmu_value!r} for the in-process model's optimal design, "
-                                     f"not {reference.value!r}: it is not this installation's model"}
-    return {"value": reference.value, "lower_bound": reference.lower_bound, "design": config.design.record(
-        reference.design), "method": "optimize.reduced: convex reduced problem, agreeing local solves and a dual "
-                                     f"lower bound ({REFERENCE_STARTS} starts)"}
+                                     f"not {value!r}: it is not this installation's model"}
+    return {"value": value, "lower_bound": lower_bound, "design": config.design.record(design),
+            "method": "optimize.reduced: convex reduced problem, agreeing local solves and a dual "
+                      f"lower bound ({REFERENCE_STARTS} starts)"}
 
 
 def order_analyses(fmu: Path, config: StudyConfig, results: dict) -> list[dict]:
     """The engine orders of the unbalanced engine, the paper's Table 2 design and the study's best
     design over the steady cycle at each speed of the study (optimize.orders)."""
-    from .reduced import groups_of
-
     try:
         groups = groups_of(config.design.names)
     except ValueError:

@@ -68,9 +68,9 @@ class Aside:
         """Send ``function(*arguments)`` (picklable: a module-level function) as the next job;
         False if the child is gone (its job is then the caller's)."""
         try:
-            self._jobs.send((function, arguments))
+            self._jobs.send((function, arguments))  # pickled whole before anything is written
             return True
-        except (OSError, ValueError):  # a closed pipe, or the child died
+        except Exception:  # a closed pipe, the child died, or the job cannot be pickled
             return False
 
     def result(self) -> tuple[bool, Any]:
