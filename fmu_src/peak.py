@@ -40,15 +40,9 @@ class NumpyCyclePeak:
         self.basis, self.points, self.mounts = basis, points, mounts
 
     def peak(self, coefficients: np.ndarray) -> float:
-        basis = self.basis
-        u = coefficients[0] * basis[0]
-        for k in range(1, coefficients.size):
-            u += coefficients[k] * basis[k]
-        u *= u
-        rows = u.reshape(AXES, -1)
-        squared = rows[0] + rows[1]
-        squared += rows[2]
-        return math.sqrt(float(squared.max()))
+        columns = self.basis.shape[0]  # (column, axis, mount, point) viewed as the windows' layout
+        return numpy_window_peak(self.basis.reshape(columns, AXES, self.mounts, self.points).transpose(0, 2, 1, 3),
+                                 coefficients)
 
 
 def numpy_window_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:

@@ -610,9 +610,11 @@ def write_outputs(results: dict, out: Path, helpers=None) -> list[Path]:
     if helpers is None:
         _pyplot()  # imported once, before the fork, so the child need not import it again
         children[1] = aside.start(_aside_figures, results, out, returns=True)
-    else:  # each helper's warm-up done, then its half sent
-        children = [child if child is not None and child.result()[0] and child.submit(draw, results, out) else None
-                    for child, (draw, _) in zip(children, halves)]
+    else:  # each helper's warm-up done, then its half sent (a helper that cannot take it is dropped)
+        for k, (child, (draw, _)) in enumerate(zip(children, halves)):
+            warm = child is not None and child.result()[0]
+            if not (warm and child.submit(draw, results, out)):
+                children[k] = None
     drawn_here = [helpers is None, False]  # without helpers this process draws the first half itself
     try:
         if helpers is None:
