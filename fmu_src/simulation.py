@@ -273,24 +273,15 @@ class _StatePoint(Trajectory):
         super().__init__(model, omega, state[..., None], model.mount_basis(state[..., None]))
 
 
-def _full_peak(basis: np.ndarray, coefficients: np.ndarray) -> float:
-    """Largest mount norm of a (columns, 3, 3, m) basis contracted with a design's coefficients
-    (its leading columns: see _coefficients), every point computed (fmu_src.peak's one formula)."""
-    return window_peak(basis, coefficients)
-
-
-def _cycle_peak(orbit: Orbit, quantity: int, coefficients: np.ndarray) -> float:
-    """_full_peak over a whole stored cycle (the optimiser's case): the orbit's kept table, which
-    computes only the blocks of points that can hold the maximum (fmu_src.peak), the same value."""
-    return orbit.peak_table(quantity).peak(coefficients)
-
-
 def _window_peak(window: _Window, quantity: int) -> float:
-    """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points."""
+    """Largest mount norm of a peak quantity (Trajectory.basis) over the window's points, with the
+    design's leading coefficients (see _coefficients), by fmu_src.peak's one formula: over a whole
+    stored cycle (the optimiser's case) through the orbit's kept table, which computes only the
+    blocks of points that can hold the maximum; any other window point by point."""
     if window.cycle:
-        return _cycle_peak(window.source, quantity, window.coefficients)
-    return _full_peak(window.source.basis(quantity)[:window.coefficients.size, ..., window.index],
-                      window.coefficients)
+        return window.source.peak_table(quantity).peak(window.coefficients)
+    return window_peak(window.source.basis(quantity)[:window.coefficients.size, ..., window.index],
+                       window.coefficients)
 
 
 class Simulation:
@@ -517,8 +508,7 @@ class Simulation:
         if done < len(windows):
             peak = self._peaks[quantity]
             for window in windows[done:] if done else windows:
-                value = (_cycle_peak(window.source, quantity, window.coefficients) if window.cycle
-                         else _window_peak(window, quantity))
+                value = _window_peak(window, quantity)
                 if value > peak:  # max(peak, value): a NaN never replaces the peak
                     peak = value
             self._peaks[quantity] = peak
