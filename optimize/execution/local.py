@@ -208,6 +208,14 @@ class WorkerPool:
                 worker.terminate()
             for worker in workers:
                 worker.join()
+            # A worker killed while it wrote a result leaves half a message in the result pipe: the
+            # executor's manager thread then waits in recv for the rest, for ever (this process
+            # holds the pipe's writing end too), and the interpreter's exit waits for that thread
+            # (seen: a Ctrl-C'd two-worker study printed its line and never ended). With every
+            # writer closed, recv ends with EOF and the thread with it.
+            result_queue = getattr(executor, "_result_queue", None)  # noqa: SLF001 - as above
+            if result_queue is not None:
+                result_queue._writer.close()  # noqa: SLF001
         executor.shutdown(wait=True, cancel_futures=True)  # joins its manager thread (the workers are gone)
 
 
