@@ -677,6 +677,43 @@ def test_a_signal_while_a_worker_is_spawned_is_raised_once_the_pool_can_stop_it(
     assert not started[0].is_alive() and started[0].exitcode == -signal.SIGTERM
 
 
+
+@linux_only
+def test_a_half_written_result_does_not_keep_the_interrupted_pool_alive():
+    # A worker killed while it wrote its result leaves half a message in the result pipe; the
+    # executor's manager thread waits in recv for the rest and the interpreter's exit waits for
+    # that thread: a Ctrl-C'd study printed its line and never ended. Here the half message is
+    # written by hand (a header announcing 4 KiB, then 10 bytes), the way the kill leaves it.
+    import multiprocessing
+    import struct
+
+    from optimize.execution import local
+
+    executor = local._WorkerExecutor(1, mp_context=multiprocessing.get_context("spawn"))
+    worker_pid = executor.submit(os.getpid).result(timeout=60)
+    manager = executor._executor_manager_thread
+    os.write(executor._result_queue._writer.fileno(), struct.pack("!i", 4096) + b"x" * 10)
+    deadline = time.monotonic() + 10
+    while not "_recv" in _stack_of(manager) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert "_recv" in _stack_of(manager), "the manager thread is not waiting for the rest"
+    pool = local.WorkerPool(1, None)
+    pool._executor = executor
+    stopping = threading.Thread(target=pool.shutdown, kwargs={"wait": False}, daemon=True)
+    stopping.start()
+    stopping.join(timeout=30)
+    assert not stopping.is_alive(), "shutdown waited for the half message"
+    assert not manager.is_alive() and not alive(worker_pid)
+
+
+def _stack_of(thread) -> list[str]:
+    """The names of the functions on ``thread``'s stack, innermost first."""
+    names, frame = [], sys._current_frames().get(thread.ident)
+    while frame is not None:
+        names.append(frame.f_code.co_name)
+        frame = frame.f_back
+    return names
+
 _ASIDE = ("import os, signal, sys, time\nfrom pathlib import Path\nfrom optimize import interrupts\n"
           "from optimize.execution import aside\n"
           "interrupts.install()\nout = Path(sys.argv[1])\n"

@@ -201,22 +201,27 @@ class WorkerPool:
         executor, self._executor = self._executor, None
         if executor is None:
             return
-        if not wait:
-            workers = list(executor._processes.values())  # noqa: SLF001 - no public accessor
-            executor.shutdown(wait=False, cancel_futures=True)
-            for worker in workers:
-                worker.terminate()
-            for worker in workers:
-                worker.join()
-            # A worker killed while it wrote a result leaves half a message in the result pipe: the
-            # executor's manager thread then waits in recv for the rest, for ever (this process
-            # holds the pipe's writing end too), and the interpreter's exit waits for that thread
-            # (seen: a Ctrl-C'd two-worker study printed its line and never ended). With every
-            # writer closed, recv ends with EOF and the thread with it.
-            result_queue = getattr(executor, "_result_queue", None)  # noqa: SLF001 - as above
-            if result_queue is not None:
-                result_queue._writer.close()  # noqa: SLF001
-        executor.shutdown(wait=True, cancel_futures=True)  # joins its manager thread (the workers are gone)
+        if wait:
+            executor.shutdown(wait=True, cancel_futures=True)
+            return
+        # kept before shutdown(wait=False), which drops the executor's references to them
+        workers = list(executor._processes.values())  # noqa: SLF001 - no public accessor
+        manager = executor._executor_manager_thread  # noqa: SLF001 - as above
+        result_queue = executor._result_queue  # noqa: SLF001 - as above
+        executor.shutdown(wait=False, cancel_futures=True)
+        for worker in workers:
+            worker.terminate()
+        for worker in workers:
+            worker.join()
+        # A worker killed while it wrote a result leaves half a message in the result pipe: the
+        # executor's manager thread then waits in recv for the rest, for ever (this process holds
+        # the pipe's writing end too), and the interpreter's exit waits for that thread (seen: a
+        # Ctrl-C'd two-worker study printed its line and never ended, about 1 in 60). With every
+        # writer closed, recv ends with EOF, the thread takes the pool for broken and ends.
+        if result_queue is not None:
+            result_queue._writer.close()  # noqa: SLF001
+        if manager is not None:
+            manager.join()
 
 
 class _LocalBackend(MapBackend):
