@@ -694,7 +694,7 @@ def test_a_half_written_result_does_not_keep_the_interrupted_pool_alive():
     manager = executor._executor_manager_thread
     os.write(executor._result_queue._writer.fileno(), struct.pack("!i", 4096) + b"x" * 10)
     deadline = time.monotonic() + 10
-    while not "_recv" in _stack_of(manager) and time.monotonic() < deadline:
+    while "_recv" not in _stack_of(manager) and time.monotonic() < deadline:
         time.sleep(0.01)
     assert "_recv" in _stack_of(manager), "the manager thread is not waiting for the rest"
     pool = local.WorkerPool(1, None)
