@@ -55,6 +55,10 @@ class Aside:
         self.process = process
         self._jobs = jobs
         self._values = values
+        self.jobs_sent = 0       # the next job's number (jobs are numbered from 0 as sent)
+        self._received = 0       # values received so far: the values of jobs 0 .. _received - 1
+        self._unread: dict = {}  # job number -> its value, received and not yet taken by result()
+        self._taken: set = set()  # numbers of the jobs whose value result() has given
 
     @property
     def pid(self) -> int | None:
@@ -69,18 +73,48 @@ class Aside:
         False if the child is gone (its job is then the caller's)."""
         try:
             self._jobs.send((function, arguments))  # pickled whole before anything is written
-            return True
         except Exception:  # a closed pipe, the child died, or the job cannot be pickled
             return False
+        self.jobs_sent += 1  # this job is number jobs_sent - 1
+        return True
 
-    def result(self) -> tuple[bool, Any]:
-        """The next job's value, waited for: ``(True, value)``, or ``(False, None)`` if the job
-        failed or the child died (the caller then does that job itself)."""
+    def result(self, job: int | None = None) -> tuple[bool, Any]:
+        """The value of job number ``job`` (default: the first whose value has not been taken),
+        waited for: ``(True, value)``, or ``(False, None)`` if the job failed or the child died
+        (the caller then does that job itself). Values of earlier jobs that arrive meanwhile are
+        kept for their own call, so that two callers (the study's runs and its figures) can
+        share one helper."""
+        if job is None:
+            job = next(k for k in range(self.jobs_sent + 1) if k not in self._taken)
+        if job in self._taken:
+            raise ValueError(f"the value of job {job} has been taken already")
+        self._taken.add(job)
+        while job not in self._unread:
+            if not self._receive():
+                return False, None
+        value = self._unread.pop(job)
+        return (False, None) if isinstance(value, _Failure) else (True, value)
+
+    def ready(self, job: int) -> bool:
+        """Job number ``job`` has ended (its value, or the child's end, is here): ``result(job)``
+        will not wait."""
+        try:
+            while job >= self._received and self._values.poll():
+                if not self._receive():
+                    return True
+        except (EOFError, OSError):
+            return True
+        return job < self._received
+
+    def _receive(self) -> bool:
+        """One more value from the child (False: the child is gone, or the pipe closed)."""
         try:
             value = self._values.recv()
         except (EOFError, OSError):
-            return False, None
-        return (False, None) if isinstance(value, _Failure) else (True, value)
+            return False
+        self._unread[self._received] = value
+        self._received += 1
+        return True
 
     def finish(self) -> None:
         """No more jobs: the child ends after the ones sent."""
