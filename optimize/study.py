@@ -491,7 +491,7 @@ def _run_resident(study: Study, backend: Backend, progress) -> None:
             in_flight[backend.submit_resident(token, [(i, runs[i].state()) for i in members],
                                               CHECKPOINT_INTERVAL_S)] = members
 
-    for members in split_evenly([i for i, r in enumerate(runs) if not r.done], backend.workers):
+    for members in split_evenly([i for i, r in enumerate(runs) if not r.done], backend.resident_groups):
         launch(members)
     _collect(study, backend, progress, in_flight, launch)
 

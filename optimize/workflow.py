@@ -108,9 +108,9 @@ def resume(fmu: Path, out: Path) -> Study:
     return study
 
 
-def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str | None = None):
+def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str | None = None, helper=None):
     """Where the study's designs are evaluated: the Dask cluster of ``scheduler``, else ``workers``
-    local processes (1: this process)."""
+    local processes (1: this process, and ``helper``, a study's helper child, beside it)."""
     if scheduler:
         from .execution.dask import DaskEvaluator
 
@@ -119,7 +119,7 @@ def open_backend(settings: EvaluationSettings, workers: int = 1, scheduler: str 
         except RuntimeError as error:
             raise StudyError(str(error)) from None
     try:
-        return LocalEvaluator(settings, workers=workers)
+        return LocalEvaluator(settings, workers=workers, helper=helper)
     except FMUError as error:  # e.g. fmi2Instantiate refused: the FMU's own words
         raise StudyError(str(error)) from None
 
@@ -288,7 +288,7 @@ def _solved(helper, submitted: bool):
 
 def _execute_with(fmu, out, config, study, settings, workers, scheduler, progress, command, started, helpers,
                   solving):
-    with open_backend(settings, workers, scheduler) as evaluator:
+    with open_backend(settings, workers, scheduler, helpers[1]) as evaluator:
         if study is None:
             unbalanced_peaks, message = evaluator.describe(config.design.unbalanced[None, :])[0]
             if message is not None:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from optimize.cli import main
+from optimize.execution import local
 from optimize.execution.local import EvaluationSettings, LocalEvaluator
 from optimize.fmu.description import cycle_duration
 from optimize.io import file_sha256
@@ -27,11 +28,17 @@ SPEED_SETTINGS = dict(fixed={"gas_pressure_scale": 0.5}, speeds=SPEEDS,
                       horizons=tuple(cycle_duration(w) for w in SPEEDS))
 
 
+def one_process_study(fmu_path, out, *arguments) -> bytes:
+    """results.json of a study whose runs all advance in this process (no helper beside it)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(local, "usable_cores", lambda: 1)
+        assert main(["study", "--fmu", str(fmu_path), "--out", str(out), *arguments]) == 0
+    return (out / "results.json").read_bytes()
+
+
 @pytest.fixture(scope="module")
 def reference_results(fmu_path, tmp_path_factory):
-    out = tmp_path_factory.mktemp("one-process")
-    assert main(["study", "--fmu", str(fmu_path), "--out", str(out), *SHORT]) == 0
-    return (out / "results.json").read_bytes()
+    return one_process_study(fmu_path, tmp_path_factory.mktemp("one-process"), *SHORT)
 
 
 def random_designs(n, seed=0):
@@ -51,9 +58,7 @@ def test_a_study_gives_the_results_of_one_process_with_any_number_of_workers(fmu
 
 @pytest.fixture(scope="module")
 def three_speed_results(fmu_path, tmp_path_factory):
-    out = tmp_path_factory.mktemp("three-speeds")
-    assert main(["study", "--fmu", str(fmu_path), "--out", str(out), *SHORT, *THREE_SPEEDS]) == 0
-    return (out / "results.json").read_bytes()
+    return one_process_study(fmu_path, tmp_path_factory.mktemp("three-speeds"), *SHORT, *THREE_SPEEDS)
 
 
 def test_a_three_speed_study_gives_the_same_results_with_two_workers(fmu_path, three_speed_results, tmp_path):
@@ -176,7 +181,6 @@ def test_a_worker_keeps_its_runs_between_tasks_and_rebuilds_only_what_it_does_no
     left (nothing rebuilt), a state the worker does not hold is rebuilt, and either way the runs
     end in the states of the plain generation loop (advance_runs on optimisers held here)."""
     from optimize.aca import ACAOptions, AntColonyOptimizer
-    from optimize.execution import local
     from optimize.execution.generation import advance_runs
 
     def fresh(seed):
@@ -196,7 +200,8 @@ def test_a_worker_keeps_its_runs_between_tasks_and_rebuilds_only_what_it_does_no
         # run 1 as another worker left it: a state this worker does not hold is rebuilt
         third, rebuilt = local._worker_resident("study", [(0, second[0].state_json), (1, first[1].state_json)], 60.0)
         assert rebuilt == 1 and all(a.stopped for a in third)
-        assert [a.generations for a in third] == [2, 3] and local._WORKER["runs"] == {}  # 4 generations: init + 3
+        # with the first two tasks, 4 generations each: the initial population and 3 iterations
+        assert [a.generations for a in third] == [2, 3] and local._WORKER["resident"].held == {}
         plain = [fresh(0), fresh(1)]
         expected = advance_runs(plain, evaluator.evaluate, evaluator.describe, generations=10)
         assert [a.generations for a in expected] == [4, 4]
@@ -209,13 +214,9 @@ def test_a_worker_keeps_its_runs_between_tasks_and_rebuilds_only_what_it_does_no
         evaluator.close()
 
 
-def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_space, reference_results, tmp_path,
-                                                               monkeypatch):
-    import optimize.study
-
-    # one round per task, so that the study makes many tasks and a worker dies holding runs
-    monkeypatch.setattr(optimize.study, "CHECKPOINT_INTERVAL_S", 0.0)
-    results = json.loads(reference_results)
+def study_from_results(fmu_path, design_space, results: dict, out) -> tuple[Study, EvaluationSettings]:
+    """A fresh Study with the settings of ``results`` (a study's results.json), and its
+    evaluation settings: to run it on a backend of a test's own making."""
     config = results["settings"]
     speeds, horizons = tuple(config["speeds_rad_s"]), tuple(config["horizons_s"])
     study_config = StudyConfig(file_sha256(fmu_path), design_space, horizons[0], config["iterations"], config["runs"],
@@ -224,13 +225,34 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
                                units=config["units"])
     settings = EvaluationSettings(str(fmu_path), HORIZON, objective=config["objective"], speeds=speeds,
                                   horizons=horizons)
+    unbalanced = results["unbalanced"]
+    peaks = {name: peak["per_speed"] for name, peak in unbalanced["peak_outputs"].items()}
+    return Study(study_config, out, unbalanced[config["objective"]], peaks), settings
+
+
+def finish(study: Study, evaluator, fmu_path) -> None:
+    """What the finishing phase adds to a study whose runs are done (optimize.workflow), saved."""
+    study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
+    study.annotations["order_analysis"] = order_analyses(fmu_path, study.config, study.results())
+    study.annotations["modes"] = mode_table(study.config, study.results())
+    study.finished = True
+    study.save()
+
+
+def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_space, reference_results, tmp_path,
+                                                               monkeypatch):
+    import optimize.study
+
+    # one round per task, so that the study makes many tasks and a worker dies holding runs
+    monkeypatch.setattr(optimize.study, "CHECKPOINT_INTERVAL_S", 0.0)
+    study, settings = study_from_results(fmu_path, design_space, json.loads(reference_results), tmp_path)
     with LocalEvaluator(settings, workers=2) as evaluator:
         class KillingBackend:
             """The evaluator as the study drives it (each worker's runs kept in it, task after
             task), with one worker killed while the sixth task is in flight: the runs it held
             are rebuilt from the states the task carries."""
             workers, overlaps, stream_groups = evaluator.workers, evaluator.overlaps, evaluator.stream_groups
-            resident = evaluator.resident
+            resident, resident_groups = evaluator.resident, evaluator.resident_groups
             next_completed = staticmethod(evaluator.next_completed)
             submitted = 0
 
@@ -247,18 +269,11 @@ def test_a_study_survives_a_dead_worker_with_unchanged_results(fmu_path, design_
                     os.kill(evaluator.worker_pids()[1], signal.SIGKILL)
                 return pending
 
-        unbalanced = results["unbalanced"]
-        peaks = {name: peak["per_speed"] for name, peak in unbalanced["peak_outputs"].items()}
         backend = KillingBackend()
-        study = run_study(Study(study_config, tmp_path, unbalanced[config["objective"]], peaks), backend)
+        run_study(study, backend)
         assert evaluator.pool_rebuilds >= 1 and backend.submitted > 6
         assert evaluator.resident_rebuilds > len(study.runs)  # the dead worker's runs were rebuilt
-        # what the finishing phase adds at the end (optimize.workflow)
-        study.annotations["certified_optimum"] = certified_optimum(study, evaluator)
-        study.annotations["order_analysis"] = order_analyses(fmu_path, study.config, study.results())
-        study.annotations["modes"] = mode_table(study.config, study.results())
-        study.finished = True
-        study.save()
+        finish(study, evaluator, fmu_path)
     assert (tmp_path / "results.json").read_bytes() == reference_results
     assert study.done
 

@@ -209,15 +209,18 @@ def test_a_killed_study_resumes_to_the_uninterrupted_result(fmu_path, tmp_path):
             generation = json.loads(checkpoint.read_text())["generation"]
         except (FileNotFoundError, ValueError):
             generation = 0  # not written yet (a torn read is impossible: writes are atomic)
-        if generation >= 8:
+        if generation >= 8 and (killed / "results.json").exists():  # (written just after the checkpoint)
             break
         time.sleep(0.005)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
     saved = json.loads(checkpoint.read_text())
-    assert 8 <= saved["generation"] < 31, "the kill must land mid-study"
     partial = json.loads((killed / "results.json").read_text())
     assert partial["status"] == "running"  # each generation's results were on disk already
+    # the kill must land mid-study (the checkpoint's generation is its longest run's: with the
+    # runs shared with the study's helper, a group can be done while the others are not)
+    complete = sum(run["complete"] for run in partial["runs"])
+    assert saved["generation"] >= 8 and complete < len(partial["runs"]), (saved["generation"], complete)
 
     resumed = subprocess.run(command + ["--resume", str(killed), "--no-progress"], capture_output=True, text=True,
                              timeout=300)

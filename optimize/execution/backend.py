@@ -68,6 +68,7 @@ class Backend(Protocol):
     overlaps: bool       # submitted work runs elsewhere: the caller can write its checkpoint meanwhile
     stream_groups: int   # groups of runs to keep in flight, each resubmitted when it returns (0: all together)
     resident: bool       # workers keep the optimisers of the runs they advance (submit_resident)
+    resident_groups: int  # the groups of runs handed out with submit_resident
 
     def evaluate(self, designs: np.ndarray) -> BatchResult:
         """The objective of each design (k, 8), worst case over the speeds."""
@@ -128,6 +129,11 @@ class MapBackend:
 
     @property
     def parts(self) -> int:
+        return self.workers
+
+    @property
+    def resident_groups(self) -> int:
+        """The groups a study cuts its runs into for submit_resident: one per worker."""
         return self.workers
 
     # -- designs -------------------------------------------------------------------------------

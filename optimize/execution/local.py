@@ -103,34 +103,55 @@ def _worker_task(task: str, chunk):
     return run_task(_WORKER["evaluator"], task, chunk)
 
 
+class ResidentRuns:
+    """The optimisers of the runs one process advances for a study, kept between its tasks (a
+    worker's, a helper's, or this process's share of a study's runs)."""
+
+    def __init__(self):
+        self.token: str | None = None
+        self.held: dict = {}  # run key -> (its state JSON as last returned, its optimiser)
+
+    def advance(self, evaluator, token: str, runs: list[tuple], budget_s: float) -> tuple[list, int]:
+        """Advance ``runs`` ((key, state JSON) pairs) for about ``budget_s`` (see advance_runs):
+        an optimiser is rebuilt from its state only if it is not held here in exactly that state
+        (the first task, a run another process advanced, a worker that replaced a dead one), so
+        the results never depend on where a task ran. Returns the runs' Advanced without the
+        optimisers, and how many were rebuilt."""
+        if self.token != token:  # another study: its runs are no longer wanted
+            self.held.clear()
+            self.token = token
+        optimizers, rebuilt = [], 0
+        for key, state in runs:
+            kept = self.held.get(key)
+            if kept is not None and kept[0] == state:
+                optimizers.append(kept[1])
+            else:
+                optimizers.append(AntColonyOptimizer.from_state_dict(json.loads(state)))
+                rebuilt += 1
+        advanced = advance_runs(optimizers, evaluator.evaluate, evaluator.describe, generations=sys.maxsize,
+                                budget_s=budget_s)
+        for (key, _), optimizer, result in zip(runs, optimizers, advanced):
+            if result.stopped:
+                self.held.pop(key, None)
+            else:
+                self.held[key] = (result.state_json, optimizer)
+        return [result._replace(optimizer=None, summary=run_summary(optimizer))
+                for optimizer, result in zip(optimizers, advanced)], rebuilt
+
+
 def _worker_resident(token: str, runs: list[tuple], budget_s: float) -> tuple[list, int]:
-    """Advance ``runs`` ((key, state JSON) pairs) for about ``budget_s`` (see advance_runs) with
-    the optimisers this worker keeps between tasks: one is rebuilt from its state only if this
-    worker does not hold it in exactly that state (its first task, a run another worker advanced,
-    a worker that replaced a dead one), so the results never depend on which worker a task
-    reached. Returns the runs' Advanced without the optimisers, and how many were rebuilt."""
-    held = _WORKER.setdefault("runs", {})
-    if _WORKER.get("token") != token:  # another study: its runs are no longer wanted
-        held.clear()
-        _WORKER["token"] = token
-    optimizers, rebuilt = [], 0
-    for key, state in runs:
-        kept = held.get(key)
-        if kept is not None and kept[0] == state:
-            optimizers.append(kept[1])
-        else:
-            optimizers.append(AntColonyOptimizer.from_state_dict(json.loads(state)))
-            rebuilt += 1
-    evaluator = _WORKER["evaluator"]
-    advanced = advance_runs(optimizers, evaluator.evaluate, evaluator.describe, generations=sys.maxsize,
-                            budget_s=budget_s)
-    for (key, _), optimizer, result in zip(runs, optimizers, advanced):
-        if result.stopped:
-            held.pop(key, None)
-        else:
-            held[key] = (result.state_json, optimizer)
-    return [result._replace(optimizer=None, summary=run_summary(optimizer))
-            for optimizer, result in zip(optimizers, advanced)], rebuilt
+    """A worker's task: ``runs`` advanced by the optimisers it keeps (ResidentRuns.advance)."""
+    return _WORKER.setdefault("resident", ResidentRuns()).advance(_WORKER["evaluator"], token, runs, budget_s)
+
+
+def _helper_resident(settings: EvaluationSettings, token: str, runs: list[tuple], budget_s: float) -> tuple[list, int]:
+    """A study helper's task (optimize.execution.aside.helper, forked before the FMU was loaded
+    anywhere): as a worker's, with the FMU loaded here on the first one, under one BLAS thread."""
+    if "evaluator" not in _WORKER:
+        os.environ.update(SINGLE_THREAD_ENV)
+        _WORKER["blas"] = threadpool_limits(limits=1, user_api="blas")
+        _WORKER["evaluator"] = design_evaluator(settings, instance_name=f"helper-{os.getpid()}")
+    return _worker_resident(token, runs, budget_s)
 
 
 def _worker_pid(hold: float) -> int:
@@ -288,6 +309,90 @@ class InProcessBackend(_LocalBackend):
         super().close()
 
 
+class _RunsTask(Future):
+    """A group of runs to advance (HelpedBackend): done here when its result is asked for,
+    unless it was sent to the helper first (``job``: its job number there)."""
+
+    def __init__(self, backend: HelpedBackend, token: str, runs: list, budget_s: float):
+        super().__init__(lambda: backend._finish(self))
+        self.token, self.runs, self.budget_s = token, runs, budget_s
+        self.helper = None
+        self.job: int | None = None
+
+
+class HelpedBackend(InProcessBackend):
+    """This process and a study's helper (a child forked before the FMU was loaded anywhere:
+    optimize.execution.aside.helper) advance the runs side by side, on two cores.
+
+    The study cuts its runs into two groups, one per process as for a pool's workers, and hands
+    out one task per group (advance it for about CHECKPOINT_INTERVAL_S). While the helper still
+    does its earlier jobs (matplotlib's import), this process advances both groups in turn; once
+    it is idle and both wait, the helper is sent one (the group it did last, whose optimisers it
+    holds) and this process does the other meanwhile (:meth:`next_completed`). A task's states
+    travel with it: a group can change hands, and the results are those of any other backend. If
+    the helper fails or dies, its task and every later one are done here."""
+
+    resident = True
+    resident_groups = 2
+    parts = 1  # a batch's evaluations are this process's
+
+    def __init__(self, settings: EvaluationSettings, helper):
+        super().__init__(settings)
+        self.workers = 2
+        self._helper = helper
+        self._helper_task: _RunsTask | None = None
+        self._helper_group = None  # the key of the first run of the group the helper did last
+        self._here = ResidentRuns()
+        self.resident_rebuilds = 0
+        self.helper_tasks = 0  # tasks the helper did
+
+    def submit_resident(self, token: str, runs, budget_s: float) -> Future:
+        return _RunsTask(self, token, list(runs), budget_s)
+
+    def next_completed(self, in_flight: Mapping[Future, Any]) -> Future:
+        """The helper's task if it has ended; else, with the helper given a waiting task if it
+        is free and another waits, a waiting task (done here now); else the helper's, waited for."""
+        sent = self._helper_task
+        if sent is not None and sent in in_flight and sent.helper.ready(sent.job):
+            return sent
+        waiting = [task for task in in_flight if task.job is None]
+        if len(waiting) >= 2 and self._helper_task is None:
+            # the group it did last, if it waits: the helper holds its optimisers (nothing rebuilt)
+            task = next((t for t in waiting if t.runs[0][0] == self._helper_group), waiting[-1])
+            if self._send(task):
+                waiting.remove(task)
+        return waiting[0] if waiting else next(task for task in in_flight if task.job is not None)
+
+    def _send(self, task: _RunsTask) -> bool:
+        helper = self._helper
+        # not while it still does its earlier jobs (matplotlib's import): the task would wait
+        # there, its group with it, and the study's first checkpoint (at the first round every
+        # group has done) would wait for the helper
+        if helper is None or (helper.jobs_sent and not helper.ready(helper.jobs_sent - 1)):
+            return False
+        if not helper.submit(_helper_resident, self.settings, task.token, task.runs, task.budget_s):
+            self._helper = None  # gone: everything is done here from now on
+            return False
+        task.helper, task.job, self._helper_task = helper, helper.jobs_sent - 1, task
+        self._helper_group = task.runs[0][0]
+        return True
+
+    def _finish(self, task: _RunsTask) -> list:
+        if task.job is not None:
+            ok, value = task.helper.result(task.job)
+            self._helper_task = None
+            if ok:
+                self.helper_tasks += 1
+                return self._resident_result(value)
+            self._helper = None  # the job failed or the helper died: its task is done here, and the later ones
+        return self._resident_result(self._here.advance(self._evaluator, task.token, task.runs, task.budget_s))
+
+    def _resident_result(self, result: tuple[list, int]) -> list:
+        advanced, rebuilt = result
+        self.resident_rebuilds += rebuilt
+        return advanced
+
+
 class ProcessPoolBackend(_LocalBackend):
     """``workers`` processes, each holding one FMU driver for its life."""
 
@@ -338,11 +443,24 @@ class ProcessPoolBackend(_LocalBackend):
         self.close(wait=kind is None)  # stopped by an exception: the workers at once
 
 
-def LocalEvaluator(settings: EvaluationSettings, workers: int = 1) -> InProcessBackend | ProcessPoolBackend:  # noqa: N802 - the backend's name since the first release
-    """The local backend for ``workers`` processes: this process for 1, else a process pool."""
+def LocalEvaluator(settings: EvaluationSettings, workers: int = 1,  # noqa: N802 - the backend's name since the first release
+                   helper=None) -> InProcessBackend | ProcessPoolBackend:
+    """The local backend for ``workers`` processes: this process for 1 (with ``helper``, a
+    study's helper child, beside it where a second core is free: HelpedBackend), else a pool."""
     if workers < 1:
         raise ValueError(f"--workers = {workers}: must be >= 1")
-    return InProcessBackend(settings) if workers == 1 else ProcessPoolBackend(settings, workers)
+    if workers > 1:
+        return ProcessPoolBackend(settings, workers)
+    if helper is not None and usable_cores() >= 2:
+        return HelpedBackend(settings, helper)
+    return InProcessBackend(settings)
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity, where the platform says)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 class PoolTasks:
