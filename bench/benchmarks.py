@@ -540,36 +540,51 @@ def section_g(args, out, fmu: Path):
     return figures
 
 
+# the study command with the runs in its own process only: the helper's share off (the FMU's
+# evaluations and the ACA as before round seven), for the paired ratio against the default
+_HELPER_OFF = ("import sys\nfrom optimize.execution import local\nlocal.usable_cores = lambda: 1\n"
+               "from optimize.cli import entry\nsys.argv[0] = 'engine-mount'\nentry()\n")
+
+
 def section_study(args, out, fmu: Path):
     """The default study (``engine-mount study --fmu FMU --out DIR``: the ACA runs, the certified
     optimum and the order analysis, the figures), wall time of the command in a fresh process,
-    with ``--workers 1`` (the default) and ``--workers 2`` alternating, median of repeats; the
-    two must write the same results.json. The load average is printed before and after."""
+    with ``--workers 1`` (the default: the runs in this process and its helper), the same with
+    the runs in this process alone, and ``--workers 2``, alternating, median of repeats; all
+    must write the same results.json. The load average is printed before and after."""
     import hashlib
     import subprocess
     import tempfile
 
     engine_mount = Path(sys.executable).with_name("engine-mount")
     before = load_average()
-    times: dict[int, list[float]] = {1: [], 2: []}
+    commands = {1: [str(engine_mount)], "alone": [sys.executable, "-c", _HELPER_OFF], 2: [str(engine_mount)]}
+    times: dict = {key: [] for key in commands}
     digests = set()
     for _ in range(args.repeats_study):
-        for workers in times:
+        for key, command in commands.items():
             with tempfile.TemporaryDirectory(prefix="engine_mount_study_") as directory:
                 start = time.perf_counter()
-                subprocess.run([str(engine_mount), "study", "--fmu", str(fmu), "--no-progress", "--workers",
-                                str(workers), "--out", str(Path(directory) / "study")], check=True, capture_output=True)
-                times[workers].append(time.perf_counter() - start)
+                subprocess.run([*command, "study", "--fmu", str(fmu), "--no-progress", "--workers",
+                                "2" if key == 2 else "1", "--out", str(Path(directory) / "study")], check=True,
+                               capture_output=True)
+                times[key].append(time.perf_counter() - start)
                 digests.add(hashlib.sha256((Path(directory) / "study" / "results.json").read_bytes()).hexdigest())
-    assert len(digests) == 1, "the study's results depend on the worker count"
-    ratios = [a / b for a, b in zip(times[1], times[2])]
-    for workers, label in ((1, f"the default study, `engine-mount study --out DIR`, fresh process ({before})"),
-                           (2, f"the same with `--workers 2` ({load_average()})")):
-        extra = (f"; --workers 1 / --workers 2: median of paired ratios {statistics.median(ratios):.2f}x"
-                 if workers == 2 else "")
-        out.append(("study", label, fmt(statistics.median(times[workers])),
-                    f"range {fmt(min(times[workers]))}-{fmt(max(times[workers]))} (target <= 5 s){extra}"))
-    return {"study": statistics.median(times[1]), "study_2": statistics.median(times[2])}
+    assert len(digests) == 1, "the study's results depend on where its runs advance"
+
+    def paired(a, b) -> str:
+        ratios = [x / y for x, y in zip(times[a], times[b])]
+        return f"median of paired ratios {statistics.median(ratios):.2f}x (range {min(ratios):.2f}-{max(ratios):.2f})"
+
+    rows = ((1, f"the default study, `engine-mount study --out DIR`, fresh process ({before})", ""),
+            ("alone", "the same, its runs in the command's process alone (the helper's share off)",
+             f"; alone / default: {paired('alone', 1)}"),
+            (2, f"the same with `--workers 2` ({load_average()})", f"; --workers 1 / --workers 2: {paired(1, 2)}"))
+    for key, label, extra in rows:
+        out.append(("study", label, fmt(statistics.median(times[key])),
+                    f"range {fmt(min(times[key]))}-{fmt(max(times[key]))} (target <= 5 s){extra}"))
+    return {"study": statistics.median(times[1]), "study_alone": statistics.median(times["alone"]),
+            "study_2": statistics.median(times[2])}
 
 
 def main(argv=None) -> int:
