@@ -30,9 +30,9 @@ def one_process(fmu_path, tmp_path_factory):
 
 
 def helped_study(fmu_path, design_space, reference: bytes, out, monkeypatch, on_send=None, warm=True):
-    """The reference's study run on a HelpedBackend with a helper of its own (ready at once, so
-    that it takes tasks from the first), one round per task; ``on_send(backend, sent)`` after
-    each task sent to the helper. Returns the backend's counts and the helper."""
+    """The reference's study run on a HelpedBackend with a helper of its own (with ``warm``, its
+    FMU loaded before the study), one round per task; ``on_send(backend, n)`` after the n-th task
+    sent to the helper (one is out at a time). Returns the backend's counts and the helper."""
     monkeypatch.setattr(optimize.study, "CHECKPOINT_INTERVAL_S", 0.0)  # many tasks
     study, settings = study_from_results(fmu_path, design_space, json.loads(reference), out)
     helper = aside.helper()
@@ -43,8 +43,7 @@ def helped_study(fmu_path, design_space, reference: bytes, out, monkeypatch, on_
         if warm:
             assert helper.submit(local._helper_resident, settings, "warm-up", [], 0.0)
             assert helper.result(0) == (True, ([], 0))
-        with local.LocalEvaluator(local.EvaluationSettings(**{**settings.__dict__}), workers=1,
-                                  helper=helper) as backend:
+        with local.LocalEvaluator(settings, workers=1, helper=helper) as backend:
             assert isinstance(backend, local.HelpedBackend)
             if on_send is not None:
                 send = backend._send
