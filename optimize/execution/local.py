@@ -265,6 +265,14 @@ class _LocalBackend(MapBackend):
         self.points = len(self.settings.points)
         self.peak_names = interface.peak_outputs()
 
+    resident_rebuilds = 0  # optimisers rebuilt from their states where a resident task ran (submit_resident)
+
+    def _count_rebuilt(self, result: tuple[list, int]) -> list:
+        """A resident task's runs (ResidentRuns.advance), its rebuilds counted."""
+        advanced, rebuilt = result
+        self.resident_rebuilds += rebuilt
+        return advanced
+
     def close(self) -> None:
         remove_extraction(self._directory)
 
@@ -343,7 +351,6 @@ class HelpedBackend(InProcessBackend):
         self._helper_task: _RunsTask | None = None
         self._helper_group = None  # the key of the first run of the group the helper did last
         self._here = ResidentRuns()
-        self.resident_rebuilds = 0
         self.helper_tasks = 0  # tasks the helper did
 
     def submit_resident(self, token: str, runs, budget_s: float) -> Future:
@@ -383,14 +390,9 @@ class HelpedBackend(InProcessBackend):
             self._helper_task = None
             if ok:
                 self.helper_tasks += 1
-                return self._resident_result(value)
+                return self._count_rebuilt(value)
             self._helper = None  # the job failed or the helper died: its task is done here, and the later ones
-        return self._resident_result(self._here.advance(self._evaluator, task.token, task.runs, task.budget_s))
-
-    def _resident_result(self, result: tuple[list, int]) -> list:
-        advanced, rebuilt = result
-        self.resident_rebuilds += rebuilt
-        return advanced
+        return self._count_rebuilt(self._here.advance(self._evaluator, task.token, task.runs, task.budget_s))
 
 
 class ProcessPoolBackend(_LocalBackend):
@@ -402,7 +404,6 @@ class ProcessPoolBackend(_LocalBackend):
     def __init__(self, settings: EvaluationSettings, workers: int):
         super().__init__(settings, workers)
         self._pool = WorkerPool(workers, self.settings)
-        self.resident_rebuilds = 0  # optimisers rebuilt from their states in a worker (submit_resident)
 
     @property
     def stream_groups(self) -> int:
@@ -430,10 +431,8 @@ class ProcessPoolBackend(_LocalBackend):
         pending = PoolTasks(self._pool, _worker_resident, [(token, list(runs), budget_s)])
         return Future(pending.result, lambda: pending.futures.values(), self._resident_result)
 
-    def _resident_result(self, results: list):
-        advanced, rebuilt = results[0]
-        self.resident_rebuilds += rebuilt
-        return advanced
+    def _resident_result(self, results: list) -> list:
+        return self._count_rebuilt(results[0])  # the one task's (advanced, rebuilt)
 
     def close(self, wait: bool = True) -> None:
         self._pool.shutdown(wait)
