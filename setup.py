@@ -1,6 +1,12 @@
-"""The one compiled part of the package: fmu_src._peak (fmu_src/native/peak.c), the peak of a
-design over a stored cycle. It is optional: without a C compiler the install goes on and
-fmu_src.peak computes the same doubles with numpy (docs/performance.md, "The pruned peak").
+"""The two compiled parts of the package, both optional: without a C compiler the install goes on
+and Python does the same work with the same results.
+
+- fmu_src._peak (fmu_src/native/peak.c): the peak of a design over a stored cycle; without it
+  fmu_src.peak computes the same doubles with numpy (docs/performance.md, "The pruned peak").
+- optimize.fmu._design_calls (optimize/fmu/c_host/design_calls.c): one design's seven FMI calls
+  made from C by the driver; without it the driver makes them through ctypes (docs/performance.md,
+  "Round eight").
+
 Everything else is in pyproject.toml."""
 import sys
 
@@ -14,6 +20,9 @@ setup(
     ext_modules=[
         Extension("fmu_src._peak", ["fmu_src/native/peak.c"], py_limited_api=True, optional=True,
                   define_macros=[("Py_LIMITED_API", "0x030B0000")], extra_compile_args=FLAGS),
+        Extension("optimize.fmu._design_calls", ["optimize/fmu/c_host/design_calls.c"], py_limited_api=True,
+                  optional=True, define_macros=[("Py_LIMITED_API", "0x030B0000")],
+                  extra_compile_args=[] if sys.platform == "win32" else ["-O2"]),
     ],
     options={"bdist_wheel": {"py_limited_api": "cp311"}},
 )

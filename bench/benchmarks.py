@@ -172,11 +172,11 @@ class FMUEvaluations:
     """The optimiser's hot path, exactly: optimize.fmu.driver.FMUDriver.peak reading the default
     objective (what DesignEvaluator.evaluate does per design and speed)."""
 
-    def __init__(self, fmu: Path):
+    def __init__(self, fmu: Path, calls_from_c: bool = True):
         from optimize.fmu.driver import FMUDriver
 
         os.environ["ENGINE_MOUNT_FMU_QUIET"] = "1"
-        self.driver = FMUDriver(fmu)
+        self.driver = FMUDriver(fmu, calls_from_c=calls_from_c)
         self.objective = self.driver.references([DEFAULT_OBJECTIVE])
 
     def evaluate(self, design, horizon=CYCLE):
@@ -188,19 +188,30 @@ class FMUEvaluations:
 
 def section_a_b(args, out, fmu: Path, solver_times):
     evaluations = FMUEvaluations(fmu)
+    # the same driver with its seven calls through ctypes (what it does where
+    # optimize.fmu._design_calls was not built): the baseline of the calls from C
+    through_ctypes = FMUEvaluations(fmu, calls_from_c=False)
     designs = random_designs(400, seed=2)
     values = [design_values(d) for d in designs]
-    assert [evaluations.evaluate(d) for d in designs] == [in_process(v) for v in values]  # the same doubles
+    expected = [in_process(v) for v in values]
+    assert [evaluations.evaluate(d) for d in designs] == expected  # the same doubles
+    assert [through_ctypes.evaluate(d) for d in designs] == expected
     # every repeat: the textbook loop once, the designs through the FMU, the same in-process
     textbook, fmu_warm, process_warm, to_fmu, to_process, fmu_over = [], [], [], [], [], []
+    ctypes_warm, ctypes_over, c_gain = [], [], []
     for _ in range(args.repeats):
         textbook.append(median_seconds(lambda: textbook_cycle(values[0]), 1))
         fmu_warm.append(median_seconds(lambda: [evaluations.evaluate(d) for d in designs], 1) / len(designs))
         process_warm.append(median_seconds(lambda: [in_process(v) for v in values], 1) / len(designs))
+        ctypes_warm.append(median_seconds(lambda: [through_ctypes.evaluate(d) for d in designs], 1) / len(designs))
         to_fmu.append(textbook[-1] / fmu_warm[-1])
         to_process.append(textbook[-1] / process_warm[-1])
         fmu_over.append(fmu_warm[-1] / process_warm[-1])
-    textbook, fmu_warm, process_warm = map(statistics.median, (textbook, fmu_warm, process_warm))
+        ctypes_over.append(ctypes_warm[-1] / process_warm[-1])
+        c_gain.append(ctypes_warm[-1] / fmu_warm[-1])
+    through_ctypes.driver.close()
+    textbook, fmu_warm, process_warm, ctypes_warm = map(statistics.median, (textbook, fmu_warm, process_warm,
+                                                                            ctypes_warm))
     speeds = iter(OMEGA + 1e-6 * np.arange(1, 100_000))
     fmu_cold, process_cold = [], []
     for _ in range(args.repeats):
@@ -219,6 +230,12 @@ def section_a_b(args, out, fmu: Path, solver_times):
     out.append(("b", "FMU / in-process, new design", f"{statistics.median(fmu_over):.2f}x",
                 f"median of {len(fmu_over)} paired ratios, range {min(fmu_over):.2f}-{max(fmu_over):.2f}; FMI layer "
                 f"+{fmt(fmu_warm - process_warm)} per evaluation (target <= 1.5x)"))
+    out.append(("b", "the same, the driver's seven calls through ctypes (no optimize.fmu._design_calls)",
+                f"{statistics.median(ctypes_over):.2f}x",
+                f"median of {len(ctypes_over)} paired ratios, range {min(ctypes_over):.2f}-{max(ctypes_over):.2f}; "
+                f"{fmt(ctypes_warm)} per evaluation, FMI layer +{fmt(ctypes_warm - process_warm)}"))
+    out.append(("b", "ctypes path / calls from C, new design", f"{statistics.median(c_gain):.2f}x",
+                f"median of {len(c_gain)} paired ratios, range {min(c_gain):.2f}-{max(c_gain):.2f}"))
     out.append(("b", "in-process, new speed", fmt(process_cold), ""))
     out.append(("b", "FMU / in-process, new speed", f"{statistics.median(cold_over):.2f}x",
                 f"median of {len(cold_over)} paired ratios (target <= 1.3x)"))

@@ -5,7 +5,10 @@
    initialised, stepped and read by its Python methods (the slave's own work on top of 1);
 3. the seven FMI calls inline: the FMU's library, called with ctypes objects made once and no
    argument converters (what the C bridge and ctypes add on top of the slave);
-4. ``FMUDriver.peak``: the project's driver (its own Python on top of 3).
+4. ``FMUDriver.peak``: the project's driver, its seven calls made from C
+   (optimize.fmu._design_calls; one Python call instead of 3's seven ctypes calls);
+5. ``FMUDriver.peak`` through ctypes (``calls_from_c=False``, what the driver does where that
+   module was not built: 3 plus the driver's own Python).
 
     .venv/bin/python bench/driver_path.py [--fmu EngineMount.fmu] [--repeats 11] [--number 400] [--wall]
 
@@ -112,13 +115,16 @@ def main() -> int:
         simulation.advance(horizon)
         return simulation.peak_value(quantity)
 
-    with FMUDriver(fmu) as driver:
+    with FMUDriver(fmu) as driver, FMUDriver(fmu, calls_from_c=False) as by_ctypes:
         references = driver.references([DEFAULT_OBJECTIVE])
         driver.peak(designs[0], horizon, None, references)  # the instance is no longer fresh: every path resets
+        by_ctypes.peak(designs[0], horizon, None, references)
         cases = {"in-process (Simulation, advance, peak_value)": (in_process, values),
                  "the slave called from Python": (slave_calls(horizon), lists),
                  "the seven FMI calls inline": (inline_calls(driver, horizon, references[0]), lists),
-                 "FMUDriver.peak": (lambda d: driver.peak(d, horizon, None, references)[0], designs)}
+                 "FMUDriver.peak": (lambda d: driver.peak(d, horizon, None, references)[0], designs),
+                 "FMUDriver.peak through ctypes": (lambda d: by_ctypes.peak(d, horizon, None, references)[0],
+                                                   designs)}
         expected = [in_process(v) for v in values]
         for label, (function, items) in cases.items():
             assert [function(x) for x in items] == expected, label  # the same doubles on every path
@@ -133,15 +139,19 @@ def main() -> int:
     kind = "wall clock" if args.wall else "CPU time"
     print(f"| layer ({args.number} designs, median of {args.repeats}, {kind}) | per design | added by the layer |")
     print("|---|---:|---:|")
-    previous = None
+    # what each layer adds to the one it is built on (the C path and the ctypes path both on 2)
+    below = {"the slave called from Python": "in-process (Simulation, advance, peak_value)",
+             "the seven FMI calls inline": "the slave called from Python",
+             "FMUDriver.peak": "the slave called from Python",
+             "FMUDriver.peak through ctypes": "the seven FMI calls inline"}
     for label, value in medians.items():
-        added = "" if previous is None else f"+{(value - medians[previous]) * 1e6:.1f} us"
+        added = f"+{(value - medians[below[label]]) * 1e6:.1f} us" if label in below else ""
         print(f"| {label} | {value * 1e6:.1f} us | {added} |")
-        previous = label
-    driver_t, inline_t, process_t = (times[k] for k in ("FMUDriver.peak", "the seven FMI calls inline",
+    driver_t, ctypes_t, process_t = (times[k] for k in ("FMUDriver.peak", "FMUDriver.peak through ctypes",
                                                          "in-process (Simulation, advance, peak_value)"))
-    print(f"\nFMUDriver.peak / inline calls: {statistics.median(d / i for d, i in zip(driver_t, inline_t)):.3f}x; "
-          f"FMUDriver.peak / in-process: {statistics.median(d / p for d, p in zip(driver_t, process_t)):.3f}x "
+    print(f"\nFMUDriver.peak / in-process: {statistics.median(d / p for d, p in zip(driver_t, process_t)):.3f}x; "
+          f"through ctypes / in-process: {statistics.median(d / p for d, p in zip(ctypes_t, process_t)):.3f}x; "
+          f"through ctypes / from C: {statistics.median(c / d for c, d in zip(ctypes_t, driver_t)):.3f}x "
           "(medians of paired repeats)")
     return 0
 

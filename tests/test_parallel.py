@@ -162,7 +162,7 @@ def _kill_soon(pid, delay):
 
 
 def test_a_worker_killed_mid_batch_is_replaced_and_its_candidates_evaluated_again(fmu_path):
-    designs = random_designs(60_000)  # about 1 s per worker at 30 us an evaluation: the kill lands in it
+    designs = random_designs(90_000)  # about 0.9 s per worker at 20 us an evaluation: the kill lands in it
     with LocalEvaluator(EvaluationSettings(str(fmu_path), HORIZON), workers=2) as evaluator:
         victim = evaluator.worker_pids()[0]
         killer = _kill_soon(victim, 0.3)
@@ -283,13 +283,14 @@ def test_a_dask_worker_killed_mid_batch_is_retried_by_dask(fmu_path, cluster):
 
     from optimize.execution.dask import DaskEvaluator
 
-    designs = random_designs(30_000, seed=3)
+    # long enough that the kill lands mid-batch: about 0.8 s on two free cores at ~20 us per design
+    designs = random_designs(80_000, seed=3)
     settings = EvaluationSettings(str(fmu_path), HORIZON)
     with Client(cluster.scheduler_address) as client, \
             DaskEvaluator(settings, cluster.scheduler_address, client=client) as ev:
         ev.evaluate(designs[:50])  # plugin set up on both workers
         victim = sorted(client.run(os.getpid).values())[0]
-        killer = _kill_soon(victim, 0.4)
+        killer = _kill_soon(victim, 0.2)
         result = ev.evaluate(designs)
         finished = time.monotonic()
         killer.join()

@@ -41,6 +41,11 @@ from fmpy.fmi2 import (
 from ..io import extraction_directory, remove_extraction
 from .description import SPEED_INPUT, FMUError, ModelInterface
 
+try:  # one design's seven FMI calls made from C (optimize/fmu/c_host/design_calls.c)
+    from . import _design_calls
+except ImportError:  # built without a C compiler: the same calls through ctypes
+    _design_calls = None
+
 STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
 FMI2_WARNING, FMI2_FATAL = 1, 4
 HOT_PATH_CALLS = ("fmi2Reset", "fmi2SetReal", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
@@ -84,7 +89,8 @@ class FMUDriver:
     """An extracted FMU with one live instance. Not thread-safe; one per worker process."""
 
     def __init__(self, fmu: str | Path, fixed: Mapping[str, Any] | None = None, instance_name: str = "evaluator",
-                 unzip_directory: str | Path | None = None, interface: ModelInterface | None = None):
+                 unzip_directory: str | Path | None = None, interface: ModelInterface | None = None,
+                 calls_from_c: bool = True):
         self.interface = interface if interface is not None else ModelInterface.read(fmu)
         self._owns_directory = unzip_directory is None
         self.unzip_directory = Path(unzip_directory or extraction_directory())
@@ -96,6 +102,9 @@ class FMUDriver:
                     remove_extraction(self.unzip_directory)
                 raise
         self.instance_name = instance_name
+        # peak()'s seven calls from C where optimize.fmu._design_calls was built (False: through
+        # ctypes, as without it; the benchmarks compare the two)
+        self.calls_from_c = calls_from_c and _design_calls is not None
         self.messages: list[tuple[int, str, str]] = []  # (status, category, text) of the current run
         self._callbacks = make_callbacks(self.messages)
         self._slave: FMU2Slave | None = None
@@ -126,6 +135,7 @@ class FMUDriver:
             self._fixed_others.append((name, (fmi2ValueReference * len(vrs))(*vrs), len(vrs),
                                        (element * len(vrs))(*items)))
         self._hot_arrays = None  # the hot path's arrays hold the fixed Reals: made again when used
+        self._design_calls = {}  # output references -> DesignCalls on those arrays (or False: none)
         self._horizon = ctypes.c_double(math.nan)  # the last step size of peak(), as an argument
 
     def _instantiate(self) -> None:
@@ -164,6 +174,11 @@ class FMUDriver:
             library = ctypes.PyDLL(self._slave.dll._name, handle=self._slave.dll._handle)
             self._hot_calls = tuple(library[name] for name in HOT_PATH_CALLS)
         self._component_arg = ctypes.c_void_p(self._component)
+        # what DesignCalls calls: the seven entry points' addresses (an FMI 2.0 library only; the
+        # FMI 3.0 twin's calls are Python adapters)
+        self._entry_points = (None if hasattr(self._slave, "fmi2_calls") else
+                              tuple(ctypes.cast(call, ctypes.c_void_p).value for call in self._hot_calls))
+        self._design_calls = {}
 
     # -- the one FMI call path -------------------------------------------------------------------
     def _logged(self, since: int = 0, level: int = 2) -> str:
@@ -193,6 +208,7 @@ class FMUDriver:
 
     def _discard_instance(self) -> None:
         try:
+            self._design_calls = {}  # they hold the instance's address
             if self._slave is not None:
                 self._slave.freeInstance()
         except Exception:
@@ -221,6 +237,17 @@ class FMUDriver:
             reader = readers[key] = ((fmi2ValueReference * len(key))(*key), (fmi2Real * len(key))(),
                                      ctypes.c_size_t(len(key)))
         return reader
+
+    def _calls_from_c(self, key: tuple[int, ...]):
+        """The DesignCalls that makes :meth:`peak`'s seven calls from C on this instance and the
+        hot path's arrays, reading ``key``; False where it cannot (the module was not built, the
+        FMI 3.0 twin, --set values that are not Reals, which take calls of their own)."""
+        if not self.calls_from_c or _design_calls is None or self._entry_points is None or self._fixed_others:
+            return False
+        vrs, values, fixed, _, _, _ = self._hot_arrays or self._arrays()
+        out_vrs, out_values, _ = self._reader(key)
+        return _design_calls.DesignCalls(self._entry_points, self._component, vrs, values, fixed, out_vrs,
+                                         out_values, self.messages, self._slave.dll)
 
     def _read(self, references: Sequence[int]) -> list[float]:
         vrs, values, _ = self._reader(references)
@@ -299,9 +326,32 @@ class FMUDriver:
     ) -> list[float]:
         """One design evaluation, the optimiser's hot path: the Real outputs ``references`` (peak
         outputs) after one step over ``horizon`` [s] from t = 0, starting at the speed ``omega``
-        [rad/s] if given. Seven FMI calls on arrays made once; EvaluationError if the FMU refuses
-        or any value is not finite."""
+        [rad/s] if given. Seven FMI calls on arrays made once, from C where optimize.fmu._design_calls
+        was built (the same calls as the Python path below, call for call); EvaluationError if the
+        FMU refuses or any value is not finite."""
+        if self._slave is not None:
+            key = tuple(references)
+            calls = self._design_calls.get(key)
+            if calls is None:
+                calls = self._design_calls[key] = self._calls_from_c(key)
+            if calls:
+                self.messages.clear()  # as start() does
+                reset, self._fresh = not self._fresh, False
+                result = calls.evaluate(design, omega, reset, horizon)
+                if result.__class__ is list:
+                    return result
+                if result == _design_calls.INITIALISED_WITH_MESSAGES:  # (pythonfmu's stock binary)
+                    self._stock_binary_refusal()
+                    return self._step_and_read(horizon, references)
+                if result == _design_calls.NOT_FINITE:
+                    raise self._not_finite(self._reader(key)[1][:], references)
+                call, status = divmod(result, 8)
+                raise self._refusal(HOT_PATH_CALLS[call], status)
         self.start(design, 0.0, omega)
+        return self._step_and_read(horizon, references)
+
+    def _step_and_read(self, horizon: float, references: Sequence[int]) -> list[float]:
+        """The rest of :meth:`peak` after initialisation: one step over ``horizon``, the read."""
         _, _, _, _, _, do_step, get_real = self._hot_calls
         step = self._horizon
         if step.value != horizon:  # (a study evaluates one horizon after another)
@@ -315,10 +365,13 @@ class FMUDriver:
             raise self._refusal("fmi2GetReal", status)
         result = values[:]
         if not all(map(math.isfinite, result)):
-            names = {v.value_reference: n for n, v in self.interface.variables.items() if v.type == "Real"}
-            raise EvaluationError("; ".join(f"{names[r]} is {v!r}" for r, v in zip(references, result)
-                                            if not math.isfinite(v)))
+            raise self._not_finite(result, references)
         return result
+
+    def _not_finite(self, result: list[float], references: Sequence[int]) -> EvaluationError:
+        names = {v.value_reference: n for n, v in self.interface.variables.items() if v.type == "Real"}
+        return EvaluationError("; ".join(f"{names[r]} is {v!r}" for r, v in zip(references, result)
+                                         if not math.isfinite(v)))
 
     def run(self, step: float, steps: int, outputs: Sequence[str] | None = None,
             values: Mapping[str, Any] | None = None, speeds: Sequence[float] | None = None,
