@@ -448,7 +448,10 @@ def raised_peaks(design: dict, unbalanced: dict, speeds: list[float], units: Map
     return raised
 
 
-def summary(results: dict, wall_time: float | None = None) -> str:
+def summary(results: dict, wall_time: float | None = None, command_time: float | None = None) -> str:
+    """The study's summary as printed. ``wall_time`` [s]: from the command's start to results.json
+    (run_info.json's wall_time_s); ``command_time`` [s]: to the end, the figures and report.html
+    included (what a user timing the command sees)."""
     settings = results["settings"]
     objective = settings["objective"]
     names = peak_names(results)
@@ -508,7 +511,10 @@ def summary(results: dict, wall_time: float | None = None) -> str:
     failed = sum(len(r["failed_evaluations"]) for r in results["runs"])
     if failed:
         lines.append(f"{failed} evaluations failed; their FMU messages are in results.json (failed_evaluations)")
-    if wall_time is not None:
+    if wall_time is not None and command_time is not None:
+        lines.append(f"Wall time: {command_time:.1f} s ({wall_time:.1f} s to results.json, then the figures and "
+                     "report.html)")
+    elif wall_time is not None:
         lines.append(f"Wall time: {wall_time:.1f} s")
     return "\n".join(lines)
 

@@ -5,6 +5,8 @@ import contextlib
 import io
 import json
 import math
+import re
+import time
 
 import numpy as np
 import pytest
@@ -26,12 +28,17 @@ def design_values(best):
             | {f"balancer_lead_angle_{j}": a for j, a in enumerate(best["balancer_lead_angle"], 1)})
 
 
+MEASURED_S: dict = {}  # the short study's directory -> the seconds measured around its command
+
+
 @pytest.fixture(scope="module")
 def short_study_and_summary(fmu_path, tmp_path_factory):
     out = tmp_path_factory.mktemp("study")
     printed = io.StringIO()
+    started = time.perf_counter()
     with contextlib.redirect_stdout(printed):
         assert main(["study", "--fmu", str(fmu_path), "--out", str(out), *SHORT]) == 0
+    MEASURED_S[out] = time.perf_counter() - started
     return out, printed.getvalue()
 
 
@@ -172,6 +179,20 @@ def test_another_seed_gives_other_runs(fmu_path, short_study, tmp_path):
     a = json.loads((tmp_path / "results.json").read_text())["runs"]
     b = json.loads((short_study / "results.json").read_text())["runs"]
     assert [r["best"] for r in a] != [r["best"] for r in b]
+
+
+def test_the_printed_wall_time_is_the_whole_command_and_names_the_part_before_the_figures(short_study_and_summary):
+    """Wall time: the command to its end (figures and report.html included), then run_info.json's
+    wall_time_s (to results.json), each to 0.1 s; the whole is at most what the test measured
+    around the command and at least the part before the figures."""
+    out, printed = short_study_and_summary
+    line = next(text for text in printed.splitlines() if text.startswith("Wall time: "))
+    found = re.fullmatch(r"Wall time: (\d+\.\d) s \((\d+\.\d) s to results\.json, then the figures and "
+                         r"report\.html\)", line)
+    assert found, line
+    whole, before_figures = map(float, found.groups())
+    assert before_figures == round(json.loads((out / "run_info.json").read_text())["wall_time_s"], 1)
+    assert before_figures <= whole <= MEASURED_S[out] + 0.05
 
 
 def test_run_command_and_summary(fmu_path, tmp_path, capsys):

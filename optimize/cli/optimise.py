@@ -194,7 +194,7 @@ def execute(args, fmu: Path, out: Path, started: float, **start) -> int:
 
     results, wall = workflow.execute(fmu, out, **start, workers=args.workers, scheduler=args.scheduler,
                                      progress=progress, command=sys.argv, started=started)
-    print(report.summary(results, wall))
+    print(report.summary(results, wall, time.perf_counter() - started))
     found = results.get("constraints")
     if found:
         for record in found["at_best"]:
