@@ -189,12 +189,12 @@ def evaluate_both(fmu_path, monkeypatch, run, **driver_options):
     """run(driver) with the calls from C, then with the module absent (the ctypes path)."""
     with FMUDriver(fmu_path, **driver_options) as driver:
         from_c = run(driver)
-        used_c = any(driver._design_calls.values())  # noqa: SLF001
+        used_c = any(driver._c_calls.values())  # noqa: SLF001
     with monkeypatch.context() as patch:
         patch.setattr(driver_module, "_design_calls", None)
         with FMUDriver(fmu_path, **driver_options) as driver:
             from_python = run(driver)
-            assert not any(driver._design_calls.values())  # noqa: SLF001
+            assert not any(driver._c_calls.values())  # noqa: SLF001
     return from_c, from_python, used_c
 
 
@@ -267,12 +267,12 @@ def test_a_discarded_instance_takes_its_calls_with_it(fmu_path):
     with FMUDriver(fmu_path) as driver:
         references = driver.references([DEFAULT_OBJECTIVE])
         first = driver.peak(row, cycle_duration(OMEGA), None, references)
-        before = driver._design_calls[tuple(references)]  # noqa: SLF001
+        before = driver._c_calls[tuple(references)]  # noqa: SLF001
         driver._discard_instance()  # noqa: SLF001 - what a fmi2Fatal does
-        assert driver._design_calls == {}  # noqa: SLF001
+        assert driver._c_calls == {}  # noqa: SLF001
         assert driver.peak(row, cycle_duration(OMEGA), None, references) == first  # (Python path: instantiates)
         assert driver.peak(row, cycle_duration(OMEGA), None, references) == first
-        assert driver._design_calls[tuple(references)] is not before  # noqa: SLF001
+        assert driver._c_calls[tuple(references)] is not before  # noqa: SLF001
 
 
 STOCK_REFUSAL = """
@@ -292,7 +292,7 @@ for module in (driver_module._design_calls, None):
                 results.append(driver.peak(design, cycle_duration(159.0), None, references))
             except EvaluationError as error:
                 results.append([error.message, error.status])
-        results.append(any(driver._design_calls.values()))
+        results.append(any(driver._c_calls.values()))
 print(json.dumps(results))
 sys.stdout.flush()
 os._exit(0)  # pythonfmu's binary can corrupt the heap in the exit handlers (docs/fmi-tools.md)
@@ -319,3 +319,14 @@ def test_pythonfmus_stock_binary_refuses_in_the_c_path_as_in_the_python_path(tmp
                          "[0, 1] kg (the instance cannot step until fmi2Reset)", 3]
     assert from_c[0] == from_c[2] == [in_process([0.3, 0.1, 0.7, 0.2, 10.0, 200.0, 95.0, 300.0])[
         PEAK_OUTPUTS.index("peak_mount_displacement")]]
+
+
+def test_the_ctypes_path_is_chosen_by_the_driver_and_gives_the_same_doubles(fmu_path):
+    """FMUDriver(..., calls_from_c=False), the benchmarks' baseline, makes the calls through ctypes."""
+    row = np.array([0.3, 0.1, 0.7, 0.2, 10.0, 200.0, 95.0, 300.0])
+    with FMUDriver(fmu_path, calls_from_c=False) as by_ctypes, FMUDriver(fmu_path) as default:
+        references = default.references(PEAK_OUTPUTS)
+        got = [d.peak(row, cycle_duration(OMEGA), 140.0, references) for d in (by_ctypes, default)]
+        assert not by_ctypes.calls_from_c and not any(by_ctypes._c_calls.values())  # noqa: SLF001
+        assert default.calls_from_c == (design_calls is not None)
+    assert got[0] == got[1] == in_process(row, 140.0)

@@ -135,7 +135,7 @@ class FMUDriver:
             self._fixed_others.append((name, (fmi2ValueReference * len(vrs))(*vrs), len(vrs),
                                        (element * len(vrs))(*items)))
         self._hot_arrays = None  # the hot path's arrays hold the fixed Reals: made again when used
-        self._design_calls = {}  # output references -> DesignCalls on those arrays (or False: none)
+        self._c_calls = {}  # output references -> DesignCalls on those arrays (or False: none)
         self._horizon = ctypes.c_double(math.nan)  # the last step size of peak(), as an argument
 
     def _instantiate(self) -> None:
@@ -178,7 +178,7 @@ class FMUDriver:
         # FMI 3.0 twin's calls are Python adapters)
         self._entry_points = (None if hasattr(self._slave, "fmi2_calls") else
                               tuple(ctypes.cast(call, ctypes.c_void_p).value for call in self._hot_calls))
-        self._design_calls = {}
+        self._c_calls = {}
 
     # -- the one FMI call path -------------------------------------------------------------------
     def _logged(self, since: int = 0, level: int = 2) -> str:
@@ -208,7 +208,7 @@ class FMUDriver:
 
     def _discard_instance(self) -> None:
         try:
-            self._design_calls = {}  # they hold the instance's address
+            self._c_calls = {}  # they hold the instance's address
             if self._slave is not None:
                 self._slave.freeInstance()
         except Exception:
@@ -331,10 +331,10 @@ class FMUDriver:
         FMU refuses or any value is not finite."""
         if self._slave is not None:
             key = tuple(references)
-            calls = self._design_calls.get(key)
+            calls = self._c_calls.get(key)
             if calls is None:
-                calls = self._design_calls[key] = self._calls_from_c(key)
-            if calls:
+                calls = self._c_calls[key] = self._calls_from_c(key)
+            if calls and design is not None:
                 self.messages.clear()  # as start() does
                 reset, self._fresh = not self._fresh, False
                 result = calls.evaluate(design, omega, reset, horizon)
