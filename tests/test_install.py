@@ -53,6 +53,21 @@ def test_the_wheel_holds_the_sources_the_fmu_and_the_doctor_need(installed):
         assert Path(path).is_file() and "site-packages" in path
 
 
+def test_the_wheel_carries_both_compiled_parts_of_the_hot_path(installed):
+    """pip builds the peak kernel and the driver's calls from C into the wheel (where a compiler
+    is: both are optional), and the installed package imports them from site-packages."""
+    import shutil
+
+    if not any(shutil.which(name) for name in ("cc", "gcc", "clang")):
+        pytest.skip("no C compiler here")
+    engine_mount, work, environment = installed
+    python = engine_mount.parent / "python"
+    found = run([python, "-c", "import json, fmu_src._peak as k, optimize.fmu._design_calls as c; "
+                 "print(json.dumps([k.__file__, c.__file__]))"], work, environment)
+    for path in json.loads(found.stdout):
+        assert path.endswith(".abi3.so") and "site-packages" in path
+
+
 def test_an_installed_run_builds_the_fmu_into_the_cache_and_runs_from_any_directory(installed):
     engine_mount, work, environment = installed
     result = run([engine_mount, "run", "--iterations", "2", "--out", "run", "--no-progress"], work, environment)
