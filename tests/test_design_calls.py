@@ -138,13 +138,13 @@ def test_a_design_is_converted_as_ctypes_converts_it(design):
 
 @needs_module
 @pytest.mark.parametrize("refusing", range(7))
-@pytest.mark.parametrize("status", [2, 3, 4])
+@pytest.mark.parametrize("status", [2, 3, 4, 5, 17])  # (17: no FMI status, passed on as it is)
 def test_the_first_call_worse_than_a_warning_stops_the_sequence_and_is_named(refusing, status):
     name = RecordingFMU.NAMES[refusing]
     warned = RecordingFMU.NAMES[(refusing + 3) % 7]
     fmu = RecordingFMU(statuses={name: status, warned: 1})  # fmi2Warning on another call: goes on
     calls, _ = make_calls(fmu)
-    assert calls.evaluate([0.1], None, True, 0.01) == 8 * refusing + status
+    assert calls.evaluate([0.1], None, True, 0.01) == (refusing, status)
     assert [call[0] for call in fmu.calls] == list(RecordingFMU.NAMES[:refusing + 1])
 
 
@@ -165,7 +165,7 @@ def test_an_output_that_is_not_finite_is_reported_with_the_values_read(bad):
     fmu = RecordingFMU(outputs=(1.0, bad))
     calls, values = make_calls(fmu, outputs=2)
     assert calls.evaluate([0.1], None, True, 0.01) == design_calls.NOT_FINITE
-    assert values[0] == 1.0 and values[1] == bad or math.isnan(values[1])
+    assert values[0] == 1.0 and (values[1] == bad or math.isnan(bad) and math.isnan(values[1]))
 
 
 @needs_module

@@ -340,13 +340,12 @@ class FMUDriver:
                 result = calls.evaluate(design, omega, reset, horizon)
                 if result.__class__ is list:
                     return result
+                if result.__class__ is tuple:  # (the call that refused, its status)
+                    raise self._refusal(HOT_PATH_CALLS[result[0]], result[1])
                 if result == _design_calls.INITIALISED_WITH_MESSAGES:  # (pythonfmu's stock binary)
                     self._stock_binary_refusal()
                     return self._step_and_read(horizon, references)
-                if result == _design_calls.NOT_FINITE:
-                    raise self._not_finite(self._reader(key)[1][:], references)
-                call, status = divmod(result, 8)
-                raise self._refusal(HOT_PATH_CALLS[call], status)
+                raise self._not_finite(self._reader(key)[1][:], references)  # (NOT_FINITE)
         self.start(design, 0.0, omega)
         return self._step_and_read(horizon, references)
 

@@ -26,8 +26,8 @@
  *                   pythonfmu's stock binary refused it by logging (the driver says so, not a step)
  *   owner           kept alive with this object (the library that holds the entry points)
  *
- * evaluate(design, omega, reset, step_size) -> list of m floats, or an int code:
- *   8 * k + status   call k (0..6, the order above) returned status (> fmi2Warning)
+ * evaluate(design, omega, reset, step_size) -> list of m floats, or
+ *   (k, status)     call k (0..6, the order above) returned status (> fmi2Warning), or an int:
  *   INITIALISED_WITH_MESSAGES   stopped after fmi2ExitInitializationMode, messages were logged
  *   NOT_FINITE      the outputs were read but one is not finite (they are in get_values)
  * ``design`` is a float64 vector (copied as it is) or any sequence of numbers (converted as
@@ -166,32 +166,29 @@ static int DesignCalls_init(PyObject *self, PyObject *args, PyObject *kwargs)
     return 0;
 }
 
+static Py_ssize_t too_long(Py_ssize_t n, Py_ssize_t room)
+{
+    PyErr_Format(PyExc_ValueError, "the design has %zd values; this driver sets at most %zd", n, room);
+    return -1;
+}
+
 /* The design into set_values after the fixed Reals; the number of values written, or -1. */
 static Py_ssize_t copy_design(DesignCalls *d, PyObject *design, Py_ssize_t room)
 {
     double *target = (double *)d->views[1].buf + d->fixed;
     Py_buffer b;
     if (PyObject_GetBuffer(design, &b, PyBUF_FORMAT | PyBUF_C_CONTIGUOUS) == 0) {
-        Py_ssize_t n = b.len / (Py_ssize_t)sizeof(double);
         int ok = b.ndim == 1 && b.itemsize == (Py_ssize_t)sizeof(double) && b.format && strcmp(b.format, "d") == 0;
+        Py_ssize_t n = b.len / (Py_ssize_t)sizeof(double);
         if (ok && n <= room) memcpy(target, b.buf, (size_t)n * sizeof(double));
         PyBuffer_Release(&b);
-        if (ok) {
-            if (n > room) {
-                PyErr_Format(PyExc_ValueError, "the design has %zd values; this driver sets at most %zd", n, room);
-                return -1;
-            }
-            return n;
-        }
+        if (ok) return n <= room ? n : too_long(n, room);
     } else {
         PyErr_Clear(); /* not a buffer: a sequence of numbers */
     }
     Py_ssize_t n = PySequence_Size(design);
     if (n < 0) return -1;
-    if (n > room) {
-        PyErr_Format(PyExc_ValueError, "the design has %zd values; this driver sets at most %zd", n, room);
-        return -1;
-    }
+    if (n > room) return too_long(n, room);
     for (Py_ssize_t k = 0; k < n; ++k) {
         PyObject *item = PySequence_GetItem(design, k);
         double value = item ? PyFloat_AsDouble(item) : -1.0;
@@ -206,7 +203,7 @@ static Py_ssize_t copy_design(DesignCalls *d, PyObject *design, Py_ssize_t room)
     do {                                                                                            \
         Status s = (expression);                                                                    \
         if (PyErr_Occurred()) return NULL; /* as ctypes.PyDLL does after a call */                   \
-        if (s > WARNING) return PyLong_FromLong(8 * (k) + s);                                       \
+        if (s > WARNING) return Py_BuildValue("(ii)", (k), (int)s);                                 \
     } while (0)
 
 static PyObject *DesignCalls_evaluate(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -254,7 +251,7 @@ static PyObject *DesignCalls_evaluate(PyObject *self, PyObject *const *args, Py_
 
 static PyMethodDef DesignCalls_methods[] = {
     {"evaluate", (PyCFunction)(void (*)(void))DesignCalls_evaluate, METH_FASTCALL,
-     "evaluate(design, omega, reset, step_size) -> the outputs (list), or an int code (module docstring)"},
+     "evaluate(design, omega, reset, step_size) -> the outputs (list), (call, status) or a code (module docstring)"},
     {NULL, NULL, 0, NULL},
 };
 
