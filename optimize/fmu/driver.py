@@ -242,7 +242,7 @@ class FMUDriver:
         """The DesignCalls that makes :meth:`peak`'s seven calls from C on this instance and the
         hot path's arrays, reading ``key``; False where it cannot (the module was not built, the
         FMI 3.0 twin, --set values that are not Reals, which take calls of their own)."""
-        if not self.calls_from_c or _design_calls is None or self._entry_points is None or self._fixed_others:
+        if not self.calls_from_c or self._entry_points is None or self._fixed_others:
             return False
         vrs, values, fixed, _, _, _ = self._hot_arrays or self._arrays()
         out_vrs, out_values, _ = self._reader(key)
